@@ -1,0 +1,48 @@
+"""Command line: ``python -m friction_control <command> ...``.
+
+Each command lives in its own module exposing ``configure_parser(parser)`` and
+``execute(args) -> int``; this file only dispatches, importing the module a command needs
+(so ``simulate`` never imports rclpy).
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+COMMANDS = {
+    'simulate': ('friction_control.simulate_cmd', 'run a scenario offline, without ROS'),
+    'run': ('friction_control.runner', 'run plant, controller and reference as ROS 2 '
+            'processes'),
+    'report': ('friction_control.report', 'metrics and figures from an MCAP recording'),
+    'compare': ('friction_control.compare', 'compare estimators and baselines offline'),
+    'bench': ('friction_control.bench', 'benchmarks: lockstep throughput, realtime timing, '
+              'offline speed'),
+}
+
+
+def build_parser() -> tuple[argparse.ArgumentParser, dict[str, object]]:
+    parser = argparse.ArgumentParser(prog='python -m friction_control', description=__doc__)
+    sub = parser.add_subparsers(dest='command', required=True, metavar='COMMAND')
+    modules: dict[str, object] = {}
+    for name, (module_name, help_text) in COMMANDS.items():
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name != module_name:
+                raise
+            continue  # command not part of this build
+        modules[name] = module
+        module.configure_parser(sub.add_parser(name, help=help_text,  # type: ignore[attr-defined]
+                                               description=help_text))
+    return parser, modules
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser, modules = build_parser()
+    args = parser.parse_args(argv)
+    return int(modules[args.command].execute(args) or 0)  # type: ignore[attr-defined]
+
+
+if __name__ == '__main__':
+    sys.exit(main())

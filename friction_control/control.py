@@ -1,0 +1,327 @@
+"""Control laws and the force-balance friction estimator (paper eqs. 6, 9, 10, 11).
+
+Conventions (derived, not copied; the paper sets m = 1):
+
+* plant ``m a = -alpha x + psi + tau2`` with ``psi = tau1 - F`` (eq. 7b times m);
+* tracking law ``v = y'' - g1 (x2 - y') - g2 (x1 - y)`` and command
+  ``tau2 = m v + alpha x1 - psi_hat``. With ``psi_hat = psi`` the error ``z = (x1 - y, x2 - y')``
+  obeys ``z' = M z`` with ``M = [[0, 1], [-g2, -g1]]``, stable for g1, g2 > 0. The law as
+  printed in the paper, ``v = y'' + g1 (x2 - y') + g2 (x1 - y)``, gives ``M = [[0, 1], [g2, g1]]``,
+  which has an eigenvalue with positive real part for every g1, g2 > 0 (trace g1 > 0): its
+  own matrix M and its eigenvalues {-1, -1} for g1 = 2, g2 = 1 only match the minus signs.
+* force balance (eq. 10): over a differencing window, ``m a_bar + alpha x_bar - tau2_bar``
+  equals the window mean of ``psi`` exactly, when ``a_bar`` is the finite-difference
+  acceleration, ``tau2_bar`` the force actually applied over that window (weighted as the
+  difference weights it), and ``x_bar`` the window mean of the position. That is the default
+  balance (``'applied'``): a dead-beat estimate of psi, one sample late.
+* the paper's reading (``'paper'``): eq. (10) with ``a_k`` read as the acceleration just
+  *after* the new estimate takes effect, ``a(t_k+) = a(t_k-) - (psi_hat_k - psi_hat_{k-1})/m``.
+  Solving eq. (10) for ``psi_hat_k`` then gives eq. (11) with its sign corrected,
+  ``psi_hat_k = (psi_k + psi_hat_{k-1}) / 2`` (the printed ``0.5 psi_hat_{k-1} - 0.5 psi_k``
+  would estimate ``-psi`` in steady state), a first-order filter with pole 0.5 on top of the
+  dead-beat estimate.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import Protocol
+
+from .encoder import Measurement
+from .friction import FrictionModel
+from .reference import ReferenceSample
+
+BALANCES = ('applied', 'paper')
+VARIANTS = ('full_state', 'position_only')
+
+
+@dataclass(frozen=True)
+class TrackingGains:
+    """Gains of the linear tracking law; the error dynamics have poles of s^2 + g1 s + g2."""
+
+    g1: float = 2.0
+    g2: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name, value in (('g1', self.g1), ('g2', self.g2)):
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(
+                    f'gain {name} must be finite and > 0 (the error matrix M = [[0, 1], '
+                    f'[-g2, -g1]] is Hurwitz only for g1 > 0 and g2 > 0), got {value}')
+
+
+def tracking_law(ref: ReferenceSample, x1: float, x2: float, gains: TrackingGains) -> float:
+    """Desired acceleration ``v = y'' - g1 (x2 - y') - g2 (x1 - y)`` (stable sign convention)."""
+    return ref.ydd - gains.g1 * (x2 - ref.yd) - gains.g2 * (x1 - ref.y)
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """Output of a disturbance estimator at one sample.
+
+    :param psi_hat: estimate of ``psi = tau1 - F`` (N), or NaN while not yet available.
+    :param velocity: velocity used by the tracking law (m/s): measured or estimated.
+    """
+
+    psi_hat: float
+    velocity: float
+
+
+class DisturbanceEstimator(Protocol):
+    """What a controller needs from an estimator of ``psi``."""
+
+    def update(self, meas: Measurement, applied_force: float) -> Estimate:
+        """Take sample ``meas``; ``applied_force`` is the mean force over the interval ending
+        at ``meas.t``."""
+        ...
+
+    def reset(self) -> None:
+        """Forget all history (after a gap or a restart)."""
+        ...
+
+
+@dataclass(frozen=True)
+class _Sample:
+    t: float
+    x: float
+    v: float | None
+    force: float
+
+
+class ForceBalanceEstimator:
+    """The paper's estimator (eq. 10): ``psi_hat_k = m a_k + alpha x_k - tau2_k``.
+
+    :param mass: m (kg).
+    :param stiffness: alpha (N/m).
+    :param variant: ``'full_state'`` (``a_k`` from velocity differences) or
+        ``'position_only'`` (second difference of position; velocity by first difference).
+    :param balance: ``'applied'`` (exact balance with the force actually applied over the
+        differencing window, the default) or ``'paper'`` (eq. 11's averaging); see the module
+        docstring for the derivation of both.
+    """
+
+    def __init__(self, mass: float, stiffness: float, *, variant: str = 'full_state',
+                 balance: str = 'applied') -> None:
+        if variant not in VARIANTS:
+            raise ValueError(f'estimator variant must be one of {VARIANTS}, got {variant!r}')
+        if balance not in BALANCES:
+            raise ValueError(f'force balance must be one of {BALANCES}, got {balance!r}')
+        self.mass = float(mass)
+        self.stiffness = float(stiffness)
+        self.variant = variant
+        self.balance = balance
+        self._history: deque[_Sample] = deque(maxlen=3)
+        self._psi_hat = math.nan
+
+    @property
+    def psi_hat(self) -> float:
+        return self._psi_hat
+
+    def reset(self) -> None:
+        self._history.clear()
+        self._psi_hat = math.nan
+
+    def update(self, meas: Measurement, applied_force: float) -> Estimate:
+        if self.variant == 'full_state' and meas.v is None:
+            raise ValueError('full-state estimator needs a measured velocity')
+        self._history.append(_Sample(meas.t, meas.x, meas.v, applied_force))
+        raw = self._balance()
+        if math.isfinite(raw):
+            if self.balance == 'paper' and math.isfinite(self._psi_hat):
+                self._psi_hat = 0.5 * (raw + self._psi_hat)
+            else:
+                self._psi_hat = raw
+        return Estimate(self._psi_hat, self._velocity())
+
+    def _velocity(self) -> float:
+        h = self._history
+        if self.variant == 'full_state':
+            return h[-1].v  # type: ignore[return-value]
+        if len(h) < 2:
+            return 0.0  # nothing to difference yet: the stage starts at rest
+        return (h[-1].x - h[-2].x) / (h[-1].t - h[-2].t)
+
+    def _balance(self) -> float:
+        """Window-mean ``psi`` from the force balance, NaN until there is enough history."""
+        h = self._history
+        m, alpha = self.mass, self.stiffness
+        if self.variant == 'full_state':
+            if len(h) < 2:
+                return math.nan
+            s0, s1 = h[-2], h[-1]
+            dt = s1.t - s0.t
+            accel = (s1.v - s0.v) / dt  # type: ignore[operator]
+            # Hermite mean of x over the window (exact for cubic motion).
+            x_mean = 0.5 * (s0.x + s1.x) + dt * (s0.v - s1.v) / 12.0  # type: ignore[operator]
+            force = s1.force
+        else:
+            if len(h) < 3:
+                return math.nan
+            s0, s1, s2 = h[-3], h[-2], h[-1]
+            d0, d1 = s1.t - s0.t, s2.t - s1.t
+            accel = 2.0 * ((s2.x - s1.x) / d1 - (s1.x - s0.x) / d0) / (d0 + d1)
+            # The second difference weights acceleration by a hat over [t0, t2], each
+            # interval in proportion to its length: weight force and position alike.
+            force = (d0 * s1.force + d1 * s2.force) / (d0 + d1)
+            x_mean = (s0.x + 10.0 * s1.x + s2.x) / 12.0
+        return m * accel + alpha * x_mean - force
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """One control step's result: command and the quantities worth publishing."""
+
+    tau2: float
+    psi_hat: float
+    tracking_error: float
+    velocity: float
+    desired_acceleration: float
+
+
+@dataclass(frozen=True)
+class Oracle:
+    """Ground truth at the sample, given only to the ideal (oracle) control."""
+
+    x: float
+    v: float
+    tau1: float
+
+
+def _saturate(value: float, limit: float) -> float:
+    return max(-limit, min(limit, value))
+
+
+class _TrackingController:
+    """Shared parts: gains, actuator limit, and the command actually sent last."""
+
+    requires_oracle = False
+
+    def __init__(self, mass: float, stiffness: float, gains: TrackingGains,
+                 force_limit: float = math.inf) -> None:
+        if not (math.isfinite(mass) and mass > 0.0):
+            raise ValueError(f'mass must be finite and > 0 kg, got {mass}')
+        if not (math.isfinite(stiffness) and stiffness >= 0.0):
+            raise ValueError(f'stiffness alpha must be finite and >= 0 N/m, got {stiffness}')
+        self.mass = float(mass)
+        self.stiffness = float(stiffness)
+        self.gains = gains
+        self.force_limit = force_limit
+        self.last_command = 0.0
+
+    @property
+    def force_limit(self) -> float:
+        return self._force_limit
+
+    @force_limit.setter
+    def force_limit(self, value: float) -> None:
+        if not value > 0.0:
+            raise ValueError(f'force limit must be > 0 N (inf for none), got {value}')
+        self._force_limit = float(value)
+
+    def _command(self, x1: float, x2: float, ref: ReferenceSample, compensation: float,
+                 psi_hat: float) -> ControlOutput:
+        v = tracking_law(ref, x1, x2, self.gains)
+        tau2 = _saturate(self.mass * v + self.stiffness * x1 + compensation, self._force_limit)
+        self.last_command = tau2
+        return ControlOutput(tau2=tau2, psi_hat=psi_hat, tracking_error=x1 - ref.y,
+                             velocity=x2, desired_acceleration=v)
+
+    def reset(self) -> None:
+        self.last_command = 0.0
+
+
+class ForceBalanceController(_TrackingController):
+    """Eqs. (9)-(10): cancel the estimated ``psi`` and track with the linear law.
+
+    ``tau2 = m v + alpha x1 - psi_hat``. Until the estimator has enough samples to difference,
+    ``psi_hat`` counts as 0 (no compensation).
+
+    :param estimator: any :class:`DisturbanceEstimator`; default the paper's.
+    """
+
+    def __init__(self, mass: float, stiffness: float, gains: TrackingGains, *,
+                 variant: str = 'full_state', balance: str = 'applied',
+                 force_limit: float = math.inf,
+                 estimator: DisturbanceEstimator | None = None) -> None:
+        super().__init__(mass, stiffness, gains, force_limit)
+        self.estimator = estimator if estimator is not None else ForceBalanceEstimator(
+            mass, stiffness, variant=variant, balance=balance)
+
+    def update(self, meas: Measurement, ref: ReferenceSample,
+               oracle: Oracle | None = None) -> ControlOutput:
+        """One sample: estimate psi from the balance, then command."""
+        applied = meas.applied_force if math.isfinite(meas.applied_force) else self.last_command
+        est = self.estimator.update(meas, applied)
+        psi_hat = est.psi_hat if math.isfinite(est.psi_hat) else 0.0
+        return self._command(meas.x, est.velocity, ref, -psi_hat, psi_hat)
+
+    def reset(self) -> None:
+        super().reset()
+        self.estimator.reset()
+
+
+class PDController(_TrackingController):
+    """Baseline: the same tracking law and spring cancellation, no friction compensation."""
+
+    def __init__(self, mass: float, stiffness: float, gains: TrackingGains, *,
+                 variant: str = 'full_state', force_limit: float = math.inf) -> None:
+        super().__init__(mass, stiffness, gains, force_limit)
+        if variant not in VARIANTS:
+            raise ValueError(f'variant must be one of {VARIANTS}, got {variant!r}')
+        self.variant = variant
+        self._previous: Measurement | None = None
+
+    def update(self, meas: Measurement, ref: ReferenceSample,
+               oracle: Oracle | None = None) -> ControlOutput:
+        if self.variant == 'full_state':
+            if meas.v is None:
+                raise ValueError('full-state PD needs a measured velocity')
+            x2 = meas.v
+        elif self._previous is None:
+            x2 = 0.0
+        else:
+            x2 = (meas.x - self._previous.x) / (meas.t - self._previous.t)
+        self._previous = meas
+        return self._command(meas.x, x2, ref, 0.0, 0.0)
+
+    def reset(self) -> None:
+        super().reset()
+        self._previous = None
+
+
+class IdealController(_TrackingController):
+    """Eq. (6), sampled: knows ``tau1`` and the friction law (an oracle baseline).
+
+    ``tau2 = -tau1 + alpha x1 + F(x1, x2) + m v``. At ``x2 = 0`` the naive ``sgn(0) = 0`` would
+    leave the stage stuck at every reversal (a commanded net force ``m v`` below the static
+    limit cannot break it loose). At rest the friction that will act is the one opposing the
+    motion being commanded, so the law uses the static limit in the direction of ``v``:
+    the net force ``phi (beta1 + beta2) sgn(v) + m v`` then exceeds the limit and the stage
+    moves as commanded.
+    """
+
+    requires_oracle = True
+
+    def __init__(self, mass: float, stiffness: float, gains: TrackingGains,
+                 friction: FrictionModel, *, force_limit: float = math.inf) -> None:
+        super().__init__(mass, stiffness, gains, force_limit)
+        self.friction = friction
+
+    def update(self, meas: Measurement, ref: ReferenceSample,
+               oracle: Oracle | None = None) -> ControlOutput:
+        if oracle is None:
+            raise ValueError('the ideal control needs the ground truth (tau1, x, v)')
+        x1, x2 = oracle.x, oracle.v
+        v = tracking_law(ref, x1, x2, self.gains)
+        if x2 != 0.0:
+            friction = self.friction(x1, x2)
+        elif v != 0.0:
+            friction = self.friction.sliding_force(x1, 0.0, 1.0 if v > 0.0 else -1.0)
+        else:
+            friction = 0.0
+        psi = oracle.tau1 - friction
+        return self._command(x1, x2, ref, -psi, psi)
+
+
+Controller = ForceBalanceController | PDController | IdealController

@@ -1,0 +1,68 @@
+"""The stage's sensors: a position encoder sampled every Delta, optionally a velocity sensor.
+
+Quantisation (counts per metre) and additive Gaussian noise are seeded, so a noisy run is
+reproducible sample for sample, in the offline simulation and in the plant node alike.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One encoder sample as the controller sees it.
+
+    :param t: sample time (s).
+    :param x: measured position (m).
+    :param v: measured velocity (m/s), or ``None`` when only position is measured.
+    :param applied_force: mean force (N) the actuator delivered over the interval that ends at
+        ``t`` (the drive's current measurement), or NaN when unknown.
+    """
+
+    t: float
+    x: float
+    v: float | None = None
+    applied_force: float = math.nan
+
+
+class Encoder:
+    """Turns the true state into a :class:`Measurement`.
+
+    :param counts_per_metre: resolution; 0 for an ideal (unquantised) encoder.
+    :param position_noise_std: standard deviation of additive position noise (m).
+    :param velocity_noise_std: standard deviation of additive velocity noise (m/s).
+    :param measure_velocity: whether a velocity sensor exists (full-state variant).
+    :param seed: seed of the noise generator.
+    """
+
+    def __init__(self, *, counts_per_metre: float = 0.0, position_noise_std: float = 0.0,
+                 velocity_noise_std: float = 0.0, measure_velocity: bool = True,
+                 seed: int = 0) -> None:
+        for name, value in (('counts_per_metre', counts_per_metre),
+                            ('position_noise_std', position_noise_std),
+                            ('velocity_noise_std', velocity_noise_std)):
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f'encoder {name} must be finite and >= 0, got {value}')
+        self.counts_per_metre = float(counts_per_metre)
+        self.position_noise_std = float(position_noise_std)
+        self.velocity_noise_std = float(velocity_noise_std)
+        self.measure_velocity = bool(measure_velocity)
+        self._rng = np.random.default_rng(seed)
+
+    def measure(self, t: float, x: float, v: float,
+                applied_force: float = math.nan) -> Measurement:
+        """Sample the true position ``x`` and velocity ``v`` at time ``t``."""
+        xm = x
+        if self.position_noise_std > 0.0:
+            xm += self.position_noise_std * float(self._rng.standard_normal())
+        if self.counts_per_metre > 0.0:
+            xm = round(xm * self.counts_per_metre) / self.counts_per_metre
+        vm = None
+        if self.measure_velocity:
+            vm = v
+            if self.velocity_noise_std > 0.0:
+                vm += self.velocity_noise_std * float(self._rng.standard_normal())
+        return Measurement(t=t, x=xm, v=vm, applied_force=applied_force)

@@ -1,0 +1,152 @@
+"""Friction model of the paper, eqs. (2a)-(2c), (3) and (4).
+
+``F(x, v) = phi(x) [beta1 sgn(v) + beta2 exp(-mu |v|) sgn(v) + beta3 v]``
+
+The model is discontinuous at ``v = 0``. It is therefore split into what acts while the stage
+slides (:meth:`FrictionModel.sliding_force`, for ``v != 0`` or for a given direction of motion)
+and the static (break-away) limit ``phi(x) (beta1 + beta2)`` that bounds the sticking force at
+``v = 0`` (:meth:`FrictionModel.static_limit`). The plant resolves which one applies; no
+smoothing of ``sgn`` happens anywhere.
+"""
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass, field
+from typing import Protocol, Sequence
+
+
+class NormalLoad(Protocol):
+    """Position-dependent normal-load shape ``phi(x) >= 0`` of eq. (3)."""
+
+    def __call__(self, x: float) -> float:
+        """Return ``phi(x)``."""
+        ...
+
+
+@dataclass(frozen=True)
+class ConstantLoad:
+    """``phi(x) = value``: friction independent of position."""
+
+    value: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.value) and self.value >= 0.0):
+            raise ValueError(f'constant normal load must be finite and >= 0, got {self.value}')
+
+    def __call__(self, x: float) -> float:
+        return self.value
+
+
+@dataclass(frozen=True)
+class LinearLoad:
+    """The paper's eq. (4): ``phi(x) = 1 + k x`` for ``x > -1/k``, else 0 (contact lost)."""
+
+    k: float = 1.5
+
+    def __post_init__(self) -> None:
+        if not math.isfinite(self.k):
+            raise ValueError(f'load slope k must be finite, got {self.k}')
+
+    def __call__(self, x: float) -> float:
+        value = 1.0 + self.k * x
+        return value if value > 0.0 else 0.0
+
+
+@dataclass(frozen=True)
+class PiecewiseLinearLoad:
+    """A user-given table ``(x_i, phi_i)``, linear in between and constant beyond the ends."""
+
+    x_points: tuple[float, ...]
+    values: tuple[float, ...]
+    _slopes: tuple[float, ...] = field(init=False, repr=False, compare=False)
+
+    def __init__(self, x_points: Sequence[float], values: Sequence[float]) -> None:
+        xs = tuple(float(v) for v in x_points)
+        ys = tuple(float(v) for v in values)
+        if len(xs) < 1 or len(xs) != len(ys):
+            raise ValueError('load table needs as many x_points as values, at least one')
+        if any(not math.isfinite(v) for v in xs + ys):
+            raise ValueError('load table entries must be finite')
+        if any(b <= a for a, b in zip(xs, xs[1:])):
+            raise ValueError('load table x_points must be strictly increasing')
+        if any(v < 0.0 for v in ys):
+            raise ValueError('load table values must be >= 0 (a normal load cannot pull)')
+        object.__setattr__(self, 'x_points', xs)
+        object.__setattr__(self, 'values', ys)
+        object.__setattr__(self, '_slopes', tuple(
+            (y1 - y0) / (x1 - x0) for x0, x1, y0, y1 in zip(xs, xs[1:], ys, ys[1:])))
+
+    def __call__(self, x: float) -> float:
+        xs = self.x_points
+        if x <= xs[0]:
+            return self.values[0]
+        if x >= xs[-1]:
+            return self.values[-1]
+        i = bisect.bisect_right(xs, x) - 1
+        return self.values[i] + self._slopes[i] * (x - xs[i])
+
+
+@dataclass(frozen=True)
+class CoulombFriction:
+    """Eq. (2a): ``beta1 sgn(v)``, a constant force opposing motion."""
+
+    beta1: float = 1.0
+
+
+@dataclass(frozen=True)
+class StribeckFriction:
+    """Eq. (2b): ``beta2 exp(-mu |v|) sgn(v)``, the downward bend at low speed."""
+
+    beta2: float = 0.0
+    mu: float = 1.0
+
+
+@dataclass(frozen=True)
+class ViscousFriction:
+    """Eq. (2c): ``beta3 v``, lubricant shear."""
+
+    beta3: float = 0.0
+
+
+@dataclass(frozen=True)
+class FrictionModel:
+    """Eq. (3): ``phi(x) [F_c + F_s + F_v]``, with the static limit for ``v = 0``.
+
+    :param coulomb: Coulomb term (N).
+    :param stribeck: Stribeck term (N, s/m).
+    :param viscous: viscous term (N s/m).
+    :param load: normal-load shape ``phi(x)`` (dimensionless).
+    """
+
+    coulomb: CoulombFriction = CoulombFriction()
+    stribeck: StribeckFriction = StribeckFriction()
+    viscous: ViscousFriction = ViscousFriction()
+    load: NormalLoad = ConstantLoad()
+
+    def __post_init__(self) -> None:
+        for name, value in (('beta1', self.coulomb.beta1), ('beta2', self.stribeck.beta2),
+                            ('mu', self.stribeck.mu), ('beta3', self.viscous.beta3)):
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f'friction parameter {name} must be finite and >= 0, '
+                                 f'got {value}')
+
+    def static_limit(self, x: float) -> float:
+        """Largest force (N) that sticking can hold at position ``x``: ``phi(x)(beta1+beta2)``."""
+        return self.load(x) * (self.coulomb.beta1 + self.stribeck.beta2)
+
+    def sliding_force(self, x: float, v: float, direction: float) -> float:
+        """Friction (N) while sliding in ``direction`` (+1 or -1) at velocity ``v``.
+
+        ``direction`` is the sign of motion; passing it explicitly keeps the force defined at
+        the instant of break-away, where ``v`` is still exactly 0.
+        """
+        s = self.stribeck
+        dry = self.coulomb.beta1 + s.beta2 * math.exp(-s.mu * abs(v))
+        return self.load(x) * (direction * dry + self.viscous.beta3 * v)
+
+    def __call__(self, x: float, v: float) -> float:
+        """Eq. (3) with ``sgn(0) = 0``; use :meth:`static_limit` for what acts at rest."""
+        if v == 0.0:
+            return 0.0
+        return self.sliding_force(x, v, 1.0 if v > 0.0 else -1.0)

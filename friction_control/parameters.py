@@ -1,0 +1,216 @@
+"""Every parameter of the package, declared once: name, type, default, unit, range, mutability.
+
+The same table drives the offline scenario loader (:mod:`friction_control.scenario`) and the
+ROS 2 nodes' ``declare_parameter`` calls (with ``ParameterDescriptor``\\ s built from it), so a
+scenario file means the same thing to ``simulate`` and to ``ros2 run``. No ROS import here.
+
+Sections follow the ROS 2 parameter-file layout: ``shared`` is ``/**`` (physics every node may
+need), the others are node names.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+SECTIONS = ('shared', 'plant', 'controller', 'reference', 'recorder')
+NODE_NAMES = ('plant', 'controller', 'reference', 'recorder')
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """One parameter.
+
+    :param name: ROS parameter name (dots for groups).
+    :param default: typed default; its Python type is the parameter type.
+    :param description: what it means, with its SI unit.
+    :param low: inclusive lower bound for numbers (None: unbounded).
+    :param high: inclusive upper bound for numbers (None: unbounded).
+    :param choices: allowed values for strings.
+    :param read_only: True when changing it on a running node makes no sense
+        (physical constants, topology, timing).
+    """
+
+    name: str
+    default: Any
+    description: str
+    low: float | None = None
+    high: float | None = None
+    choices: tuple[str, ...] = ()
+    read_only: bool = True
+
+    @property
+    def kind(self) -> type:
+        return type(self.default)
+
+    def check(self, value: Any) -> Any:
+        """Return ``value`` converted to the parameter's type, or raise ``ValueError`` saying why.
+
+        As in rclpy, an integer is accepted for a float parameter only offline (YAML ``1`` for
+        ``1.0``); booleans are never numbers.
+        """
+        kind = self.kind
+        if kind is float:
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ValueError(f'{self.name}: expected a number, got {value!r}')
+            value = float(value)
+            if not math.isfinite(value):
+                raise ValueError(f'{self.name}: must be finite, got {value}')
+        elif kind is int:
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ValueError(f'{self.name}: expected an integer, got {value!r}')
+        elif kind is bool:
+            if not isinstance(value, bool):
+                raise ValueError(f'{self.name}: expected true or false, got {value!r}')
+        elif kind is str:
+            if not isinstance(value, str):
+                raise ValueError(f'{self.name}: expected a string, got {value!r}')
+            if self.choices and value not in self.choices:
+                raise ValueError(f'{self.name}: must be one of {list(self.choices)}, '
+                                 f'got {value!r}')
+        elif kind is list:
+            if not isinstance(value, (list, tuple)):
+                raise ValueError(f'{self.name}: expected a list, got {value!r}')
+            element = str if self.choices == ('str',) else float
+            if element is float:
+                if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value):
+                    raise ValueError(f'{self.name}: expected a list of numbers, got {value!r}')
+                value = [float(v) for v in value]
+                if any(not math.isfinite(v) for v in value):
+                    raise ValueError(f'{self.name}: entries must be finite')
+            else:
+                if any(not isinstance(v, str) for v in value):
+                    raise ValueError(f'{self.name}: expected a list of strings, got {value!r}')
+                value = list(value)
+            return value
+        if kind in (int, float):
+            if self.low is not None and value < self.low:
+                raise ValueError(f'{self.name}: must be >= {self.low}, got {value}')
+            if self.high is not None and value > self.high:
+                raise ValueError(f'{self.name}: must be <= {self.high}, got {value}')
+        return value
+
+
+def _p(*args: Any, **kwargs: Any) -> ParameterSpec:
+    return ParameterSpec(*args, **kwargs)
+
+
+_STRING_LIST = ('str',)  # marker in ``choices`` for a string-array parameter
+
+SPECS: dict[str, tuple[ParameterSpec, ...]] = {
+    'shared': (
+        _p('sample_period_s', 0.01, 'Sampling period Delta of encoder and controller (s)',
+           1e-4, 1.0),
+        _p('duration_s', 60.0, 'Length of the scenario (s); the plant stops stepping after it',
+           0.0, 1e6),
+        _p('timing_mode', 'lockstep', 'lockstep: the plant owns time and waits for each '
+           'command (deterministic); realtime: wall-clock sampling',
+           choices=('lockstep', 'realtime')),
+        _p('mass_kg', 1.0, 'Moving mass m (kg)', 1e-9, 1e9),
+        _p('alpha_n_per_m', 1.0, 'Spring constant alpha (N/m)', 0.0, 1e9),
+        _p('friction.beta1_n', 1.0, 'Coulomb friction beta1 (N), eq. 2a', 0.0, 1e9),
+        _p('friction.beta2_n', 0.0, 'Stribeck friction beta2 (N), eq. 2b', 0.0, 1e9),
+        _p('friction.mu_s_per_m', 1.0, 'Stribeck slip constant mu (s/m), eq. 2b', 0.0, 1e9),
+        _p('friction.beta3_n_s_per_m', 0.0, 'Viscous friction beta3 (N s/m), eq. 2c',
+           0.0, 1e9),
+        _p('normal_load.shape', 'constant', 'Normal-load shape phi(x): constant, linear '
+           '(eq. 4, 1 + k x cut at x <= -1/k) or table (piecewise linear)',
+           choices=('constant', 'linear', 'table')),
+        _p('normal_load.value', 1.0, 'phi for the constant shape (dimensionless)', 0.0, 1e9),
+        _p('normal_load.k_per_m', 1.5, 'Slope k of the linear shape (1/m), eq. 4', -1e9, 1e9),
+        _p('normal_load.table_x_m', [], 'Positions of the table shape (m), increasing'),
+        _p('normal_load.table_values', [], 'phi at those positions (dimensionless, >= 0)'),
+        _p('measure_velocity', True, 'Whether the stage has a velocity sensor '
+           '(full-state variant) besides the position encoder'),
+    ),
+    'plant': (
+        _p('initial_position_m', 0.0, 'Initial position x(0) (m)', -1e9, 1e9),
+        _p('initial_velocity_m_s', 0.0, 'Initial velocity x\'(0) (m/s)', -1e9, 1e9),
+        _p('external_force.sine_amplitude_n', 0.0, 'Amplitude A of tau1 = A sin(Omega t) (N)',
+           -1e9, 1e9),
+        _p('external_force.sine_frequency_rad_s', 0.0, 'Frequency Omega of the sine (rad/s)',
+           0.0, 1e9),
+        _p('external_force.sine_phase_rad', 0.0, 'Phase of the sine (rad)', -1e3, 1e3),
+        _p('external_force.noise_std_n', 0.0, 'Standard deviation of the band-limited random '
+           'force (N); 0 for none', 0.0, 1e9),
+        _p('external_force.noise_cutoff_rad_s', 10.0, 'Bandwidth of the random force (rad/s)',
+           1e-6, 1e6),
+        _p('external_force.noise_seed', 0, 'Seed of the random force', 0, 2 ** 31 - 1),
+        _p('external_force.profile_times_s', [], 'Times of a load profile (s), increasing'),
+        _p('external_force.profile_values_n', [], 'Load profile values (N) at those times'),
+        _p('external_force.profile_hold', False, 'Hold each profile value until the next '
+           'time (steps) instead of interpolating linearly'),
+        _p('encoder.counts_per_m', 0.0, 'Encoder resolution (counts/m); 0 for ideal',
+           0.0, 1e12),
+        _p('encoder.position_noise_m', 0.0, 'Std of additive position noise (m)', 0.0, 1e3),
+        _p('encoder.velocity_noise_m_s', 0.0, 'Std of additive velocity noise (m/s)',
+           0.0, 1e3),
+        _p('encoder.seed', 0, 'Seed of the encoder noise', 0, 2 ** 31 - 1),
+        _p('actuator_limit_n', 0.0, 'Force the actuator can deliver (N); 0 for unlimited',
+           0.0, 1e9),
+        _p('command_timeout_s', 0.5, 'Drop the force to zero when no command arrived for this '
+           'long (s, sim time); 0 disables', 0.0, 1e3, read_only=False),
+        _p('lockstep_timeout_s', 2.0, 'Lockstep: wall-clock wait for the command answering a '
+           'sample before continuing with the last one (s)', 1e-3, 1e3, read_only=False),
+        _p('startup_timeout_s', 30.0, 'Lockstep: wall-clock wait for the controller and '
+           'reference to be discovered before stepping anyway (s)', 0.0, 1e4),
+    ),
+    'controller': (
+        _p('law', 'force_balance', 'force_balance: eqs. 9-10; ideal: eq. 6 (oracle baseline, '
+           'reads ground truth); pd: no friction compensation; none: open loop, tau2 = 0',
+           choices=('force_balance', 'ideal', 'pd', 'none')),
+        _p('variant', 'full_state', 'full_state: velocity measured, acceleration from its '
+           'difference; position_only: second difference of position',
+           choices=('full_state', 'position_only')),
+        _p('balance', 'applied', 'Force in the balance: applied (mean force actually applied '
+           'over the differencing window, exact) or paper (eq. 11 averaging)',
+           choices=('applied', 'paper')),
+        _p('g1', 2.0, 'Tracking gain g1 (1/s), > 0', 1e-9, 1e6, read_only=False),
+        _p('g2', 1.0, 'Tracking gain g2 (1/s^2), > 0', 1e-9, 1e9, read_only=False),
+        _p('force_limit_n', 0.0, 'Saturation of the commanded force (N); 0 for none',
+           0.0, 1e9, read_only=False),
+        _p('reference_timeout_s', 0.5, 'Realtime: hold the last reference with zero velocity '
+           'and acceleration when none arrived for this long (s)', 0.0, 1e3,
+           read_only=False),
+        _p('max_sample_gap_s', 0.1, 'Re-initialise the estimator when samples are further '
+           'apart than this (s)', 1e-4, 1e3, read_only=False),
+    ),
+    'reference': (
+        _p('shape', 'sine', 'Reference y(t): sine (offset + B sin(Omega_bar t + phase)), '
+           'constant (offset) or point_to_point (quintic moves through waypoints)',
+           choices=('sine', 'constant', 'point_to_point')),
+        _p('amplitude_m', 1.0, 'Amplitude B of the sine reference (m)', -1e6, 1e6,
+           read_only=False),
+        _p('frequency_rad_s', 1.0, 'Frequency Omega_bar of the sine reference (rad/s)',
+           0.0, 1e6, read_only=False),
+        _p('phase_rad', 0.0, 'Phase of the sine reference (rad)', -1e3, 1e3),
+        _p('offset_m', 0.0, 'Offset of the sine, or the constant set point (m)', -1e6, 1e6,
+           read_only=False),
+        _p('waypoint_times_s', [], 'Point-to-point: times of the waypoints (s), increasing'),
+        _p('waypoint_positions_m', [], 'Point-to-point: positions of the waypoints (m)'),
+        _p('publish_rate_hz', 100.0, 'Realtime: rate of the reference topic (Hz)', 0.1, 1e4),
+    ),
+    'recorder': (
+        _p('output', 'runs/recording.mcap', 'Output .mcap file, or a bag directory'),
+        _p('topics', ['/clock', '/encoder', '/force_command', '/reference',
+                      '/plant/ground_truth', '/controller/state'],
+           'Topics to record', choices=_STRING_LIST),
+        _p('compression', 'none', 'Chunk compression', choices=('none', 'zstd')),
+        _p('flush_period_s', 1.0, 'Flush the file this often (s, wall clock): the most a '
+           'killed recorder can lose', 0.01, 60.0),
+    ),
+}
+
+
+def spec(section: str, name: str) -> ParameterSpec:
+    """Look a parameter up by section and name."""
+    for s in SPECS[section]:
+        if s.name == name:
+            return s
+    raise KeyError(f'{section}: no parameter {name!r}')
+
+
+def defaults(section: str) -> dict[str, Any]:
+    """The section's parameters at their defaults."""
+    return {s.name: (list(s.default) if isinstance(s.default, list) else s.default)
+            for s in SPECS[section]}

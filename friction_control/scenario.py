@@ -1,0 +1,256 @@
+"""Scenario files: ROS 2 parameter-file YAML read without ROS, and the core objects they define.
+
+A scenario keeps the shared physics under ``/**: ros__parameters:`` and each node's own
+parameters under its name, so the very same file is given to every node with
+``--params-file`` and to ``python -m friction_control simulate``. Nested maps are flattened to
+dotted names, as ROS does. Every key is checked against :mod:`friction_control.parameters`;
+an unknown key, a wrong type, a value out of range or an inconsistent combination raises
+:class:`ScenarioError` naming the offending key.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+from .control import (Controller, ForceBalanceController, IdealController, PDController,
+                      TrackingGains)
+from .encoder import Encoder
+from .forces import (BandLimitedNoise, ExternalForce, PiecewiseLinearForce, SineForce,
+                     SumForce, ZeroForce)
+from .friction import (CoulombFriction, ConstantLoad, FrictionModel, LinearLoad,
+                       NormalLoad, PiecewiseLinearLoad, StribeckFriction, ViscousFriction)
+from .parameters import NODE_NAMES, SECTIONS, SPECS, defaults, spec
+from .plant import PlantParameters
+from .reference import (ConstantReference, PointToPointReference, Reference,
+                        SineReference)
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be used; the message names the file and the key."""
+
+
+def flatten(tree: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
+    """``{'a': {'b': 1}}`` -> ``{'a.b': 1}``, the way ROS names nested parameters."""
+    flat: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f'{prefix}{key}'
+        if isinstance(value, Mapping):
+            flat.update(flatten(value, name + '.'))
+        else:
+            flat[name] = value
+    return flat
+
+
+@dataclass
+class Scenario:
+    """Validated parameters of every section, with builders for the core objects."""
+
+    values: dict[str, dict[str, Any]] = field(
+        default_factory=lambda: {s: defaults(s) for s in SECTIONS})
+    source: str = '<defaults>'
+
+    # -- loading ---------------------------------------------------------------------------
+    @classmethod
+    def from_file(cls, path: str | Path) -> 'Scenario':
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise ScenarioError(f'{path}: cannot read scenario file: {exc.strerror}') from exc
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise ScenarioError(f'{path}: not valid YAML: {exc}') from exc
+        return cls.from_dict(data, source=str(path))
+
+    @classmethod
+    def from_dict(cls, data: Any, source: str = '<dict>') -> 'Scenario':
+        scenario = cls(source=source)
+        if not isinstance(data, Mapping):
+            raise ScenarioError(f'{source}: a scenario is a map of node names to '
+                                f'ros__parameters, got {type(data).__name__}')
+        for node, body in data.items():
+            section = 'shared' if node in ('/**', '**') else str(node).lstrip('/')
+            if section not in SECTIONS:
+                raise ScenarioError(f'{source}: unknown section {node!r}; expected /** or one '
+                                    f'of {list(NODE_NAMES)}')
+            if not (isinstance(body, Mapping) and set(body) == {'ros__parameters'}):
+                raise ScenarioError(f'{source}: {node}: expected exactly one key '
+                                    f'ros__parameters')
+            params = body['ros__parameters'] or {}
+            if not isinstance(params, Mapping):
+                raise ScenarioError(f'{source}: {node}.ros__parameters must be a map')
+            for name, value in flatten(params).items():
+                scenario.set(section, name, value, where=f'{node}.ros__parameters.')
+        scenario.validate()
+        return scenario
+
+    def set(self, section: str, name: str, value: Any, where: str = '') -> None:
+        """Set one parameter after checking it; raise :class:`ScenarioError` if it is wrong."""
+        if name == 'use_sim_time' and isinstance(value, bool):
+            return  # a ROS built-in every node understands; nothing to simulate
+        target = section
+        try:
+            s = spec(section, name)
+        except KeyError:
+            # Shared physics may also be written under a node's own name.
+            try:
+                s = spec('shared', name)
+                target = 'shared'
+            except KeyError:
+                known = ', '.join(p.name for p in SPECS[section])
+                raise ScenarioError(f'{self.source}: unknown parameter {where}{name}; '
+                                    f'known here: {known}') from None
+        try:
+            self.values[target][name] = s.check(value)
+        except ValueError as exc:
+            raise ScenarioError(f'{self.source}: {where}{exc}') from None
+
+    def get(self, section: str, name: str) -> Any:
+        return self.values[section][name]
+
+    def validate(self) -> None:
+        """Check combinations that single parameters cannot: builds every object once."""
+        try:
+            self.plant_parameters()
+            self.external_force()
+            self.encoder()
+            self.reference()
+            self.controller()
+        except (ValueError, TypeError) as exc:
+            if isinstance(exc, ScenarioError):
+                raise
+            raise ScenarioError(f'{self.source}: {exc}') from None
+
+    # -- builders --------------------------------------------------------------------------
+    @property
+    def sample_period(self) -> float:
+        return self.values['shared']['sample_period_s']
+
+    @property
+    def duration(self) -> float:
+        return self.values['shared']['duration_s']
+
+    def normal_load(self) -> NormalLoad:
+        sh = self.values['shared']
+        shape = sh['normal_load.shape']
+        if shape == 'constant':
+            return ConstantLoad(sh['normal_load.value'])
+        if shape == 'linear':
+            return LinearLoad(sh['normal_load.k_per_m'])
+        xs, ys = sh['normal_load.table_x_m'], sh['normal_load.table_values']
+        if not xs:
+            raise ScenarioError(f'{self.source}: normal_load.shape is table but '
+                                f'normal_load.table_x_m is empty')
+        if len(xs) != len(ys):
+            raise ScenarioError(f'{self.source}: normal_load.table_x_m has {len(xs)} entries '
+                                f'but normal_load.table_values has {len(ys)}')
+        try:
+            return PiecewiseLinearLoad(xs, ys)
+        except ValueError as exc:
+            raise ScenarioError(f'{self.source}: normal_load.table_*: {exc}') from None
+
+    def friction(self) -> FrictionModel:
+        sh = self.values['shared']
+        return FrictionModel(coulomb=CoulombFriction(sh['friction.beta1_n']),
+                             stribeck=StribeckFriction(sh['friction.beta2_n'],
+                                                       sh['friction.mu_s_per_m']),
+                             viscous=ViscousFriction(sh['friction.beta3_n_s_per_m']),
+                             load=self.normal_load())
+
+    def plant_parameters(self) -> PlantParameters:
+        sh, pl = self.values['shared'], self.values['plant']
+        limit = pl['actuator_limit_n'] or math.inf
+        return PlantParameters(mass=sh['mass_kg'], stiffness=sh['alpha_n_per_m'],
+                               friction=self.friction(), force_limit=limit)
+
+    def external_force(self) -> ExternalForce:
+        pl = self.values['plant']
+        terms: list[ExternalForce] = []
+        if pl['external_force.sine_amplitude_n'] != 0.0:
+            terms.append(SineForce(pl['external_force.sine_amplitude_n'],
+                                   pl['external_force.sine_frequency_rad_s'],
+                                   pl['external_force.sine_phase_rad']))
+        if pl['external_force.noise_std_n'] > 0.0:
+            terms.append(BandLimitedNoise(pl['external_force.noise_std_n'],
+                                          pl['external_force.noise_cutoff_rad_s'],
+                                          pl['external_force.noise_seed']))
+        times, values = pl['external_force.profile_times_s'], pl['external_force.profile_values_n']
+        if times or values:
+            if len(times) != len(values):
+                raise ScenarioError(
+                    f'{self.source}: external_force.profile_times_s has {len(times)} entries '
+                    f'but external_force.profile_values_n has {len(values)}')
+            try:
+                terms.append(PiecewiseLinearForce(times, values,
+                                                  hold=pl['external_force.profile_hold']))
+            except ValueError as exc:
+                raise ScenarioError(f'{self.source}: external_force.profile_*: {exc}') from None
+        if not terms:
+            return ZeroForce()
+        return terms[0] if len(terms) == 1 else SumForce(tuple(terms))
+
+    def encoder(self) -> Encoder:
+        pl, sh = self.values['plant'], self.values['shared']
+        return Encoder(counts_per_metre=pl['encoder.counts_per_m'],
+                       position_noise_std=pl['encoder.position_noise_m'],
+                       velocity_noise_std=pl['encoder.velocity_noise_m_s'],
+                       measure_velocity=sh['measure_velocity'], seed=pl['encoder.seed'])
+
+    def reference(self) -> Reference:
+        return build_reference(self.values['reference'], self.source)
+
+    def gains(self) -> TrackingGains:
+        c = self.values['controller']
+        return TrackingGains(c['g1'], c['g2'])
+
+    def controller(self) -> Controller | None:
+        return build_controller(self.values['shared'], self.values['controller'],
+                                self.friction(), self.source)
+
+
+def build_reference(values: Mapping[str, Any], source: str = '') -> Reference:
+    """The reference the ``reference`` section describes."""
+    shape = values['shape']
+    if shape == 'sine':
+        return SineReference(values['amplitude_m'], values['frequency_rad_s'],
+                             values['phase_rad'], values['offset_m'])
+    if shape == 'constant':
+        return ConstantReference(values['offset_m'])
+    times, positions = values['waypoint_times_s'], values['waypoint_positions_m']
+    if not times or len(times) != len(positions):
+        raise ScenarioError(f'{source}: reference.waypoint_times_s and '
+                            f'reference.waypoint_positions_m must be non-empty and of equal '
+                            f'length ({len(times)} vs {len(positions)})')
+    try:
+        return PointToPointReference(times, positions)
+    except ValueError as exc:
+        raise ScenarioError(f'{source}: reference.waypoint_*: {exc}') from None
+
+
+def build_controller(shared: Mapping[str, Any], values: Mapping[str, Any],
+                     friction: FrictionModel, source: str = '') -> Controller | None:
+    """The controller the ``controller`` section describes; None for open loop."""
+    if values['law'] == 'none':
+        return None
+    if values['variant'] == 'full_state' and not shared['measure_velocity']:
+        raise ScenarioError(f'{source}: controller.variant is full_state but '
+                            f'measure_velocity is false (no velocity sensor): use '
+                            f'position_only')
+    try:
+        gains = TrackingGains(values['g1'], values['g2'])
+    except ValueError as exc:
+        raise ScenarioError(f'{source}: controller.{exc}') from None
+    mass, alpha = shared['mass_kg'], shared['alpha_n_per_m']
+    limit = values['force_limit_n'] or math.inf
+    law = values['law']
+    if law == 'force_balance':
+        return ForceBalanceController(mass, alpha, gains, variant=values['variant'],
+                                      balance=values['balance'], force_limit=limit)
+    if law == 'pd':
+        return PDController(mass, alpha, gains, variant=values['variant'], force_limit=limit)
+    return IdealController(mass, alpha, gains, friction, force_limit=limit)

@@ -1,0 +1,154 @@
+"""The sampled loop, without ROS: plant and encoder, reference, controller, one sample at a time.
+
+:class:`SampledPlant` is exactly what the plant node runs; the reference and controller steps
+are the core objects the other two nodes run. :func:`simulate` chains them in the order a
+lockstep run through DDS does, so the two agree sample for sample. Time is kept in integer
+nanoseconds (as message stamps are) and converted to seconds by :func:`ns_to_s` everywhere, so
+no rounding differs between the offline loop and the nodes.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .control import Controller, Oracle
+from .encoder import Encoder, Measurement
+from .forces import ExternalForce
+from .metrics import COLUMNS
+from .plant import IntervalReport, PlantParameters, StickSlipPlant, merge_reports
+from .reference import Reference
+from .scenario import Scenario
+
+
+def ns_to_s(ns: int) -> float:
+    """Integer nanoseconds to float seconds, correctly rounded (same in every process)."""
+    return ns / 1e9
+
+
+def s_to_ns(seconds: float) -> int:
+    """Float seconds to integer nanoseconds, rounded to nearest."""
+    return int(round(seconds * 1e9))
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """What the plant really did, for analysis and for the oracle baseline only.
+
+    Instantaneous values at ``t``; ``applied_force``, ``psi_mean`` and ``stuck_time`` refer to
+    the interval since the previous sample.
+    """
+
+    t: float
+    x: float
+    v: float
+    friction: float
+    tau1: float
+    applied_force: float
+    psi_mean: float
+    stuck_time: float
+
+    @property
+    def psi(self) -> float:
+        return self.tau1 - self.friction
+
+    def oracle(self) -> Oracle:
+        return Oracle(x=self.x, v=self.v, tau1=self.tau1)
+
+
+class SampledPlant:
+    """The stage plus its encoder, advanced under zero-order-hold commands.
+
+    Between two samples the command may change any number of times (realtime mode: a command
+    takes effect when it arrives); :meth:`sample` reports the time-mean force actually applied
+    since the previous sample, which is what an exact force balance needs.
+    """
+
+    def __init__(self, params: PlantParameters, external_force: ExternalForce,
+                 encoder: Encoder, *, x0: float = 0.0, v0: float = 0.0,
+                 t0_ns: int = 0) -> None:
+        self.plant = StickSlipPlant(params, external_force, x0=x0, v0=v0, t0=ns_to_s(t0_ns))
+        self.encoder = encoder
+        self.t_ns = t0_ns
+        self._reports: list[IntervalReport] = []
+        t0 = self.plant.state.t
+        self._last = IntervalReport(t_start=t0, t_end=t0, applied_force=0.0,
+                                    friction_mean=self.plant.friction_now(0.0),
+                                    tau1_mean=external_force(t0),
+                                    friction_end=self.plant.friction_now(0.0),
+                                    tau1_end=external_force(t0), stuck_time=0.0)
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario) -> 'SampledPlant':
+        pl = scenario.values['plant']
+        return cls(scenario.plant_parameters(), scenario.external_force(), scenario.encoder(),
+                   x0=pl['initial_position_m'], v0=pl['initial_velocity_m_s'])
+
+    def advance_to(self, t_ns: int, tau2: float) -> None:
+        """Integrate to ``t_ns`` holding ``tau2`` (already validated as finite)."""
+        if t_ns <= self.t_ns:
+            return
+        self._reports.append(self.plant.advance(ns_to_s(t_ns), tau2))
+        self.t_ns = t_ns
+
+    def sample(self) -> tuple[Measurement, GroundTruth]:
+        """Encoder reading and ground truth at the current time."""
+        if self._reports:
+            self._last = merge_reports(self._reports)
+            self._reports = []
+        rep = self._last
+        state = self.plant.state
+        t = ns_to_s(self.t_ns)
+        known = rep.t_end > rep.t_start
+        meas = self.encoder.measure(t, state.x, state.v,
+                                    rep.applied_force if known else math.nan)
+        truth = GroundTruth(t=t, x=state.x, v=state.v, friction=rep.friction_end,
+                            tau1=rep.tau1_end, applied_force=rep.applied_force,
+                            psi_mean=rep.psi_mean, stuck_time=rep.stuck_time)
+        return meas, truth
+
+
+def sample_time_ns(k: int, period_ns: int) -> int:
+    """Time of sample ``k`` (ns)."""
+    return k * period_ns
+
+
+def simulate(scenario: Scenario, duration: float | None = None,
+             controller: Controller | None = None,
+             reference: Reference | None = None) -> dict[str, np.ndarray]:
+    """Run the scenario's closed (or open) loop offline; one row per sample.
+
+    The scenario's ``timing_mode`` is irrelevant here: this is the lockstep sequence. With
+    ``controller=None`` the scenario's own controller is used; ``law: none`` is open loop
+    (``tau2 = 0``).
+    """
+    duration = scenario.duration if duration is None else duration
+    period_ns = s_to_ns(scenario.sample_period)
+    n = int(math.floor(s_to_ns(duration) / period_ns + 1e-9))
+    plant = SampledPlant.from_scenario(scenario)
+    ref = reference if reference is not None else scenario.reference()
+    ctrl = controller if controller is not None else scenario.controller()
+    rows = np.empty((n + 1, len(COLUMNS)))
+    for k in range(n + 1):
+        meas, truth = plant.sample()
+        r = ref.evaluate(meas.t)
+        if ctrl is None:
+            tau2, psi_hat = 0.0, math.nan
+        else:
+            out = ctrl.update(meas, r, truth.oracle() if ctrl.requires_oracle else None)
+            tau2, psi_hat = out.tau2, out.psi_hat
+        rows[k] = (meas.t, truth.x, truth.v, meas.x,
+                   meas.v if meas.v is not None else math.nan, r.y, r.yd, r.ydd, truth.tau1,
+                   tau2, truth.applied_force, truth.friction, truth.psi, truth.psi_mean,
+                   psi_hat, truth.stuck_time)
+        if k < n:
+            plant.advance_to(sample_time_ns(k + 1, period_ns), tau2)
+    return {name: rows[:, i] for i, name in enumerate(COLUMNS)}
+
+
+def write_trajectory_csv(columns: dict[str, np.ndarray], path: str) -> None:
+    """One row per sample, header line first."""
+    names = list(columns)
+    data = np.column_stack([columns[c] for c in names])
+    np.savetxt(path, data, delimiter=',', header=','.join(names), comments='', fmt='%.17g')
