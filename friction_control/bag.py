@@ -31,8 +31,8 @@ import zlib
 from pathlib import Path
 from typing import Any, BinaryIO, Callable, Iterator, Mapping, Sequence
 
+import mcap
 import yaml
-from mcap import __version__ as MCAP_VERSION
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import (
@@ -75,7 +75,7 @@ COMPRESSIONS = ('none', 'zstd')
 #: rmw's infinite duration split as rosbag2 writes it: (sec, nsec).
 INFINITE_DURATION = (9223372036, 854775807)
 #: Free-form library string of the MCAP header (no reader checks it).
-LIBRARY = f'friction_control bag writer (mcap-python {MCAP_VERSION})'
+LIBRARY = f'friction_control bag writer (mcap-python {mcap.__version__})'
 
 _MCAP_MAGIC = b'\x89MCAP0\r\n'
 _DELIMITER = '=' * 80 + '\n'
@@ -650,7 +650,7 @@ class BagWriter:
         self.close()
 
     def metadata(self) -> dict[str, Any]:
-        """Return the rosbag2 bag metadata (``rosbag2_bagfile_information``) as it stands now."""
+        """Build the bag information rosbag2 stores (``rosbag2_bagfile_information``) now."""
         with self._lock:
             start = self._start_ns or 0
             duration = 0 if self._start_ns is None else self._end_ns - self._start_ns

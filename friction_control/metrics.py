@@ -35,7 +35,7 @@ def window_bounds(t: np.ndarray, window_start: float | None) -> tuple[float, flo
 
 
 def compute_metrics(columns: Mapping[str, np.ndarray],
-                    window_start: float | None = None) -> dict[str, float | int | str]:
+                    window_start: float | None = None) -> dict[str, float | int | str | None]:
     """RMS/max tracking and estimation errors, force statistics, fraction of time stuck."""
     t = np.asarray(columns['t'], dtype=float)
     start, end, note = window_bounds(t, window_start)
@@ -49,14 +49,17 @@ def compute_metrics(columns: Mapping[str, np.ndarray],
     span_sel = (t_all > start)
     stuck_time = float(np.sum(stuck[span_sel]))
     span = end - start
-    result: dict[str, float | int | str] = {
+    result: dict[str, float | int | str | None] = {
         'window_start_s': start,
         'window_end_s': end,
         'samples': int(np.count_nonzero(sel)),
         'rms_tracking_error_m': float(np.sqrt(np.mean(err ** 2))) if err.size else float('nan'),
         'max_tracking_error_m': float(np.max(np.abs(err))) if err.size else float('nan'),
-        'rms_estimation_error_n': float(np.sqrt(np.mean(est ** 2))) if est.size else float('nan'),
-        'max_estimation_error_n': float(np.max(np.abs(est))) if est.size else float('nan'),
+        # Open loop has no estimate (psi_hat NaN): the estimation figures are then None.
+        'rms_estimation_error_n': (float(np.sqrt(np.mean(est ** 2)))
+                                   if est.size and np.all(np.isfinite(est)) else None),
+        'max_estimation_error_n': (float(np.max(np.abs(est)))
+                                   if est.size and np.all(np.isfinite(est)) else None),
         'rms_control_force_n': float(np.sqrt(np.mean(tau2 ** 2))) if tau2.size else float('nan'),
         'control_total_variation_n': float(np.sum(np.abs(np.diff(tau2)))),
         'stuck_fraction': stuck_time / span if span > 0 else 0.0,

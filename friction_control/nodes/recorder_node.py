@@ -1,0 +1,307 @@
+"""Node ``recorder``: records the package's topics into a rosbag2-compatible MCAP bag.
+
+It does what ``ros2 bag record -s mcap`` does for these topics, without rosbag2: raw (CDR)
+subscriptions, log time = the node clock at reception (sim time under ``use_sim_time``),
+publish time = the publisher's source timestamp, offered QoS and type hash per channel, a flush
+at least every ``flush_period_s`` so a killed recorder loses at most that much, and a finished
+file with a summary on SIGINT or SIGTERM. The file format lives in :mod:`friction_control.bag`.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib
+import time
+from typing import Any, Sequence
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+)
+from rclpy.signals import SignalHandlerOptions
+from rclpy.topic_endpoint_info import TopicEndpointInfo
+
+from friction_control.bag import BagWriter, COMPRESSIONS, OfferedQos, TopicStats
+
+#: Topics recorded by default and their types (``/rosout`` is left out on purpose).
+DEFAULT_TOPIC_TYPES: dict[str, str] = {
+    '/clock': 'rosgraph_msgs/msg/Clock',
+    '/encoder': 'sensor_msgs/msg/JointState',
+    '/force_command': 'sensor_msgs/msg/JointState',
+    '/reference': 'trajectory_msgs/msg/JointTrajectory',
+    '/plant/ground_truth': 'sensor_msgs/msg/JointState',
+    '/controller/state': 'sensor_msgs/msg/JointState',
+}
+DEFAULT_TOPICS: list[str] = list(DEFAULT_TOPIC_TYPES)
+
+#: Subscription queue depth. Publishers keep 100; a deeper reader queue absorbs bursts while the
+#: executor is busy writing a chunk, so reliable delivery does not turn into overwritten samples.
+SUBSCRIPTION_DEPTH = 1000
+#: How often topics whose type is not known yet are looked up in the graph (steady time, s).
+DISCOVERY_PERIOD_S = 0.25
+
+
+def _rmw_name(policy: Any) -> str:
+    """Return rmw's string for a QoS policy enum (``KEEP_LAST`` -> ``keep_last``)."""
+    return policy.name.lower()
+
+
+def _sec_nsec(duration: Any) -> tuple[int, int]:
+    """Split an rclpy Duration into rosbag2's (sec, nsec); infinite stays 9223372036.854775807."""
+    return divmod(int(duration.nanoseconds), 10 ** 9)
+
+
+def offered_qos_from_endpoint(info: TopicEndpointInfo) -> OfferedQos:
+    """Convert one publisher's discovered QoS into what rosbag2 records.
+
+    :param info: An entry of ``Node.get_publishers_info_by_topic``.
+    """
+    qos = info.qos_profile
+    return OfferedQos(
+        history=_rmw_name(qos.history),
+        depth=int(qos.depth),
+        reliability=_rmw_name(qos.reliability),
+        durability=_rmw_name(qos.durability),
+        deadline=_sec_nsec(qos.deadline),
+        lifespan=_sec_nsec(qos.lifespan),
+        liveliness=_rmw_name(qos.liveliness),
+        liveliness_lease_duration=_sec_nsec(qos.liveliness_lease_duration),
+        avoid_ros_namespace_conventions=bool(qos.avoid_ros_namespace_conventions),
+    )
+
+
+def subscription_qos(publishers: Sequence[TopicEndpointInfo] = ()) -> QoSProfile:
+    """Choose the recording QoS: reliable and volatile unless every publisher says otherwise.
+
+    Reliable loses nothing from reliable publishers but never matches a best-effort one, so a
+    topic whose known publishers are all best-effort is recorded best-effort; a topic whose
+    publishers are all transient-local is recorded transient-local to get their stored samples
+    (the adaptation rosbag2 makes).
+
+    :param publishers: The publishers known when subscribing (none for the package's topics,
+        which are all reliable and volatile).
+    """
+    reliability = ReliabilityPolicy.RELIABLE
+    durability = DurabilityPolicy.VOLATILE
+    if publishers:
+        profiles = [info.qos_profile for info in publishers]
+        if all(p.reliability == ReliabilityPolicy.BEST_EFFORT for p in profiles):
+            reliability = ReliabilityPolicy.BEST_EFFORT
+        if all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in profiles):
+            durability = DurabilityPolicy.TRANSIENT_LOCAL
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=SUBSCRIPTION_DEPTH,
+                      reliability=reliability, durability=durability)
+
+
+def message_class(type_name: str) -> type:
+    """Import the Python class of ``pkg/msg/Type``.
+
+    :raises ValueError: If the name is not of that form.
+    :raises ImportError: If the interface package is not installed.
+    """
+    parts = type_name.split('/')
+    if len(parts) != 3 or not all(parts):
+        raise ValueError(f'not a message type name: {type_name!r}')
+    package, namespace, name = parts
+    module = importlib.import_module(f'{package}.{namespace}')
+    try:
+        return getattr(module, name)
+    except AttributeError:
+        raise ImportError(f'{type_name} is not in {package}.{namespace}') from None
+
+
+def default_output() -> str:
+    """Return a fresh bag directory name in the working directory, like rosbag2's default."""
+    return time.strftime('friction_control_%Y_%m_%d-%H_%M_%S')
+
+
+class RecorderNode(Node):
+    """Subscribes raw to the configured topics and writes every message to one bag.
+
+    Topics of known type (the package's, or any whose type is already in the graph) are
+    subscribed at once, so a publisher that appears later is recorded from its first matched
+    message; the others are looked up periodically until their type shows up. A topic's channel
+    is created at its first message, with the offered QoS of the publishers present then.
+    """
+
+    def __init__(self, *, node_name: str = 'recorder', **kwargs: Any) -> None:
+        """Declare the parameters, open the bag and subscribe.
+
+        :param node_name: Node name.
+        :param kwargs: Passed to :class:`rclpy.node.Node` (``context``,
+            ``parameter_overrides``, ``namespace``, ...).
+        """
+        super().__init__(node_name, **kwargs)
+        output = self.declare_parameter('output', '', ParameterDescriptor(
+            description='Bag to write: a path ending in .mcap is a bare MCAP file, any other '
+                        'path a bag directory with <name>_0.mcap and metadata.yaml. Empty: '
+                        'friction_control_<date-time> in the working directory.',
+            read_only=True)).value
+        topics = self.declare_parameter('topics', DEFAULT_TOPICS, ParameterDescriptor(
+            description='Topics to record. A topic whose type is not known yet is recorded '
+                        'once a publisher shows its type.',
+            read_only=True)).value
+        compression = self.declare_parameter('compression', 'none', ParameterDescriptor(
+            description="MCAP chunk compression: 'none' or 'zstd'.",
+            additional_constraints="one of 'none', 'zstd'",
+            read_only=True)).value
+        flush_period_s = self.declare_parameter('flush_period_s', 1.0, ParameterDescriptor(
+            description='Longest time (steady clock, s) recorded data stays in this process; '
+                        'a killed recorder loses at most this much.',
+            floating_point_range=[FloatingPointRange(
+                from_value=0.01, to_value=60.0, step=0.0)],
+            read_only=True)).value
+        if compression not in COMPRESSIONS:
+            raise ValueError(f"parameter 'compression' must be one of {COMPRESSIONS}, "
+                             f'got {compression!r}')
+        self._writer = BagWriter(output or default_output(), compression=compression,
+                                 flush_period_s=flush_period_s)
+        self._closed = False
+        self._topics: list[str] = []
+        for topic in topics:
+            resolved = self.resolve_topic_name(topic)
+            if resolved not in self._topics:
+                self._topics.append(resolved)
+        self._types: dict[str, str] = {}
+        self._subscriptions_by_topic: dict[str, Any] = {}
+        self._unrecordable: set[str] = set()
+        # Steady timers: flushing and discovery must go on when sim time is paused or absent.
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._flush_timer = self.create_timer(flush_period_s, self._writer.flush_if_due,
+                                              clock=steady)
+        self._discovery_timer = self.create_timer(DISCOVERY_PERIOD_S, self._discover,
+                                                  clock=steady)
+        self._discover()
+        where = self._writer.bag_directory or self._writer.mcap_path
+        self.get_logger().info(
+            f'recording {len(self._topics)} topics to {where} (compression {compression}, '
+            f'flush every {flush_period_s:g} s)')
+
+    @property
+    def writer(self) -> BagWriter:
+        """The bag being written."""
+        return self._writer
+
+    @property
+    def subscribed_topics(self) -> list[str]:
+        """Configured topics that have a subscription (type known)."""
+        return list(self._subscriptions_by_topic)
+
+    def stats(self) -> dict[str, TopicStats]:
+        """Per-topic message counts and detected gaps (topics with a channel)."""
+        return self._writer.stats()
+
+    def _discover(self) -> None:
+        """Subscribe to every configured topic whose type is known; stop once all are."""
+        pending = [t for t in self._topics
+                   if t not in self._subscriptions_by_topic and t not in self._unrecordable]
+        graph: dict[str, list[str]] = {}
+        if any(t not in DEFAULT_TOPIC_TYPES for t in pending):
+            graph = dict(self.get_topic_names_and_types())
+        for topic in pending:
+            types = graph.get(topic) or ([DEFAULT_TOPIC_TYPES[topic]]
+                                         if topic in DEFAULT_TOPIC_TYPES else [])
+            if not types:
+                continue
+            if len(types) > 1:
+                self.get_logger().warning(
+                    f'{topic} has several types {types}; recording {types[0]}')
+            self._subscribe(topic, types[0])
+        if all(t in self._subscriptions_by_topic or t in self._unrecordable
+               for t in self._topics):
+            self._discovery_timer.cancel()
+
+    def _subscribe(self, topic: str, type_name: str) -> None:
+        """Create the raw subscription of one topic."""
+        try:
+            msg_type = message_class(type_name)
+        except (ImportError, ValueError) as error:
+            self.get_logger().error(f'cannot record {topic}: {error}')
+            self._unrecordable.add(topic)
+            return
+        publishers = [info for info in self.get_publishers_info_by_topic(topic)
+                      if info.topic_type == type_name]
+        self._types[topic] = type_name
+        self._subscriptions_by_topic[topic] = self.create_subscription(
+            msg_type, topic, functools.partial(self._on_message, topic),
+            subscription_qos(publishers), raw=True)
+
+    def _on_message(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
+        """Write one raw message; the first one on a topic creates its channel."""
+        if self._closed:
+            return
+        log_time_ns = self.get_clock().now().nanoseconds
+        if not self._writer.has_topic(topic):
+            self._add_channel(topic)
+        self._writer.write(
+            topic, data, log_time_ns=log_time_ns,
+            publish_time_ns=int(info.get('source_timestamp') or 0),
+            publication_sequence_number=info.get('publication_sequence_number'))
+
+    def _add_channel(self, topic: str) -> None:
+        """Register the topic's channel with its publishers' offered QoS and type hash."""
+        type_name = self._types[topic]
+        publishers = [info for info in self.get_publishers_info_by_topic(topic)
+                      if info.topic_type == type_name]
+        hashes = [str(info.topic_type_hash) for info in publishers]
+        type_hash = next((h for h in hashes if h.startswith('RIHS')), None)
+        self._writer.add_topic(
+            topic, type_name,
+            offered_qos_profiles=[offered_qos_from_endpoint(info) for info in publishers],
+            type_hash=type_hash)
+
+    def close(self) -> None:
+        """Stop recording and finish the bag (summary, metadata); idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        for timer in (self._flush_timer, self._discovery_timer):
+            timer.cancel()
+        self._writer.close()
+        lines = [f'{topic}: {s.message_count} messages, {s.missing} missing in '
+                 f'{s.gap_events} gaps' for topic, s in self._writer.stats().items()]
+        where = self._writer.bag_directory or self._writer.mcap_path
+        try:
+            self.get_logger().info(
+                f'wrote {self._writer.message_count} messages to {where}'
+                + ''.join(f'\n  {line}' for line in lines))
+        except Exception:  # noqa: B902 - logging after shutdown must not lose the bag
+            pass
+
+    def destroy_node(self) -> None:
+        """Finish the bag, then destroy the node."""
+        self.close()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the recorder until SIGINT or SIGTERM, then finish the bag.
+
+    rclpy's signal handlers are installed for both signals (``SignalHandlerOptions.ALL``): each
+    shuts the context down, which ends ``spin`` with ``ExternalShutdownException`` so that the
+    ``finally`` block closes the file properly instead of the process dying mid-chunk.
+
+    :param args: Command-line arguments (``--ros-args ...``); ``None`` uses ``sys.argv``.
+    """
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.ALL)
+    node = None
+    try:
+        node = RecorderNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()
