@@ -214,3 +214,52 @@ def defaults(section: str) -> dict[str, Any]:
     """The section's parameters at their defaults."""
     return {s.name: (list(s.default) if isinstance(s.default, list) else s.default)
             for s in SPECS[section]}
+
+
+def markdown_table() -> str:
+    """Every parameter as a Markdown table per section (the README's parameter reference)."""
+    titles = {'shared': '`/**` (shared physics and timing; every node reads what it needs)',
+              'plant': '`plant`', 'controller': '`controller`', 'reference': '`reference`',
+              'recorder': '`recorder`'}
+    out: list[str] = []
+    for section in SECTIONS:
+        out.append(f'#### {titles[section]}\n')
+        out.append('| name | type | default | range / choices | live | description |')
+        out.append('|---|---|---|---|---|---|')
+        for s in SPECS[section]:
+            if s.choices and s.choices != _STRING_LIST:
+                allowed = ', '.join(s.choices)
+            elif s.low is not None or s.high is not None:
+                allowed = f'[{s.low:g}, {s.high:g}]'
+            else:
+                allowed = ''
+            kind = {float: 'double', int: 'integer', bool: 'bool', str: 'string'}.get(
+                s.kind, 'string[]' if s.choices == _STRING_LIST else 'double[]')
+            default = repr(s.default) if not isinstance(s.default, str) else f"'{s.default}'"
+            live = '' if s.read_only else 'yes'
+            out.append(f'| `{s.name}` | {kind} | `{default}` | {allowed} | {live} | '
+                       f'{s.description} |')
+        out.append('')
+    return '\n'.join(out)
+
+
+README_BEGIN = '<!-- parameters:begin -->'
+README_END = '<!-- parameters:end -->'
+
+
+def readme_with_table(readme: str) -> str:
+    """``readme`` with the text between the parameter markers replaced by the table."""
+    head, rest = readme.split(README_BEGIN, 1)
+    _, tail = rest.split(README_END, 1)
+    return f'{head}{README_BEGIN}\n{markdown_table()}{README_END}{tail}'
+
+
+if __name__ == '__main__':
+    import sys
+    if sys.argv[1:] == ['--update-readme']:
+        with open('README.md') as f:
+            text = f.read()
+        with open('README.md', 'w') as f:
+            f.write(readme_with_table(text))
+    else:
+        print(markdown_table())
