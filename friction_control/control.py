@@ -208,6 +208,25 @@ class _TrackingController:
         self.gains = gains
         self.force_limit = force_limit
         self.last_command = 0.0
+        self.max_sample_gap = math.inf
+        """Samples further apart than this (s) restart the differences from fresh data."""
+        self.last_time = -math.inf
+
+    def accept(self, meas: Measurement) -> bool:
+        """Gate a sample by its stamp: False for a duplicate or out-of-order one (ignore it).
+
+        A gap longer than :attr:`max_sample_gap` resets the differencing history, so no
+        difference is ever taken across stale data (after a dropout or a restart).
+        """
+        if not meas.t > self.last_time:
+            return False
+        if meas.t - self.last_time > self.max_sample_gap:
+            self._forget()
+        self.last_time = meas.t
+        return True
+
+    def _forget(self) -> None:
+        """Drop differencing history (subclasses); the last command is kept."""
 
     @property
     def force_limit(self) -> float:
@@ -229,6 +248,7 @@ class _TrackingController:
 
     def reset(self) -> None:
         self.last_command = 0.0
+        self.last_time = -math.inf
 
 
 class ForceBalanceController(_TrackingController):
@@ -250,7 +270,10 @@ class ForceBalanceController(_TrackingController):
 
     def update(self, meas: Measurement, ref: ReferenceSample,
                oracle: Oracle | None = None) -> ControlOutput:
-        """One sample: estimate psi from the balance, then command."""
+        """One sample: estimate psi from the balance, then command.
+
+        Call :meth:`accept` first when samples may arrive late, twice or out of order.
+        """
         applied = meas.applied_force if math.isfinite(meas.applied_force) else self.last_command
         est = self.estimator.update(meas, applied)
         psi_hat = est.psi_hat if math.isfinite(est.psi_hat) else 0.0
@@ -258,6 +281,9 @@ class ForceBalanceController(_TrackingController):
 
     def reset(self) -> None:
         super().reset()
+        self.estimator.reset()
+
+    def _forget(self) -> None:
         self.estimator.reset()
 
 
@@ -287,6 +313,9 @@ class PDController(_TrackingController):
 
     def reset(self) -> None:
         super().reset()
+        self._previous = None
+
+    def _forget(self) -> None:
         self._previous = None
 
 

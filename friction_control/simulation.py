@@ -136,6 +136,7 @@ def simulate(scenario: Scenario, duration: float | None = None,
         if ctrl is None:
             tau2, psi_hat = 0.0, math.nan
         else:
+            ctrl.accept(meas)  # the node's stamp gate; offline every sample is fresh
             out = ctrl.update(meas, r, truth.oracle() if ctrl.requires_oracle else None)
             tau2, psi_hat = out.tau2, out.psi_hat
         rows[k] = (meas.t, truth.x, truth.v, meas.x,
