@@ -14,7 +14,7 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
     ],
-    install_requires=['setuptools', 'numpy', 'PyYAML', 'mcap'],
+    install_requires=['setuptools', 'numpy', 'PyYAML', 'mcap>=1.6'],
     zip_safe=True,
     maintainer='friction_control developers',
     maintainer_email='friction-control@example.com',

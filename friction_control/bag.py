@@ -25,6 +25,7 @@ import os
 import re
 import shutil
 import struct
+import sys
 import threading
 import time
 import zlib
@@ -136,7 +137,11 @@ class MessageDefinitionSource:
         self._definitions: dict[str, MessageDefinition] = {}
 
     def _share_directory(self, package: str) -> Path | None:
-        """Return ``share/<package>`` of the first prefix that has it, or ``None``."""
+        """Return ``share/<package>`` of the first prefix that has it, or ``None``.
+
+        Without explicit prefixes the ament index is asked; when it cannot be searched
+        (``AMENT_PREFIX_PATH`` unset, as the pip wheels leave it) this Python's own prefix is.
+        """
         if self._prefixes is not None:
             for prefix in self._prefixes:
                 candidate = prefix / 'share' / package
@@ -146,12 +151,11 @@ class MessageDefinitionSource:
         try:
             from ament_index_python.packages import (
                 get_package_share_directory, PackageNotFoundError)
-        except ImportError:  # pragma: no cover - ament_index_python ships with every ROS 2
-            prefixes = os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep)
-            return MessageDefinitionSource([p for p in prefixes if p])._share_directory(package)
-        try:
             return Path(get_package_share_directory(package))
-        except (PackageNotFoundError, ValueError, KeyError, LookupError):
+        except (ImportError, OSError):
+            self._prefixes = [Path(sys.prefix)]
+            return self._share_directory(package)
+        except (PackageNotFoundError, ValueError, LookupError):
             return None
 
     def _read(self, package: str, namespace: str, name: str, extension: str) -> str | None:
@@ -388,8 +392,9 @@ class BagWriter:
     Thread-safe. Topics are added with :meth:`add_topic` (schema and channel), messages with
     :meth:`write`; :meth:`close` writes the summary, the final ``rosbag2`` metadata record and
     ``metadata.yaml``. Everything written is flushed to the operating system at least every
-    ``flush_period_s`` (checked on each write and by :meth:`flush_if_due`, which a timer should
-    call), so a killed process leaves a readable prefix that :func:`salvage` can finish.
+    ``flush_period_s`` (checked on each write; a timer should call :meth:`flush` or
+    :meth:`flush_if_due` to cover quiet periods), so a killed process leaves a readable prefix
+    that :func:`salvage` can finish.
     """
 
     def __init__(
@@ -421,6 +426,8 @@ class BagWriter:
         """
         if compression not in COMPRESSIONS:
             raise ValueError(f'compression must be one of {COMPRESSIONS}, got {compression!r}')
+        if not hasattr(Writer, 'flush'):
+            raise ImportError('the periodic flush needs mcap >= 1.6 (mcap.writer.Writer.flush)')
         self._mcap_path, self._bag_directory = _resolve_output(Path(output), file_name)
         if not overwrite:
             for existing in (self._mcap_path, self._metadata_path):
@@ -766,7 +773,7 @@ def _framed_records(stream: BinaryIO, size: int) -> Iterator[tuple[int, McapReco
         if start + 9 > size:
             return
         opcode, length = struct.unpack('<BQ', stream.read(9))
-        if start + 9 + length > size:
+        if opcode == 0 or start + 9 + length > size:  # 0x00 is no record: zero-filled tail
             return
         body = stream.read(length)
         record_type = _RECORD_TYPES.get(opcode)
@@ -799,7 +806,6 @@ class _PrefixReader:
         self.path = path
         self.end = 8
         self.finished = False
-        self.chunk_compression: str | None = None
 
     def __iter__(self) -> Iterator[McapRecord]:
         """Yield the schema, channel, message, metadata and attachment records in file order."""
@@ -814,10 +820,8 @@ class _PrefixReader:
                     except Exception:  # noqa: B902 - a torn or corrupt chunk ends the prefix
                         return
                     inner = list(_framed_records(io.BytesIO(data), len(data)))
-                    if inner and inner[-1][0] != len(data) or not inner and data:
+                    if (inner[-1][0] if inner else 0) != len(data):  # records fill the chunk
                         return
-                    if self.chunk_compression is None:
-                        self.chunk_compression = record.compression
                     self.end = end
                     for _, inner_record in inner:
                         if inner_record is not None:

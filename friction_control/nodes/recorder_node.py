@@ -15,6 +15,7 @@ import time
 from typing import Any, Sequence
 
 import rclpy
+import rclpy.logging
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
@@ -46,6 +47,8 @@ DEFAULT_TOPICS: list[str] = list(DEFAULT_TOPIC_TYPES)
 SUBSCRIPTION_DEPTH = 1000
 #: How often topics whose type is not known yet are looked up in the graph (steady time, s).
 DISCOVERY_PERIOD_S = 0.25
+#: Longest time a topic's first messages wait for its publishers to show in the graph (s).
+CHANNEL_QOS_WAIT_S = 0.5
 
 
 def _rmw_name(policy: Any) -> str:
@@ -161,23 +164,27 @@ class RecorderNode(Node):
         if compression not in COMPRESSIONS:
             raise ValueError(f"parameter 'compression' must be one of {COMPRESSIONS}, "
                              f'got {compression!r}')
-        self._writer = BagWriter(output or default_output(), compression=compression,
-                                 flush_period_s=flush_period_s)
-        self._closed = False
         self._topics: list[str] = []
         for topic in topics:
             resolved = self.resolve_topic_name(topic)
             if resolved not in self._topics:
                 self._topics.append(resolved)
+        self._writer = BagWriter(output or default_output(), compression=compression,
+                                 flush_period_s=flush_period_s)
+        self._closed = False
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        # Messages of topics whose publishers the graph does not show yet: (first arrival in
+        # steady ns, [(data, log time, publish time, sequence number)]).
+        self._pending: dict[str, tuple[int, list[tuple[bytes, int, int, Any]]]] = {}
         self._types: dict[str, str] = {}
         self._subscriptions_by_topic: dict[str, Any] = {}
         self._unrecordable: set[str] = set()
         # Steady timers: flushing and discovery must go on when sim time is paused or absent.
-        steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._flush_timer = self.create_timer(flush_period_s, self._writer.flush_if_due,
-                                              clock=steady)
+        # The timer flushes every period; the writer also flushes on a write once a period has
+        # passed, which covers an executor too busy to serve the timer.
+        self._flush_timer = self.create_timer(flush_period_s, self._flush, clock=self._steady)
         self._discovery_timer = self.create_timer(DISCOVERY_PERIOD_S, self._discover,
-                                                  clock=steady)
+                                                  clock=self._steady)
         self._discover()
         where = self._writer.bag_directory or self._writer.mcap_path
         self.get_logger().info(
@@ -234,51 +241,90 @@ class RecorderNode(Node):
             subscription_qos(publishers), raw=True)
 
     def _on_message(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
-        """Write one raw message; the first one on a topic creates its channel."""
+        """Write one raw message; the first ones on a topic wait for its channel."""
         if self._closed:
             return
-        log_time_ns = self.get_clock().now().nanoseconds
-        if not self._writer.has_topic(topic):
-            self._add_channel(topic)
-        self._writer.write(
-            topic, data, log_time_ns=log_time_ns,
-            publish_time_ns=int(info.get('source_timestamp') or 0),
-            publication_sequence_number=info.get('publication_sequence_number'))
+        message = (data, self.get_clock().now().nanoseconds,
+                   int(info.get('source_timestamp') or 0),
+                   info.get('publication_sequence_number'))
+        if self._writer.has_topic(topic):
+            self._write(topic, message)
+            return
+        self._pending.setdefault(topic, (self._steady.now().nanoseconds, []))[1].append(message)
+        self._open_channel_when_ready(topic)
 
-    def _add_channel(self, topic: str) -> None:
-        """Register the topic's channel with its publishers' offered QoS and type hash."""
+    def _write(self, topic: str, message: tuple[bytes, int, int, Any]) -> None:
+        """Append one (data, log time, publish time, sequence number) to the bag."""
+        data, log_time_ns, publish_time_ns, sequence_number = message
+        self._writer.write(topic, data, log_time_ns=log_time_ns,
+                           publish_time_ns=publish_time_ns,
+                           publication_sequence_number=sequence_number)
+
+    def _open_channel_when_ready(self, topic: str, *, force: bool = False) -> None:
+        """Create the channel of a pending topic and write its held messages.
+
+        A message can arrive before the graph lists its publisher (DDS matching runs ahead of
+        ROS discovery information); the channel's offered QoS would then be empty, so the first
+        messages are held until the publisher shows or ``CHANNEL_QOS_WAIT_S`` passes.
+        """
+        first_ns, messages = self._pending[topic]
         type_name = self._types[topic]
-        publishers = [info for info in self.get_publishers_info_by_topic(topic)
-                      if info.topic_type == type_name]
+        try:
+            publishers = [info for info in self.get_publishers_info_by_topic(topic)
+                          if info.topic_type == type_name]
+        except Exception:  # noqa: B902 - no graph after shutdown: keep the data, without QoS
+            publishers = []
+        waited_s = (self._steady.now().nanoseconds - first_ns) * 1e-9
+        if not publishers and not force and waited_s < CHANNEL_QOS_WAIT_S:
+            return
         hashes = [str(info.topic_type_hash) for info in publishers]
-        type_hash = next((h for h in hashes if h.startswith('RIHS')), None)
         self._writer.add_topic(
             topic, type_name,
             offered_qos_profiles=[offered_qos_from_endpoint(info) for info in publishers],
-            type_hash=type_hash)
+            type_hash=next((h for h in hashes if h.startswith('RIHS')), None))
+        del self._pending[topic]
+        for message in messages:
+            self._write(topic, message)
+
+    def _flush(self) -> None:
+        """Timer: open channels that waited long enough, then flush the bag."""
+        for topic in list(self._pending):
+            self._open_channel_when_ready(topic)
+        self._writer.flush()
 
     def close(self) -> None:
         """Stop recording and finish the bag (summary, metadata); idempotent."""
+        summary = self._finish()
+        if summary:
+            self.get_logger().info(summary)
+
+    def destroy_node(self) -> None:
+        """Finish the bag, then destroy the node.
+
+        The summary is logged after the node is gone: after SIGINT the context is already shut
+        down and the node's ``/rosout`` publisher could not send it.
+        """
+        summary = self._finish()
+        logger_name = self.get_logger().name
+        super().destroy_node()
+        if summary:
+            rclpy.logging.get_logger(logger_name).info(summary)
+
+    def _finish(self) -> str:
+        """Close the bag once; return the summary to log ('' if it was closed before)."""
         if self._closed:
-            return
+            return ''
         self._closed = True
         for timer in (self._flush_timer, self._discovery_timer):
             timer.cancel()
+        for topic in list(self._pending):
+            self._open_channel_when_ready(topic, force=True)
         self._writer.close()
+        where = self._writer.bag_directory or self._writer.mcap_path
         lines = [f'{topic}: {s.message_count} messages, {s.missing} missing in '
                  f'{s.gap_events} gaps' for topic, s in self._writer.stats().items()]
-        where = self._writer.bag_directory or self._writer.mcap_path
-        try:
-            self.get_logger().info(
-                f'wrote {self._writer.message_count} messages to {where}'
-                + ''.join(f'\n  {line}' for line in lines))
-        except Exception:  # noqa: B902 - logging after shutdown must not lose the bag
-            pass
-
-    def destroy_node(self) -> None:
-        """Finish the bag, then destroy the node."""
-        self.close()
-        super().destroy_node()
+        return f'wrote {self._writer.message_count} messages to {where}' + ''.join(
+            f'\n  {line}' for line in lines)
 
 
 def main(args: list[str] | None = None) -> None:

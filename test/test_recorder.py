@@ -1,0 +1,716 @@
+"""Tests of the MCAP bag writer and the recorder node, read back by two independent libraries.
+
+Recordings are decoded with ``mcap`` + ``mcap_ros2`` (the schema text) and with ``rosbags``
+(which also checks the schema text against the recorded RIHS01 type hash). Each ROS test uses its
+own Context and domain id; the recorder also runs as a separate process to be killed or stopped.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import numpy as np
+import pytest
+import yaml
+
+_VENV_SHARE = Path(sys.prefix, 'share', 'ament_index')
+if 'AMENT_PREFIX_PATH' not in os.environ and _VENV_SHARE.is_dir():
+    os.environ['AMENT_PREFIX_PATH'] = sys.prefix  # pip wheels leave it unset
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+
+import rclpy  # noqa: E402
+from builtin_interfaces.msg import Duration, Time  # noqa: E402
+from mcap.reader import make_reader, NonSeekingReader  # noqa: E402
+from mcap_ros2.decoder import DecoderFactory  # noqa: E402
+from rclpy.context import Context  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rosbags.highlevel import AnyReader  # noqa: E402
+from rosbags.typesys import get_typestore, Stores  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import String  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
+
+from friction_control.bag import (  # noqa: E402
+    BagWriter,
+    MessageDefinitionSource,
+    OfferedQos,
+    parse_msg_dependencies,
+    qos_profiles_to_yaml,
+    salvage,
+    SequenceTracker,
+)
+from friction_control.nodes.recorder_node import DEFAULT_TOPICS, RecorderNode  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+DELIMITER = '\n' + '=' * 80 + '\n'
+# Distinct domain ids per test, shifted per process so parallel runs do not hear each other.
+DOMAIN_BASE = 120 + (os.getpid() % 10) * 10
+WAIT_S = 30.0  # upper bound for discovery and delivery, never an assertion on timing
+
+JOINT_STATE = 'sensor_msgs/msg/JointState'
+JOINT_TRAJECTORY = 'trajectory_msgs/msg/JointTrajectory'
+JAZZY_TYPES = get_typestore(Stores.ROS2_JAZZY)
+
+
+# ---------------------------------------------------------------------------------------------
+# Helpers
+
+def share_text(package: str, name: str) -> str:
+    """Return an installed .msg file."""
+    share = Path(os.environ['AMENT_PREFIX_PATH'].split(os.pathsep)[0], 'share')
+    return (share / package / 'msg' / f'{name}.msg').read_text(encoding='utf-8')
+
+
+def joint_state(index: int) -> JointState:
+    """Return the encoder-like message number ``index`` (odd ones without velocity)."""
+    msg = JointState()
+    msg.header.stamp = Time(sec=1000 + index, nanosec=7 * index)
+    msg.header.frame_id = 'stage_frame'
+    msg.name = ['stage']
+    msg.position = [0.5 * index]
+    msg.velocity = [] if index % 2 else [-1.0 * index]
+    msg.effort = [index + 0.25]
+    return msg
+
+
+def trajectory(index: int) -> JointTrajectory:
+    """Return the reference-like message number ``index``."""
+    msg = JointTrajectory()
+    msg.header.stamp = Time(sec=2000 + index, nanosec=index)
+    msg.joint_names = ['stage']
+    msg.points = [JointTrajectoryPoint(
+        positions=[1.0 * index], velocities=[2.0 * index], accelerations=[3.0 * index],
+        time_from_start=Duration(sec=0, nanosec=1000 * index))]
+    return msg
+
+
+def to_cdr(message: Any) -> bytes:
+    """Serialize an rclpy message to CDR with rosbags' own Jazzy types.
+
+    ``rclpy.serialization.serialize_message`` from the pip wheels appends stray bytes after the
+    CDR data (DDS delivers exact bytes), which rosbags rightly rejects, so it is not used here.
+    """
+    def convert(value: Any, type_name: str) -> Any:
+        package, name = type_name.split('/')
+        fields = {}
+        for field, field_type in value.get_fields_and_field_types().items():
+            item = getattr(value, field)
+            if field_type == 'sequence<double>':
+                fields[field] = np.array(item, dtype=np.float64)
+            elif field_type.startswith('sequence<') and '/' in field_type:
+                fields[field] = [convert(x, field_type[9:-1]) for x in item]
+            elif '/' in field_type:
+                fields[field] = convert(item, field_type)
+            else:
+                fields[field] = list(item) if field_type.startswith('sequence<') else item
+        return JAZZY_TYPES.types[f'{package}/msg/{name}'](**fields)
+
+    type_name = type(message).__module__.split('.')[0] + '/' + type(message).__name__
+    return JAZZY_TYPES.serialize_cdr(
+        convert(message, type_name), type_name.replace('/', '/msg/'))
+
+
+def check_joint_state(decoded: Any, index: int) -> None:
+    """Assert a decoded JointState (any library) is message ``index``."""
+    expected = joint_state(index)
+    assert decoded.header.stamp.sec == expected.header.stamp.sec
+    assert decoded.header.stamp.nanosec == expected.header.stamp.nanosec
+    assert decoded.header.frame_id == 'stage_frame'
+    assert list(decoded.name) == ['stage']
+    assert list(decoded.position) == list(expected.position)
+    assert list(decoded.velocity) == list(expected.velocity)
+    assert list(decoded.effort) == list(expected.effort)
+
+
+def check_trajectory(decoded: Any, index: int) -> None:
+    """Assert a decoded JointTrajectory (any library) is message ``index``."""
+    assert decoded.header.stamp.sec == 2000 + index
+    assert list(decoded.joint_names) == ['stage']
+    assert len(decoded.points) == 1
+    point = decoded.points[0]
+    assert list(point.positions) == [1.0 * index]
+    assert list(point.velocities) == [2.0 * index]
+    assert list(point.accelerations) == [3.0 * index]
+    assert point.time_from_start.nanosec == 1000 * index
+
+
+def joint_state_index(decoded: Any) -> int:
+    """Recover the message number from a decoded JointState."""
+    return decoded.header.stamp.sec - 1000
+
+
+def read_with_mcap(path: Path) -> dict[str, list[tuple[Any, Any, Any, Any]]]:
+    """Decode a finished file with the seeking reader: topic -> [(schema, channel, msg, ros)]."""
+    by_topic: dict[str, list[tuple[Any, Any, Any, Any]]] = {}
+    with open(path, 'rb') as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        for schema, channel, message, decoded in reader.iter_decoded_messages():
+            by_topic.setdefault(channel.topic, []).append((schema, channel, message, decoded))
+    return by_topic
+
+
+def read_with_rosbags(path: Path) -> dict[str, list[tuple[str, int, Any]]]:
+    """Decode a bag directory or bare .mcap with rosbags: topic -> [(type, log time, msg)]."""
+    by_topic: dict[str, list[tuple[str, int, Any]]] = {}
+    with AnyReader([path]) as reader:
+        for connection, timestamp, raw in reader.messages():
+            by_topic.setdefault(connection.topic, []).append(
+                (connection.msgtype, timestamp, reader.deserialize(raw, connection.msgtype)))
+    return by_topic
+
+
+def read_prefix(path: Path) -> list[tuple[str, Any]]:
+    """Stream an unfinished file with NonSeekingReader up to the cut: [(topic, decoded)]."""
+    decoded_messages: list[tuple[str, Any]] = []
+    if not path.exists():
+        return decoded_messages
+    with open(path, 'rb') as stream:
+        reader = NonSeekingReader(stream, validate_crcs=True,
+                                  decoder_factories=[DecoderFactory()])
+        with contextlib.suppress(Exception):  # the readable prefix ends where the file was cut
+            for _, channel, _, decoded in reader.iter_decoded_messages(log_time_order=False):
+                decoded_messages.append((channel.topic, decoded))
+    return decoded_messages
+
+
+def metadata_records(path: Path) -> list[dict[str, Any]]:
+    """Parse every ``rosbag2`` metadata record of a finished file, in file order."""
+    with open(path, 'rb') as stream:
+        records = [record for record in NonSeekingReader(stream).iter_metadata()
+                   if record.name == 'rosbag2']
+    return [yaml.safe_load(record.metadata['serialized_metadata']) for record in records]
+
+
+@contextlib.contextmanager
+def ros_context(domain_offset: int) -> Iterator[Context]:
+    """Yield an initialized Context on this test's own domain."""
+    context = Context()
+    rclpy.init(context=context, domain_id=DOMAIN_BASE + domain_offset)
+    try:
+        yield context
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+def spin_until(executor: SingleThreadedExecutor, done: Callable[[], bool],
+               timeout_s: float = WAIT_S) -> bool:
+    """Spin until ``done()`` or the safety bound; return ``done()``."""
+    deadline = time.monotonic() + timeout_s
+    while not done() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.02)
+    return done()
+
+
+@contextlib.contextmanager
+def recorder_process(tmp_path: Path, domain_offset: int, *parameters: str
+                     ) -> Iterator[subprocess.Popen]:
+    """Run ``python -m friction_control.nodes.recorder_node`` with parameters; kill on exit."""
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(DOMAIN_BASE + domain_offset)
+    env['PYTHONPATH'] = os.pathsep.join(
+        [str(REPO)] + ([env['PYTHONPATH']] if env.get('PYTHONPATH') else []))
+    command = [sys.executable, '-m', 'friction_control.nodes.recorder_node', '--ros-args']
+    for parameter in parameters:
+        command += ['-p', parameter]
+    with open(tmp_path / 'recorder.log', 'wb') as log:
+        process = subprocess.Popen(command, cwd=tmp_path, env=env, stdout=log,
+                                   stderr=subprocess.STDOUT)
+    try:
+        yield process
+    finally:
+        if process.poll() is None:
+            process.kill()
+        process.wait(timeout=WAIT_S)
+
+
+class Talker:
+    """In-process publishers of the package's message types."""
+
+    def __init__(self, context: Context, topics: dict[str, type],
+                 executor: SingleThreadedExecutor | None = None) -> None:
+        """Create a node with one reliable, depth-100 publisher per topic.
+
+        :param executor: Shared executor (e.g. with an in-process recorder); default: its own.
+        """
+        self.node = rclpy.create_node('talker', context=context)
+        self.publishers = {topic: self.node.create_publisher(msg_type, topic, 100)
+                           for topic, msg_type in topics.items()}
+        self._own_executor = executor is None
+        self.executor = executor or SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+
+    def wait_for_subscribers(self, *topics: str) -> None:
+        """Spin until every given topic has a matched subscription."""
+        assert spin_until(self.executor, lambda: all(
+            self.publishers[t].get_subscription_count() > 0 for t in topics)), topics
+
+    def publish(self, topic: str, message: Any) -> None:
+        """Publish and give the executor a turn."""
+        self.publishers[topic].publish(message)
+        self.executor.spin_once(timeout_sec=0.0)
+
+    def close(self) -> None:
+        """Destroy the node (and shut down its own executor)."""
+        self.executor.remove_node(self.node)
+        if self._own_executor:
+            self.executor.shutdown()
+        self.node.destroy_node()
+
+
+# ---------------------------------------------------------------------------------------------
+# Schemas, QoS strings and gap detection (no ROS graph)
+
+def test_schema_text_is_rosbag2s_for_joint_state():
+    definition = MessageDefinitionSource().definition(JOINT_STATE)
+    expected = (share_text('sensor_msgs', 'JointState')
+                + DELIMITER + 'MSG: std_msgs/Header\n' + share_text('std_msgs', 'Header')
+                + DELIMITER + 'MSG: builtin_interfaces/Time\n'
+                + share_text('builtin_interfaces', 'Time'))
+    assert definition.encoding == 'ros2msg'
+    assert definition.text == expected
+
+
+def test_schema_text_is_rosbag2s_for_joint_trajectory():
+    # Dependencies in std::set order: std_msgs/Header < trajectory_msgs/JointTrajectoryPoint,
+    # each followed depth-first by its own (Time, Duration).
+    definition = MessageDefinitionSource().definition(JOINT_TRAJECTORY)
+    expected = (share_text('trajectory_msgs', 'JointTrajectory')
+                + DELIMITER + 'MSG: std_msgs/Header\n' + share_text('std_msgs', 'Header')
+                + DELIMITER + 'MSG: builtin_interfaces/Time\n'
+                + share_text('builtin_interfaces', 'Time')
+                + DELIMITER + 'MSG: trajectory_msgs/JointTrajectoryPoint\n'
+                + share_text('trajectory_msgs', 'JointTrajectoryPoint')
+                + DELIMITER + 'MSG: builtin_interfaces/Duration\n'
+                + share_text('builtin_interfaces', 'Duration'))
+    assert definition.text == expected
+
+
+def test_schema_text_dedups_sorts_and_keeps_delimiter_newline(tmp_path):
+    files = {
+        'demo_msgs/Outer': '# Inner is not a field here\nother_msgs/Zeta z\nInner[3] inners\n'
+                           'other_msgs/Alpha alpha\nstring<=8 name\nuint8 K=1',  # no final \n
+        'demo_msgs/Inner': 'other_msgs/Alpha a\nint32 k\n',
+        'other_msgs/Alpha': 'float64 v',
+        'other_msgs/Zeta': 'string s\n',
+    }
+    for name, text in files.items():
+        package, message = name.split('/')
+        (tmp_path / 'share' / package / 'msg').mkdir(parents=True, exist_ok=True)
+        (tmp_path / 'share' / package / 'msg' / f'{message}.msg').write_text(text)
+    source = MessageDefinitionSource([tmp_path])
+    assert parse_msg_dependencies(files['demo_msgs/Outer'], 'demo_msgs') == [
+        'demo_msgs/Inner', 'other_msgs/Alpha', 'other_msgs/Zeta']
+    definition = source.definition('demo_msgs/msg/Outer')
+    assert definition.text == (
+        files['demo_msgs/Outer']
+        + DELIMITER + 'MSG: demo_msgs/Inner\n' + files['demo_msgs/Inner']
+        + DELIMITER + 'MSG: other_msgs/Alpha\n' + files['other_msgs/Alpha']
+        + DELIMITER + 'MSG: other_msgs/Zeta\n' + files['other_msgs/Zeta'])
+    assert source.type_hash('demo_msgs/msg/Outer') == ''  # no .json installed
+    assert source.definition('demo_msgs/msg/Missing').encoding == ''
+
+
+def test_type_hash_comes_from_the_installed_json():
+    type_hash = MessageDefinitionSource().type_hash(JOINT_STATE)
+    assert type_hash.startswith('RIHS01_') and len(type_hash) == 7 + 64
+
+
+def test_qos_yaml_is_rosbag2s_block_list():
+    text = qos_profiles_to_yaml([OfferedQos(history='keep_last', depth=100)])
+    assert text.splitlines() == [
+        '- history: keep_last', '  depth: 100', '  reliability: reliable',
+        '  durability: volatile', '  deadline:', '    sec: 9223372036', '    nsec: 854775807',
+        '  lifespan:', '    sec: 9223372036', '    nsec: 854775807', '  liveliness: automatic',
+        '  liveliness_lease_duration:', '    sec: 9223372036', '    nsec: 854775807',
+        '  avoid_ros_namespace_conventions: false']
+    assert qos_profiles_to_yaml([]) == '[]'
+
+
+def test_sequence_tracker_counts_gaps_per_publisher():
+    single = SequenceTracker()
+    assert [single.observe(n) for n in (3, 4, 7, 8, 10)] == [0, 0, 2, 0, 1]
+    assert (single.missing, single.gap_events, single.publishers) == (3, 2, 1)
+    two = SequenceTracker()  # two publishers interleaved, the second started later
+    for number in (5, 1, 6, 2, 7, 3, 8, 4):
+        assert two.observe(number) == 0
+    assert (two.missing, two.publishers) == (0, 2)
+    assert two.observe(11) == 2  # continues the stream at 8
+    assert two.observe(None) == 0 and two.observe(2 ** 64 - 1) == 0
+    assert two.missing == 2
+
+
+# ---------------------------------------------------------------------------------------------
+# BagWriter read back by both libraries
+
+@pytest.mark.parametrize('compression', ['none', 'zstd'])
+def test_writer_bag_directory_is_read_by_mcap_and_rosbags(tmp_path, compression):
+    bag = tmp_path / 'run1'
+    qos = [OfferedQos(history='keep_last', depth=100)]
+    writer = BagWriter(bag, compression=compression, chunk_size=2000)
+    writer.add_topic('/encoder', JOINT_STATE, offered_qos_profiles=qos)
+    writer.add_topic('/reference', JOINT_TRAJECTORY, offered_qos_profiles=qos, type_hash='')
+    writer.add_topic('/encoder', JOINT_STATE)  # repeated: no second channel
+    with pytest.raises(ValueError):
+        writer.add_topic('/encoder', JOINT_TRAJECTORY)
+    for index in range(40):
+        writer.write('/encoder', to_cdr(joint_state(index)),
+                     log_time_ns=10_000 + 10 * index, publish_time_ns=9_000 + 10 * index,
+                     publication_sequence_number=index + 1 + (index >= 30))
+        if index % 4 == 0:
+            writer.write('/reference', to_cdr(trajectory(index // 4)),
+                         log_time_ns=10_000 + 10 * index + 5, publish_time_ns=1)
+    writer.close()
+    writer.close()  # idempotent
+    mcap_file = bag / 'run1_0.mcap'
+    assert writer.mcap_path == mcap_file and writer.bag_directory == bag
+    stats = writer.stats()
+    assert stats['/encoder'].message_count == 40 and stats['/encoder'].missing == 1
+    assert stats['/reference'].message_count == 10 and stats['/reference'].missing == 0
+
+    info = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert info['version'] == 9 and info['storage_identifier'] == 'mcap'
+    assert info['message_count'] == 50 and info['relative_file_paths'] == ['run1_0.mcap']
+    assert info['starting_time']['nanoseconds_since_epoch'] == 10_000
+    assert info['duration']['nanoseconds'] == 390
+    counts = {t['topic_metadata']['name']: t['message_count']
+              for t in info['topics_with_message_count']}
+    assert counts == {'/encoder': 40, '/reference': 10}
+    encoder_meta = info['topics_with_message_count'][0]['topic_metadata']
+    assert encoder_meta['offered_qos_profiles'] == [qos[0].to_dict()]
+    assert encoder_meta['type_description_hash'].startswith('RIHS01_')
+    assert info['files'][0]['message_count'] == 50
+
+    with open(mcap_file, 'rb') as stream:
+        reader = make_reader(stream)
+        assert reader.get_header().profile == 'ros2'
+        summary = reader.get_summary()
+    assert summary.statistics.message_count == 50
+    assert len(summary.chunk_indexes) > 1
+    assert {c.compression for c in summary.chunk_indexes} == {
+        '' if compression == 'none' else 'zstd'}
+    assert all(c.message_index_offsets for c in summary.chunk_indexes)
+    assert sorted(s.name for s in summary.schemas.values()) == [JOINT_STATE, JOINT_TRAJECTORY]
+    assert {s.encoding for s in summary.schemas.values()} == {'ros2msg'}
+    for channel in summary.channels.values():
+        assert channel.message_encoding == 'cdr'
+        assert set(channel.metadata) == {'offered_qos_profiles', 'topic_type_hash'}
+        assert channel.metadata['offered_qos_profiles'] == qos_profiles_to_yaml(qos)
+    hashes = {c.topic: c.metadata['topic_type_hash'] for c in summary.channels.values()}
+    assert hashes == {'/encoder': MessageDefinitionSource().type_hash(JOINT_STATE),
+                      '/reference': ''}
+
+    records = metadata_records(mcap_file)
+    assert len(records) == 2  # at open and at close
+    assert records[0]['rosbag2_bagfile_information']['message_count'] == 0
+    assert records[-1] == {'rosbag2_bagfile_information': info}
+
+    by_topic = read_with_mcap(mcap_file)
+    assert len(by_topic['/encoder']) == 40 and len(by_topic['/reference']) == 10
+    for index, (_, _, message, decoded) in enumerate(by_topic['/encoder']):
+        check_joint_state(decoded, index)
+        assert (message.log_time, message.publish_time, message.sequence) == (
+            10_000 + 10 * index, 9_000 + 10 * index, 0)
+    for index, (_, _, _, decoded) in enumerate(by_topic['/reference']):
+        check_trajectory(decoded, index)
+
+    for path in (bag, mcap_file):  # rosbags: bag directory and bare file
+        by_topic = read_with_rosbags(path)
+        assert [m[0] for m in by_topic['/encoder']] == [JOINT_STATE] * 40
+        assert [m[0] for m in by_topic['/reference']] == [JOINT_TRAJECTORY] * 10
+        for index, (_, timestamp, decoded) in enumerate(by_topic['/encoder']):
+            check_joint_state(decoded, index)
+            assert timestamp == 10_000 + 10 * index
+        for index, (_, _, decoded) in enumerate(by_topic['/reference']):
+            check_trajectory(decoded, index)
+
+
+def test_writer_refuses_to_overwrite_and_salvage_finishes_a_cut_file(tmp_path):
+    path = tmp_path / 'cut.mcap'
+    writer = BagWriter(path, flush_period_s=None, chunk_size=10 ** 9)
+    writer.add_topic('/encoder', JOINT_STATE)
+    for index in range(10):
+        writer.write('/encoder', to_cdr(joint_state(index)),
+                     log_time_ns=index + 1, publish_time_ns=index + 1)
+    writer.flush()
+    flushed_size = path.stat().st_size
+    for index in range(10, 15):
+        writer.write('/encoder', to_cdr(joint_state(index)),
+                     log_time_ns=index + 1, publish_time_ns=index + 1)
+    writer.close()
+    with pytest.raises(FileExistsError):
+        BagWriter(path)
+    # Simulate a crash in the middle of writing the second chunk.
+    data = path.read_bytes()
+    cut = tmp_path / 'crashed.mcap'
+    cut.write_bytes(data[:flushed_size + 40])
+    assert [joint_state_index(m) for _, m in read_prefix(cut)] == list(range(10))
+    report = salvage(cut)
+    assert report.message_count == 10 and not report.was_finished
+    assert report.bytes_dropped == 40 and report.output == cut
+    assert [joint_state_index(m[3]) for m in read_with_mcap(cut)['/encoder']] == list(range(10))
+    assert len(read_with_rosbags(cut)['/encoder']) == 10
+    assert metadata_records(cut)[-1]['rosbag2_bagfile_information']['message_count'] == 10
+
+
+def test_salvage_rewrites_a_cut_bag_directory_in_place(tmp_path):
+    bag = tmp_path / 'dirbag'
+    writer = BagWriter(bag, compression='zstd', flush_period_s=None)
+    writer.add_topic('/reference', JOINT_TRAJECTORY)
+    writer.add_metadata('operator', {'note': 'kept'})
+    for index in range(6):
+        writer.write('/reference', to_cdr(trajectory(index)), log_time_ns=100 + index,
+                     publish_time_ns=50 + index)
+    writer.flush()
+    writer.write('/reference', to_cdr(trajectory(6)), log_time_ns=106, publish_time_ns=56)
+    mcap_file = writer.mcap_path
+    cut_at = mcap_file.stat().st_size
+    writer.close()
+    mcap_file.write_bytes(mcap_file.read_bytes()[:cut_at + 3])  # a torn record after the cut
+    with pytest.raises(Exception):
+        read_with_rosbags(bag)
+    report = salvage(bag)
+    assert (report.output, report.message_count, report.topics) == (bag, 6, {'/reference': 6})
+    assert sorted(p.name for p in bag.iterdir()) == ['dirbag_0.mcap', 'metadata.yaml']
+    assert not (tmp_path / 'dirbag.salvage-tmp').exists()
+    info = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert info['message_count'] == 6 and info['relative_file_paths'] == ['dirbag_0.mcap']
+    for index, (msgtype, timestamp, decoded) in enumerate(read_with_rosbags(bag)['/reference']):
+        assert (msgtype, timestamp) == (JOINT_TRAJECTORY, 100 + index)
+        check_trajectory(decoded, index)
+    with open(mcap_file, 'rb') as stream:
+        reader = make_reader(stream)
+        summary = reader.get_summary()
+        operator = [m.metadata for m in reader.iter_metadata() if m.name == 'operator']
+    assert {c.compression for c in summary.chunk_indexes} == {'zstd'}
+    assert operator == [{'note': 'kept'}]
+
+
+# ---------------------------------------------------------------------------------------------
+# The recorder node, in process
+
+def test_recorder_rejects_invalid_parameters(tmp_path):
+    with ros_context(6) as context:
+        with pytest.raises(ValueError):
+            RecorderNode(context=context, parameter_overrides=[
+                Parameter('output', value=str(tmp_path / 'a.mcap')),
+                Parameter('compression', value='lz4')])
+        with pytest.raises(Exception):  # outside the declared floating-point range
+            RecorderNode(context=context, parameter_overrides=[
+                Parameter('output', value=str(tmp_path / 'b.mcap')),
+                Parameter('flush_period_s', value=0.0)])
+        recorder = RecorderNode(context=context, parameter_overrides=[
+            Parameter('output', value=str(tmp_path / 'c.mcap'))])
+        try:
+            result = recorder.set_parameters([Parameter('compression', value='zstd')])[0]
+            assert not result.successful  # read-only
+            assert recorder.subscribed_topics == DEFAULT_TOPICS
+        finally:
+            recorder.destroy_node()
+    assert not (tmp_path / 'a.mcap').exists()
+
+
+def test_recorder_records_every_message_of_late_publishers(tmp_path):
+    bag = tmp_path / 'bag'
+    with ros_context(1) as context:
+        recorder = RecorderNode(context=context, parameter_overrides=[
+            Parameter('output', value=str(bag)),
+            Parameter('topics', value=DEFAULT_TOPICS + ['/extra']),
+            Parameter('flush_period_s', value=0.5),
+        ])
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(recorder)
+        # The package's topics are subscribed before any publisher exists; /extra is not.
+        assert '/encoder' in recorder.subscribed_topics
+        assert '/extra' not in recorder.subscribed_topics
+        for _ in range(10):
+            executor.spin_once(timeout_sec=0.01)
+        talker = Talker(context, {'/encoder': JointState, '/reference': JointTrajectory,
+                                  '/clock': Clock, '/extra': String}, executor)
+        try:
+            talker.wait_for_subscribers('/encoder', '/reference', '/clock', '/extra')
+            for index in range(60):
+                talker.publish('/encoder', joint_state(index))
+                if index % 3 == 0:
+                    talker.publish('/reference', trajectory(index // 3))
+                if index % 6 == 0:
+                    talker.publish('/clock', Clock(clock=Time(sec=100 + index)))
+                if index % 12 == 0:
+                    talker.publish('/extra', String(data=f'extra {index}'))
+            expected = {'/encoder': 60, '/reference': 20, '/clock': 10, '/extra': 5}
+            assert spin_until(executor, lambda: {
+                t: s.message_count for t, s in recorder.stats().items()} == expected)
+            stats = recorder.stats()
+            assert all(s.missing == 0 and s.publishers == 1 for s in stats.values())
+            recorder.destroy_node()
+        finally:
+            talker.close()
+            executor.shutdown()
+
+    by_topic = read_with_mcap(bag / 'bag_0.mcap')
+    assert {t: len(m) for t, m in by_topic.items()} == expected
+    for index, (schema, channel, message, decoded) in enumerate(by_topic['/encoder']):
+        check_joint_state(decoded, index)
+        assert schema.name == JOINT_STATE
+        assert 0 < message.publish_time <= message.log_time
+    for index, (_, _, _, decoded) in enumerate(by_topic['/reference']):
+        check_trajectory(decoded, index)
+    assert [m[3].clock.sec for m in by_topic['/clock']] == [100 + 6 * i for i in range(10)]
+    assert [m[3].data for m in by_topic['/extra']] == [f'extra {12 * i}' for i in range(5)]
+    channel = by_topic['/encoder'][0][1]
+    offered = yaml.safe_load(channel.metadata['offered_qos_profiles'])
+    assert len(offered) == 1
+    assert (offered[0]['reliability'], offered[0]['durability']) == ('reliable', 'volatile')
+    assert list(offered[0]) == list(OfferedQos().to_dict())
+    assert channel.metadata['topic_type_hash'] == MessageDefinitionSource().type_hash(JOINT_STATE)
+
+    rosbags_topics = read_with_rosbags(bag)
+    assert {t: len(m) for t, m in rosbags_topics.items()} == expected
+    assert rosbags_topics['/extra'][0][0] == 'std_msgs/msg/String'
+    for index, (msgtype, _, decoded) in enumerate(rosbags_topics['/encoder']):
+        assert msgtype == JOINT_STATE
+        check_joint_state(decoded, index)
+
+
+def test_recorder_holds_first_messages_until_publishers_show_or_timeout(tmp_path):
+    path = tmp_path / 'held.mcap'
+    with ros_context(7) as context:
+        recorder = RecorderNode(context=context, parameter_overrides=[
+            Parameter('output', value=str(path)), Parameter('topics', value=['/encoder'])])
+        # As if ROS discovery information lagged behind DDS matching for good.
+        recorder.get_publishers_info_by_topic = lambda topic: []
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(recorder)
+        talker = Talker(context, {'/encoder': JointState}, executor)
+        try:
+            talker.wait_for_subscribers('/encoder')
+            for index in range(8):
+                talker.publish('/encoder', joint_state(index))
+            assert spin_until(executor, lambda: '/encoder' in recorder.stats()
+                              and recorder.stats()['/encoder'].message_count == 8)
+            recorder.destroy_node()
+        finally:
+            talker.close()
+            executor.shutdown()
+    messages = read_with_mcap(path)['/encoder']
+    assert [joint_state_index(m[3]) for m in messages] == list(range(8))
+    assert messages[0][1].metadata == {
+        'offered_qos_profiles': '[]',
+        'topic_type_hash': MessageDefinitionSource().type_hash(JOINT_STATE)}
+    assert len(read_with_rosbags(path)['/encoder']) == 8
+
+
+def test_recorder_log_time_is_sim_time_under_use_sim_time(tmp_path):
+    path = tmp_path / 'sim.mcap'
+    sim_ns = 42 * 10 ** 9 + 5
+    with ros_context(2) as context:
+        recorder = RecorderNode(context=context, parameter_overrides=[
+            Parameter('output', value=str(path)),
+            Parameter('topics', value=['/clock', '/encoder']),
+            Parameter('use_sim_time', value=True),
+        ])
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(recorder)
+        talker = Talker(context, {'/clock': Clock, '/encoder': JointState}, executor)
+        try:
+            talker.wait_for_subscribers('/clock', '/encoder')
+            clock = Clock(clock=Time(sec=42, nanosec=5))
+            assert spin_until(executor, lambda: (
+                talker.publish('/clock', clock)
+                or recorder.get_clock().now().nanoseconds == sim_ns))
+            for index in range(5):
+                talker.publish('/encoder', joint_state(index))
+            assert spin_until(executor, lambda: '/encoder' in recorder.stats()
+                              and recorder.stats()['/encoder'].message_count == 5)
+            recorder.destroy_node()
+        finally:
+            talker.close()
+            executor.shutdown()
+    encoder = read_with_mcap(path)['/encoder']
+    assert [m[2].log_time for m in encoder] == [sim_ns] * 5
+    assert all(m[2].publish_time > sim_ns * 10 for m in encoder)  # wall-clock source stamps
+
+
+# ---------------------------------------------------------------------------------------------
+# The recorder as a separate process: SIGKILL, SIGINT, SIGTERM
+
+def test_sigkilled_recorder_leaves_a_readable_prefix_that_salvage_finishes(tmp_path):
+    path = tmp_path / 'killed.mcap'
+    with ros_context(3) as context, recorder_process(
+            tmp_path, 3, f'output:={path}', 'topics:=[/encoder]', 'flush_period_s:=0.2'
+    ) as process:
+        talker = Talker(context, {'/encoder': JointState})
+        try:
+            talker.wait_for_subscribers('/encoder')
+            for index in range(30):
+                talker.publish('/encoder', joint_state(index))
+            # Nothing closes the file: these 30 messages reach it only by the periodic flush.
+            assert spin_until(talker.executor, lambda: len(read_prefix(path)) == 30)
+            for index in range(30, 40):
+                talker.publish('/encoder', joint_state(index))
+            process.send_signal(signal.SIGKILL)
+            process.wait(timeout=WAIT_S)
+        finally:
+            talker.close()
+    assert process.returncode == -signal.SIGKILL
+    prefix = [joint_state_index(m) for topic, m in read_prefix(path) if topic == '/encoder']
+    assert 30 <= len(prefix) <= 40 and prefix == list(range(len(prefix)))
+    with pytest.raises(Exception):  # no footer: the seeking reader refuses the file
+        read_with_mcap(path)
+
+    report = salvage(path)
+    assert report.message_count == len(prefix) and not report.was_finished
+    with open(path, 'rb') as stream:
+        assert make_reader(stream).get_summary().statistics.message_count == len(prefix)
+    salvaged = read_with_mcap(path)['/encoder']
+    for index, (_, channel, _, decoded) in enumerate(salvaged):
+        check_joint_state(decoded, index)
+        assert set(channel.metadata) == {'offered_qos_profiles', 'topic_type_hash'}
+    assert [joint_state_index(m[2]) for m in read_with_rosbags(path)['/encoder']] == prefix
+
+
+@pytest.mark.parametrize('signal_number, compression', [
+    pytest.param(signal.SIGINT, 'zstd', id='SIGINT-zstd'),
+    pytest.param(signal.SIGTERM, 'none', id='SIGTERM-none')])
+def test_signal_finishes_the_bag_with_a_summary(tmp_path, signal_number, compression):
+    bag = tmp_path / 'stopped'
+    with ros_context(4 + (signal_number == signal.SIGTERM)) as context, recorder_process(
+            tmp_path, 4 + (signal_number == signal.SIGTERM), f'output:={bag}',
+            'topics:=[/encoder, /reference]', f'compression:={compression}',
+            'flush_period_s:=0.2'
+    ) as process:
+        talker = Talker(context, {'/encoder': JointState, '/reference': JointTrajectory})
+        try:
+            talker.wait_for_subscribers('/encoder', '/reference')
+            for index in range(20):
+                talker.publish('/encoder', joint_state(index))
+                if index % 4 == 0:
+                    talker.publish('/reference', trajectory(index // 4))
+            assert spin_until(talker.executor,
+                              lambda: len(read_prefix(bag / 'stopped_0.mcap')) == 25)
+            process.send_signal(signal_number)
+            assert process.wait(timeout=WAIT_S) == 0
+        finally:
+            talker.close()
+    mcap_file = bag / 'stopped_0.mcap'
+    with open(mcap_file, 'rb') as stream:
+        summary = make_reader(stream).get_summary()
+    assert summary.statistics.message_count == 25
+    assert {c.compression for c in summary.chunk_indexes} == {
+        'zstd' if compression == 'zstd' else ''}
+    info = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert info['message_count'] == 25
+    assert metadata_records(mcap_file)[-1]['rosbag2_bagfile_information'] == info
+    by_topic = read_with_rosbags(bag)
+    assert [joint_state_index(m[2]) for m in by_topic['/encoder']] == list(range(20))
+    for index, (_, _, decoded) in enumerate(by_topic['/reference']):
+        check_trajectory(decoded, index)
+    assert len(read_with_mcap(mcap_file)['/reference']) == 5
