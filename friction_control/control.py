@@ -164,7 +164,11 @@ class ForceBalanceEstimator:
             # The second difference weights acceleration by a hat over [t0, t2], each
             # interval in proportion to its length: weight force and position alike.
             force = (d0 * s1.force + d1 * s2.force) / (d0 + d1)
-            x_mean = (s0.x + 10.0 * s1.x + s2.x) / 12.0
+            # Hat-weighted mean of x from the hat's moments (exact for quadratics on any
+            # spacing; (x0 + 10 x1 + x2) / 12, exact for cubics, when d0 = d1).
+            m1, m2 = (d1 - d0) / 3.0, (d0 * d0 - d0 * d1 + d1 * d1) / 6.0
+            w0, w2 = (m2 - d1 * m1) / (d0 * (d0 + d1)), (m2 + d0 * m1) / (d1 * (d0 + d1))
+            x_mean = (1.0 - w0 - w2) * s1.x + w0 * s0.x + w2 * s2.x
         return m * accel + alpha * x_mean - force
 
 

@@ -1,0 +1,95 @@
+#!/usr/bin/env python3
+"""Offline simulation speed: control steps per second on a scenario, and cost growth 1x -> 10x.
+
+Runs the ROS-free lockstep loop (:func:`friction_control.simulation.simulate`) on the paper's
+Fig. 3 scenario for its duration and for ten times it, best of ``--repeat`` runs each, and
+reports control steps (samples: measure, estimate, command, integrate one Delta) per second of
+wall time. A cost that grows linearly with duration gives a growth ratio near 10 and the same
+steps per second at both lengths; anything much above 10 means per-step cost rises with time
+(history kept, event searches slowing down).
+
+Usage (from the package root)::
+
+    python benchmarks/bench_offline.py [--scenario FILE] [--duration S] [--repeat N]
+
+Prints a short table, then one JSON object (last line) for scripts.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+import platform
+import sys
+import time
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from friction_control.metrics import compute_metrics  # noqa: E402
+from friction_control.scenario import Scenario  # noqa: E402
+from friction_control.simulation import simulate  # noqa: E402
+
+
+def time_run(scenario: Scenario, duration: float, repeat: int) -> dict[str, float]:
+    """Best-of-``repeat`` wall and CPU time of one simulation of ``duration`` seconds.
+
+    CPU time (this process) is reported beside wall time because it is what a loaded machine
+    distorts least; steps per second are given for both.
+    """
+    wall = cpu = float('inf')
+    steps = 0
+    rms = float('nan')
+    for _ in range(repeat):
+        wall0, cpu0 = time.perf_counter(), time.process_time()
+        cols = simulate(scenario, duration=duration)
+        wall = min(wall, time.perf_counter() - wall0)
+        cpu = min(cpu, time.process_time() - cpu0)
+        steps = len(cols['t'])
+        rms = compute_metrics(cols)['rms_tracking_error_m']
+    return {'duration_s': duration, 'steps': steps, 'wall_s': wall, 'cpu_s': cpu,
+            'steps_per_s': steps / wall, 'steps_per_cpu_s': steps / cpu,
+            'us_per_step': 1e6 * wall / steps, 'rms_tracking_error_m': rms}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--scenario', default=str(ROOT / 'config' / 'paper_fig3_full_state.yaml'),
+                        help='scenario file (default: the paper, Fig. 3, full state)')
+    parser.add_argument('--duration', type=float, default=None,
+                        help='base simulated time (s); default the scenario\'s duration_s')
+    parser.add_argument('--repeat', type=int, default=3, help='runs per length, best kept')
+    args = parser.parse_args(argv)
+    scenario = Scenario.from_file(args.scenario)
+    base = scenario.duration if args.duration is None else args.duration
+    if not base > 0.0 or args.repeat < 1:
+        parser.error('--duration must be > 0 and --repeat >= 1')
+    simulate(scenario, duration=min(base, 1.0))  # warm-up: imports, caches
+    one = time_run(scenario, base, args.repeat)
+    ten = time_run(scenario, 10.0 * base, max(1, args.repeat // 3))
+    result = {
+        'scenario': args.scenario,
+        'sample_period_s': scenario.sample_period,
+        'python': platform.python_version(),
+        'runs': {'1x': one, '10x': ten},
+        'cost_growth_10x': ten['wall_s'] / one['wall_s'],
+        'cpu_cost_growth_10x': ten['cpu_s'] / one['cpu_s'],
+        'per_step_cost_ratio_10x': ten['us_per_step'] / one['us_per_step'],
+        'realtime_factor_1x': base / one['wall_s'],
+    }
+    print(f'offline simulation, {Path(args.scenario).name}, Delta = {scenario.sample_period} s')
+    print(f'{"length":>7} {"sim s":>8} {"steps":>8} {"wall s":>8} {"cpu s":>8} '
+          f'{"steps/s":>10} {"steps/cpu s":>12} {"us/step":>8} {"rms err m":>10}')
+    for label, run in (('1x', one), ('10x', ten)):
+        print(f'{label:>7} {run["duration_s"]:8.1f} {run["steps"]:8d} {run["wall_s"]:8.3f} '
+              f'{run["cpu_s"]:8.3f} {run["steps_per_s"]:10.0f} {run["steps_per_cpu_s"]:12.0f} '
+              f'{run["us_per_step"]:8.1f} {run["rms_tracking_error_m"]:10.3g}')
+    print(f'cost growth 1x -> 10x: wall {result["cost_growth_10x"]:.2f}, '
+          f'cpu {result["cpu_cost_growth_10x"]:.2f} (linear: 10); '
+          f'{result["realtime_factor_1x"]:.0f}x faster than real time')
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
