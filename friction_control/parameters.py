@@ -174,6 +174,41 @@ SPECS: dict[str, tuple[ParameterSpec, ...]] = {
            read_only=False),
         _p('max_sample_gap_s', 0.1, 'Re-initialise the estimator when samples are further '
            'apart than this (s)', 1e-4, 1e3, read_only=False),
+        _p('estimator', 'force_balance', 'Disturbance estimator of the force_balance law: '
+           'force_balance (the paper\'s, eq. 10, with balance and variant); eso (extended '
+           'state observer on position, poles at -eso.bandwidth_rad_s); dob (balance plus '
+           'low-pass Q filter); predictive (balance extrapolated over the hold interval); '
+           'model_residual (friction model model.* plus a predicted residual)',
+           choices=('force_balance', 'eso', 'dob', 'predictive', 'model_residual')),
+        _p('eso.bandwidth_rad_s', 300.0, 'ESO bandwidth omega_o (rad/s): every observer pole '
+           'at -omega_o, discretised as exp(-omega_o Delta)', 1e-3, 1e6),
+        _p('eso.disturbance_order', 2, 'ESO disturbance model: 1 constant psi, 2 ramp (also '
+           'estimates dpsi/dt and outputs the hold-interval mean)', 1, 2),
+        _p('dob.q_pole', 0.5, 'DOB: z-plane pole a of each Q stage (1 - a)/(1 - a z^-1) '
+           '(dimensionless; cutoff -ln(a)/Delta rad/s); 0.5 with order 1 is the paper\'s '
+           'eq. 11, 0 the dead-beat balance', 0.0, 0.999),
+        _p('dob.q_order', 1, 'DOB: number of first-order Q stages', 1, 8),
+        _p('predictive.pole', 0.5, 'Predictive: z-plane pole of the level-and-trend tracker '
+           '(dimensionless; 0 dead-beat extrapolation, larger filters noise)', 0.0, 0.999),
+        _p('predictive.guard', 'impulse', 'Predictive: at a window with a velocity reversal '
+           'or rest, impulse (freeze the trend, repay the missed impulse), reset (drop the '
+           'trend) or none (extrapolate through)', choices=('impulse', 'reset', 'none')),
+        _p('predictive.guard_speed_m_s', 0.0, 'Predictive: speed at or below which the stage '
+           'counts as reversing or at rest (m/s); above the velocity noise', 0.0, 1e3),
+        _p('model.beta1_n', 0.0, 'Model-residual: Coulomb friction of the model (N), e.g. '
+           'identified', 0.0, 1e9),
+        _p('model.beta2_n', 0.0, 'Model-residual: Stribeck friction of the model (N)',
+           0.0, 1e9),
+        _p('model.mu_s_per_m', 1.0, 'Model-residual: Stribeck slip constant of the model (s/m)',
+           0.0, 1e9),
+        _p('model.beta3_n_s_per_m', 0.0, 'Model-residual: viscous friction of the model '
+           '(N s/m)', 0.0, 1e9),
+        _p('model.load_k_per_m', 0.0, 'Model-residual: normal load of the model, '
+           'phi = 1 + k x cut at 0 (1/m); 0 for a constant phi = 1', -1e9, 1e9),
+        _p('model.pole', 0.0, 'Model-residual: z-plane pole of the residual tracker '
+           '(dimensionless)', 0.0, 0.999),
+        _p('model.rest_speed_m_s', 0.0, 'Model-residual: speed at or below which the stage '
+           'counts as at rest (m/s); above the velocity noise', 0.0, 1e3),
     ),
     'reference': (
         _p('shape', 'sine', 'Reference y(t): sine (offset + B sin(Omega_bar t + phase)), '

@@ -249,8 +249,11 @@ def build_controller(shared: Mapping[str, Any], values: Mapping[str, Any],
     limit = values['force_limit_n'] or math.inf
     law = values['law']
     if law == 'force_balance':
+        from .estimators import build_estimator
+        estimator = build_estimator(mass, alpha, shared['sample_period_s'], values)
         return ForceBalanceController(mass, alpha, gains, variant=values['variant'],
-                                      balance=values['balance'], force_limit=limit)
+                                      balance=values['balance'], force_limit=limit,
+                                      estimator=estimator)
     if law == 'pd':
         return PDController(mass, alpha, gains, variant=values['variant'], force_limit=limit)
     return IdealController(mass, alpha, gains, friction, force_limit=limit)
