@@ -1,0 +1,355 @@
+"""What the three nodes share: topic names, QoS, messages, parameters from the table, ``main``.
+
+The nodes hold no numerics: they convert messages to and from the core's types
+(:class:`~friction_control.encoder.Measurement`,
+:class:`~friction_control.reference.ReferenceSample`,
+:class:`~friction_control.simulation.GroundTruth`) and declare their parameters from
+:mod:`friction_control.parameters`, so a scenario file means the same to a node as to
+``simulate``.
+"""
+from __future__ import annotations
+
+import array
+import math
+import sys
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import rclpy
+from builtin_interfaces.msg import Time as TimeMsg
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
+                              ParameterException)
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from ..encoder import Measurement
+from ..parameters import SPECS, ParameterSpec, defaults
+from ..reference import ReferenceSample
+from ..scenario import Scenario, ScenarioError
+from ..simulation import GroundTruth
+
+JOINT = 'stage'
+"""The one joint of the stage, in every JointState and JointTrajectory."""
+
+ENCODER_TOPIC = '/encoder'
+COMMAND_TOPIC = '/force_command'
+REFERENCE_TOPIC = '/reference'
+GROUND_TRUTH_TOPIC = '/plant/ground_truth'
+CONTROLLER_STATE_TOPIC = '/controller/state'
+CLOCK_TOPIC = '/clock'
+
+GROUND_TRUTH_NAMES = ('x', 'v', 'friction', 'tau1', 'psi', 'applied_force', 'psi_mean',
+                      'stuck_time')
+"""Quantities of ``/plant/ground_truth``, in ``name`` with their values in ``position``."""
+CONTROLLER_STATE_NAMES = ('psi_hat', 'tracking_error', 'tau2', 'velocity',
+                          'desired_acceleration', 'y')
+"""Quantities of ``/controller/state``, in ``name`` with their values in ``position``."""
+
+QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                 reliability=ReliabilityPolicy.RELIABLE,
+                 durability=DurabilityPolicy.VOLATILE)
+"""QoS of every topic of the package (publishers and subscriptions).
+
+Reliable, because lockstep needs every sample answered, the estimator's finite differences
+need every sample, and the recorder must lose nothing; a reliable publisher still serves
+best-effort subscribers (``ros2 topic echo --qos-reliability best_effort``), while the reverse
+does not match, so reliable is the choice that works with every reader. KEEP_LAST 100 bounds
+memory yet covers a second of samples at 100 Hz if a reader stalls. Volatile: a late joiner
+must not receive stale samples (a stale command or encoder sample would be acted upon).
+"""
+
+COLLECTOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                           reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.VOLATILE)
+"""Reader side of the run collector: reliable like :data:`QOS`, deeper to absorb bursts."""
+
+
+class ConfigurationError(RuntimeError):
+    """A node cannot start with the parameters it was given; the message says which and why."""
+
+
+# -- time --------------------------------------------------------------------------------------
+def stamp_to_ns(stamp: TimeMsg) -> int:
+    """``builtin_interfaces/Time`` to integer nanoseconds."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_to_stamp(ns: int) -> TimeMsg:
+    """Integer nanoseconds (>= 0) to ``builtin_interfaces/Time``."""
+    sec, nanosec = divmod(int(ns), 1_000_000_000)
+    return TimeMsg(sec=sec, nanosec=nanosec)
+
+
+# -- messages ----------------------------------------------------------------------------------
+def encoder_msg(stamp_ns: int, meas: Measurement) -> JointState:
+    """``/encoder``: position, velocity (empty without a velocity sensor), effort = mean force
+    applied over the interval ending at the stamp (empty while unknown, on the first sample)."""
+    msg = JointState()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.name = [JOINT]
+    msg.position = [float(meas.x)]
+    msg.velocity = [] if meas.v is None else [float(meas.v)]
+    msg.effort = [float(meas.applied_force)] if math.isfinite(meas.applied_force) else []
+    return msg
+
+
+def parse_encoder(msg: JointState) -> tuple[int, float, float | None, float]:
+    """``(stamp_ns, x, v or None, applied force or NaN)``; ``ValueError`` for a malformed one."""
+    if list(msg.name) != [JOINT]:
+        raise ValueError(f'encoder sample for joints {list(msg.name)}, expected [{JOINT!r}]')
+    if len(msg.position) != 1 or len(msg.velocity) > 1 or len(msg.effort) > 1:
+        raise ValueError('encoder sample needs one position and at most one velocity and '
+                         'effort')
+    x = float(msg.position[0])
+    v = float(msg.velocity[0]) if len(msg.velocity) else None
+    applied = float(msg.effort[0]) if len(msg.effort) else math.nan
+    if not math.isfinite(x) or (v is not None and not math.isfinite(v)):
+        raise ValueError('encoder sample is not finite')
+    return stamp_to_ns(msg.header.stamp), x, v, applied
+
+
+def command_msg(stamp_ns: int, tau2: float) -> JointState:
+    """``/force_command``: effort [tau2], stamped with the encoder sample it answers."""
+    msg = JointState()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.name = [JOINT]
+    msg.effort = [float(tau2)]
+    return msg
+
+
+def parse_command(msg: JointState) -> tuple[int, float]:
+    """``(stamp_ns, tau2)``; ``ValueError`` saying why for a command that must be dropped."""
+    if list(msg.name) != [JOINT]:
+        raise ValueError(f'command for joints {list(msg.name)}, expected [{JOINT!r}]')
+    if len(msg.effort) != 1:
+        raise ValueError(f'command has {len(msg.effort)} efforts, expected 1')
+    tau2 = float(msg.effort[0])
+    if not math.isfinite(tau2):
+        raise ValueError(f'command force is not finite ({tau2})')
+    return stamp_to_ns(msg.header.stamp), tau2
+
+
+def named_values_msg(stamp_ns: int, names: Sequence[str],
+                     values: Sequence[float]) -> JointState:
+    """A JointState used as a stamped, named vector: quantity names, values in ``position``."""
+    msg = JointState()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.name = list(names)
+    msg.position = [float(v) for v in values]
+    return msg
+
+
+def parse_named_values(msg: JointState) -> tuple[int, dict[str, float]]:
+    """Inverse of :func:`named_values_msg`."""
+    if len(msg.name) != len(msg.position):
+        raise ValueError('named values: as many names as positions expected')
+    return stamp_to_ns(msg.header.stamp), dict(zip(msg.name, (float(v) for v in msg.position)))
+
+
+def ground_truth_msg(stamp_ns: int, truth: GroundTruth) -> JointState:
+    """``/plant/ground_truth`` in the order of :data:`GROUND_TRUTH_NAMES`."""
+    return named_values_msg(stamp_ns, GROUND_TRUTH_NAMES,
+                            (truth.x, truth.v, truth.friction, truth.tau1, truth.psi,
+                             truth.applied_force, truth.psi_mean, truth.stuck_time))
+
+
+def reference_msg(stamp_ns: int, ref: ReferenceSample) -> JointTrajectory:
+    """``/reference``: one point with y, y', y'' at ``time_from_start`` 0."""
+    msg = JointTrajectory()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.joint_names = [JOINT]
+    msg.points = [JointTrajectoryPoint(positions=[float(ref.y)], velocities=[float(ref.yd)],
+                                       accelerations=[float(ref.ydd)])]
+    return msg
+
+
+def parse_reference(msg: JointTrajectory) -> tuple[int, ReferenceSample]:
+    """``(stamp_ns, ReferenceSample)``; ``ValueError`` for a malformed or non-finite one."""
+    if list(msg.joint_names) != [JOINT] or len(msg.points) != 1:
+        raise ValueError(f'reference must have joint_names [{JOINT!r}] and one point')
+    p = msg.points[0]
+    if len(p.positions) != 1 or len(p.velocities) != 1 or len(p.accelerations) != 1:
+        raise ValueError('reference point needs one position, velocity and acceleration')
+    ref = ReferenceSample(float(p.positions[0]), float(p.velocities[0]),
+                          float(p.accelerations[0]))
+    if not all(math.isfinite(v) for v in (ref.y, ref.yd, ref.ydd)):
+        raise ValueError('reference is not finite')
+    return stamp_to_ns(msg.header.stamp), ref
+
+
+# -- parameters --------------------------------------------------------------------------------
+def descriptor(spec: ParameterSpec) -> ParameterDescriptor:
+    """The ``ParameterDescriptor`` of one table entry: description, range, choices, read-only."""
+    d = ParameterDescriptor(name=spec.name, description=spec.description,
+                            read_only=spec.read_only)
+    low = -math.inf if spec.low is None else spec.low
+    high = math.inf if spec.high is None else spec.high
+    if spec.kind is float and (spec.low is not None or spec.high is not None):
+        d.floating_point_range = [FloatingPointRange(from_value=float(low),
+                                                     to_value=float(high), step=0.0)]
+    elif spec.kind is int and (spec.low is not None or spec.high is not None):
+        d.integer_range = [IntegerRange(
+            from_value=int(spec.low) if spec.low is not None else -2 ** 63,
+            to_value=int(spec.high) if spec.high is not None else 2 ** 63 - 1, step=0)]
+    if spec.kind is str and spec.choices:
+        d.additional_constraints = f'one of: {", ".join(spec.choices)}'
+    elif spec.kind is list:
+        d.additional_constraints = ('list of strings' if spec.choices == ('str',)
+                                    else 'list of numbers')
+    return d
+
+
+def _python_value(value: Any) -> Any:
+    """rclpy's parameter value as the table's Python value (arrays become lists)."""
+    if isinstance(value, (array.array, tuple)):
+        return list(value)
+    return value
+
+
+def _declared_type(spec: ParameterSpec) -> Any:
+    """The default to declare with; an empty list needs its element type spelled out."""
+    if spec.kind is list and not spec.default:
+        return (Parameter.Type.STRING_ARRAY if spec.choices == ('str',)
+                else Parameter.Type.DOUBLE_ARRAY)
+    return spec.default
+
+
+class NodeParameters:
+    """Declares a node's parameters from the table, validates every change, applies it after.
+
+    Each node declares the ``shared`` section (the ``/**`` part of a scenario file) and its
+    own, so ``--params-file`` gives it exactly what the scenario says about it and nothing
+    else. Changes are checked with :meth:`ParameterSpec.check` and by ``check`` (which may
+    build core objects to test combinations) before rclpy stores them; ``apply`` runs after.
+
+    :param node: the node to declare on.
+    :param sections: table sections to declare.
+    :param check: given the candidate values after a change, return a reason to reject it or
+        None.
+    :param apply: called with the changed names after a successful change.
+    :raises ConfigurationError: if a given value has the wrong type or is out of range.
+    """
+
+    def __init__(self, node: Node, sections: Iterable[str], *,
+                 check: Callable[[dict[str, Any]], str | None] | None = None,
+                 apply: Callable[[set[str]], None] | None = None) -> None:
+        self._node = node
+        self.specs: dict[str, ParameterSpec] = {}
+        self.sections: dict[str, str] = {}
+        for section in sections:
+            for s in SPECS[section]:
+                self.specs.setdefault(s.name, s)
+                self.sections.setdefault(s.name, section)
+        self.values: dict[str, Any] = {}
+        for name, s in self.specs.items():
+            try:
+                param = node.declare_parameter(name, _declared_type(s), descriptor(s))
+            except (InvalidParameterTypeException, InvalidParameterValueException,
+                    ParameterException) as exc:
+                raise ConfigurationError(f'parameter {name}: {exc}') from None
+            value = _python_value(param.value)
+            if value is None:  # an empty list left unset
+                value = list(s.default)
+            try:
+                self.values[name] = s.check(value)
+            except ValueError as exc:
+                raise ConfigurationError(str(exc)) from None
+        self._check = check
+        self._apply = apply
+        node.add_on_set_parameters_callback(self._on_set)
+        node.add_post_set_parameters_callback(self._on_post_set)
+
+    def section(self, section: str) -> dict[str, Any]:
+        """The current values of one table section (defaults for what is not declared)."""
+        values = defaults(section)
+        values.update({n: v for n, v in self.values.items() if self.sections[n] == section})
+        return values
+
+    def scenario(self) -> Scenario:
+        """A :class:`Scenario` holding these values, to build core objects from."""
+        scenario = Scenario(source=f'node {self._node.get_name()}')
+        for section in set(self.sections.values()):
+            scenario.values[section] = self.section(section)
+        return scenario
+
+    def _candidate(self, parameters: Sequence[Parameter]) -> tuple[dict[str, Any], str | None]:
+        candidate = dict(self.values)
+        for p in parameters:
+            s = self.specs.get(p.name)
+            if s is None:
+                continue  # use_sim_time and other names this table does not own
+            try:
+                candidate[p.name] = s.check(_python_value(p.value))
+            except ValueError as exc:
+                return candidate, str(exc)
+        return candidate, None
+
+    def _on_set(self, parameters: list[Parameter]) -> SetParametersResult:
+        candidate, reason = self._candidate(parameters)
+        if reason is None and self._check is not None:
+            try:
+                reason = self._check(candidate)
+            except (ValueError, TypeError) as exc:
+                reason = str(exc)
+        if reason is not None:
+            return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    def _on_post_set(self, parameters: list[Parameter]) -> None:
+        candidate, _ = self._candidate(parameters)
+        changed = {p.name for p in parameters if p.name in self.specs}
+        self.values.update({n: candidate[n] for n in changed})
+        if changed and self._apply is not None:
+            self._apply(changed)
+
+
+def check_combination(build: Callable[[], Any]) -> str | None:
+    """Run a builder of core objects; its error message, or None when it succeeds."""
+    try:
+        build()
+    except ScenarioError as exc:
+        text = str(exc)
+        return text.split(': ', 1)[1] if text.startswith('node ') and ': ' in text else text
+    except (ValueError, TypeError) as exc:
+        return str(exc)
+    return None
+
+
+# -- main --------------------------------------------------------------------------------------
+def main_for(factory: Callable[[], Node], args: list[str] | None = None) -> int:
+    """Jazzy-style ``main``: init, spin until Ctrl-C or shutdown, destroy, try_shutdown.
+
+    A node that cannot be configured (a parameter of the wrong type, out of range or
+    inconsistent with the others) prints why and returns 2 instead of a traceback.
+    """
+    try:
+        rclpy.init(args=args)
+    except Exception as exc:  # rcl reports a malformed --params-file here
+        print(f'error: cannot initialise ROS 2: {exc}', file=sys.stderr)
+        return 2
+    node = None
+    code = 0
+    try:
+        node = factory()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ConfigurationError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        code = 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+def overrides_from_mapping(values: Mapping[str, Any]) -> list[Parameter]:
+    """rclpy ``Parameter`` overrides from plain values (empty lists left to the defaults)."""
+    return [Parameter(name, value=value) for name, value in values.items()
+            if not (isinstance(value, (list, tuple)) and len(value) == 0)]

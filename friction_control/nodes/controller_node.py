@@ -1,0 +1,254 @@
+"""Node ``controller``: friction estimator and tracking law on every encoder sample.
+
+The control law is the core's (:func:`friction_control.scenario.build_controller`, chosen by
+``law``); this node only matches samples with references and publishes the answer:
+
+* ``/encoder`` + ``/reference`` in, ``/force_command`` (stamped with the encoder sample it
+  answers) and ``/controller/state`` out; ``law: none`` publishes zero (open loop);
+* ``law: ideal`` is the oracle baseline: it alone subscribes to ``/plant/ground_truth`` (and
+  warns about it); no other law reads ground truth;
+* **lockstep**: sample k is answered only once the reference stamped t_k is held (both are
+  buffered by stamp, so the order of arrival does not matter);
+* **realtime**: the newest reference is extrapolated to the encoder stamp; when it is older
+  than ``reference_timeout_s`` the last one is held with zero velocity and acceleration;
+* samples stamped at or before the last answered one are ignored (duplicates, out of order);
+  a gap longer than ``max_sample_gap_s`` (and than 1.5 sample periods) re-initialises the
+  estimator. ``g1``, ``g2`` and ``force_limit_n`` may be changed while running; they apply
+  from the next sample.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from typing import Any
+
+from rclpy.context import Context
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from ..control import Oracle, TrackingGains
+from ..encoder import Measurement
+from ..reference import ReferenceSample
+from ..scenario import ScenarioError, build_controller
+from ..simulation import ns_to_s, s_to_ns
+from .common import (COMMAND_TOPIC, CONTROLLER_STATE_NAMES, CONTROLLER_STATE_TOPIC,
+                     ENCODER_TOPIC, GROUND_TRUTH_TOPIC, QOS, REFERENCE_TOPIC,
+                     ConfigurationError, NodeParameters, check_combination, command_msg,
+                     main_for, named_values_msg, parse_encoder, parse_named_values,
+                     parse_reference)
+
+MAX_BUFFERED = 10_000
+"""Most samples, references or ground truths held while waiting for their partners."""
+
+
+class ControllerNode(Node):
+    """The estimator and tracking law as a ROS 2 node.
+
+    :param context: rclpy context (None: the default one).
+    :param cli_args: node arguments, e.g. ``['--ros-args', '--params-file', 'x.yaml']``.
+    :param parameter_overrides: parameter values overriding the defaults.
+    :param node_name: node name; a scenario file's section for it is ``controller``.
+    :raises ConfigurationError: for parameters of a wrong type, out of range or inconsistent.
+    """
+
+    def __init__(self, *, context: Context | None = None, cli_args: list[str] | None = None,
+                 parameter_overrides: list[Parameter] | None = None,
+                 node_name: str = 'controller') -> None:
+        super().__init__(node_name, context=context, cli_args=cli_args,
+                         parameter_overrides=parameter_overrides)
+        try:
+            self._configure()
+        except ConfigurationError:
+            self.destroy_node()
+            raise
+
+    def _configure(self) -> None:
+        self.params = NodeParameters(self, ('shared', 'controller'), check=self._check,
+                                     apply=self._apply)
+        values = self.params.values
+        reason = check_combination(lambda: self._build(values))
+        if reason is not None:
+            raise ConfigurationError(reason)
+        self.controller = self._build(values)
+        self.law = values['law']
+        self.lockstep = values['timing_mode'] == 'lockstep'
+        self.period_ns = s_to_ns(values['sample_period_s'])
+        self.last_ns: int | None = None
+        """Stamp of the last answered sample."""
+        self.origin_ns: int | None = 0 if self.lockstep else None
+        self.answered = 0
+        self.ignored = 0
+        self.dropped = 0
+        self._samples: dict[int, tuple[float, float | None, float]] = {}
+        self._references: dict[int, ReferenceSample] = {}
+        self._latest_reference: tuple[int, ReferenceSample] | None = None
+        self._truths: dict[int, Oracle] = {}
+        self._holding = False
+        self._command_pub = self.create_publisher(JointState, COMMAND_TOPIC, QOS)
+        self._state_pub = self.create_publisher(JointState, CONTROLLER_STATE_TOPIC, QOS)
+        self.create_subscription(JointState, ENCODER_TOPIC, self._on_encoder, QOS)
+        self.create_subscription(JointTrajectory, REFERENCE_TOPIC, self._on_reference, QOS)
+        self._needs_oracle = bool(self.controller is not None
+                                  and self.controller.requires_oracle)
+        if self._needs_oracle:
+            self.create_subscription(JointState, GROUND_TRUTH_TOPIC, self._on_truth, QOS)
+            self.get_logger().warning(
+                'law ideal: oracle baseline; it reads the true state and external force from '
+                f'{GROUND_TRUTH_TOPIC}, which a real controller cannot')
+        self.get_logger().info(f'{values["timing_mode"]} controller: law {self.law}, '
+                               f'variant {values["variant"]}, g1 = {values["g1"]}, '
+                               f'g2 = {values["g2"]}')
+
+    def _build(self, values: dict[str, Any]) -> Any:
+        scenario = self.params.scenario()
+        scenario.values['controller'].update(
+            {n: v for n, v in values.items() if self.params.sections[n] == 'controller'})
+        try:
+            return build_controller(scenario.values['shared'], scenario.values['controller'],
+                                    scenario.friction(), scenario.source)
+        except ScenarioError as exc:
+            raise ConfigurationError(str(exc)) from None
+
+    # -- parameters ------------------------------------------------------------------------
+    def _check(self, candidate: dict[str, Any]) -> str | None:
+        try:
+            TrackingGains(candidate['g1'], candidate['g2'])
+        except ValueError as exc:
+            return str(exc)
+        return None
+
+    def _apply(self, changed: set[str]) -> None:
+        values = self.params.values
+        if self.controller is not None:
+            if changed & {'g1', 'g2'}:
+                self.controller.gains = TrackingGains(values['g1'], values['g2'])
+            if 'force_limit_n' in changed:
+                self.controller.force_limit = values['force_limit_n'] or math.inf
+        for name in sorted(changed):
+            self.get_logger().info(f'{name} set to {values[name]} (from the next sample)')
+
+    # -- inputs ----------------------------------------------------------------------------
+    def _stale(self, stamp: int) -> bool:
+        return self.last_ns is not None and stamp <= self.last_ns
+
+    def _on_encoder(self, msg: JointState) -> None:
+        try:
+            stamp, x, v, applied = parse_encoder(msg)
+        except ValueError as exc:
+            self.dropped += 1
+            self.get_logger().warning(f'dropped encoder sample: {exc}',
+                                      throttle_duration_sec=1.0)
+            return
+        if self._stale(stamp) or stamp in self._samples:
+            self.ignored += 1
+            return
+        if len(self._samples) < MAX_BUFFERED:
+            self._samples[stamp] = (x, v, applied)
+        self._process()
+
+    def _on_reference(self, msg: JointTrajectory) -> None:
+        try:
+            stamp, ref = parse_reference(msg)
+        except ValueError as exc:
+            self.get_logger().warning(f'dropped reference: {exc}', throttle_duration_sec=1.0)
+            return
+        if self._latest_reference is None or stamp >= self._latest_reference[0]:
+            self._latest_reference = (stamp, ref)
+        if self.lockstep and not self._stale(stamp) and len(self._references) < MAX_BUFFERED:
+            self._references[stamp] = ref
+        self._process()
+
+    def _on_truth(self, msg: JointState) -> None:
+        try:
+            stamp, values = parse_named_values(msg)
+            oracle = Oracle(x=values['x'], v=values['v'], tau1=values['tau1'])
+        except (ValueError, KeyError) as exc:
+            self.get_logger().warning(f'dropped ground truth: {exc}', throttle_duration_sec=1.0)
+            return
+        if not self._stale(stamp) and len(self._truths) < MAX_BUFFERED:
+            self._truths[stamp] = oracle
+        self._process()
+
+    def _reference_for(self, stamp: int) -> ReferenceSample | None:
+        """The reference at ``stamp``: exact in lockstep, extrapolated or held in realtime."""
+        if self.lockstep:
+            return self._references.get(stamp)
+        if self._latest_reference is None:
+            self.get_logger().warning('no reference yet: sample not answered',
+                                      throttle_duration_sec=1.0)
+            return None
+        ref_stamp, ref = self._latest_reference
+        age = ns_to_s(stamp - ref_stamp)
+        timeout = self.params.values['reference_timeout_s']
+        if timeout > 0.0 and age > timeout:
+            if not self._holding:
+                self._holding = True
+                self.get_logger().warning(
+                    f'no reference for {age:.3f} s (> reference_timeout_s = {timeout} s): '
+                    f'holding y = {ref.y:.6g} m with zero velocity and acceleration')
+            return ReferenceSample(ref.y, 0.0, 0.0)
+        if self._holding:
+            self._holding = False
+            self.get_logger().info('reference resumed')
+        return ref.extrapolate(age)
+
+    # -- answering -------------------------------------------------------------------------
+    def _process(self) -> None:
+        for stamp in sorted(self._samples):
+            if self._stale(stamp):
+                del self._samples[stamp]
+                continue
+            ref = self._reference_for(stamp)
+            oracle = self._truths.get(stamp) if self._needs_oracle else None
+            if ref is None or (self._needs_oracle and oracle is None):
+                continue
+            self._answer(stamp, self._samples.pop(stamp), ref, oracle)
+        for buffer in (self._references, self._truths):
+            for stamp in [s for s in buffer if self._stale(s)]:
+                del buffer[stamp]
+
+    def _answer(self, stamp: int, sample: tuple[float, float | None, float],
+                ref: ReferenceSample, oracle: Oracle | None) -> None:
+        x, v, applied = sample
+        gap_ns = max(s_to_ns(self.params.values['max_sample_gap_s']),
+                     3 * self.period_ns // 2)
+        if self.last_ns is not None and stamp - self.last_ns > gap_ns:
+            if self.controller is not None:
+                self.controller.reset()
+            self.get_logger().warning(f'{(stamp - self.last_ns) / 1e9:.3f} s since the last '
+                                      f'sample: estimator re-initialised')
+        if self.origin_ns is None:
+            self.origin_ns = stamp
+        meas = Measurement(t=ns_to_s(stamp - self.origin_ns), x=x, v=v, applied_force=applied)
+        self.last_ns = stamp
+        if self.controller is None:
+            tau2, psi_hat, velocity, accel = 0.0, math.nan, math.nan if v is None else v, 0.0
+            error = x - ref.y
+        else:
+            try:
+                out = self.controller.update(meas, ref, oracle)
+            except ValueError as exc:
+                self.get_logger().error(f'sample at {stamp / 1e9:.3f} s not answered: {exc}',
+                                        throttle_duration_sec=1.0)
+                return
+            tau2, psi_hat, velocity = out.tau2, out.psi_hat, out.velocity
+            accel, error = out.desired_acceleration, out.tracking_error
+        if not math.isfinite(tau2):
+            self.get_logger().error(f'non-finite command {tau2} at {stamp / 1e9:.3f} s not '
+                                    f'sent', throttle_duration_sec=1.0)
+            return
+        self._command_pub.publish(command_msg(stamp, tau2))
+        self._state_pub.publish(named_values_msg(
+            stamp, CONTROLLER_STATE_NAMES, (psi_hat, error, tau2, velocity, accel, ref.y)))
+        self.answered += 1
+
+
+def main(args: list[str] | None = None) -> int:
+    """``ros2 run friction_control controller --ros-args --params-file <scenario>``."""
+    return main_for(ControllerNode, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,308 @@
+"""Node ``plant``: the stage with exact stick-slip, its encoder, and (lockstep) the clock.
+
+It runs :class:`~friction_control.simulation.SampledPlant` and only wires it to ROS:
+
+* publishes ``/encoder`` every sample period, ``/plant/ground_truth`` right after it, and in
+  lockstep ``/clock`` right before it;
+* takes ``/force_command`` (zero-order hold from the moment it is applied); a command that is
+  not finite or not shaped ``name: [stage], effort: [tau2]`` is dropped and counted, never
+  integrated; no valid command for ``command_timeout_s`` (sim seconds) drops the force to zero;
+* **lockstep**: the plant owns time (it never uses sim time itself) and publishes sample k,
+  then waits for the command stamped t_k before integrating to t_{k+1}; a steady-clock
+  ``lockstep_timeout_s`` continues with the last command, so a dead controller cannot hang it.
+  The sequence is :func:`~friction_control.simulation.simulate`'s, sample for sample;
+* **realtime**: a wall-clock timer samples at t_k = k Delta after the start; a command is
+  applied when it arrives (the plant integrates to the arrival time with the old one first),
+  and the encoder's effort reports the mean force actually applied, so the balance stays exact.
+
+Before stepping, in both modes, the plant waits (at most ``startup_timeout_s``) until a
+controller (a node publishing ``/force_command`` and subscribed to ``/encoder``) and a
+reference (publishing ``/reference``, in lockstep subscribed to ``/clock``) are matched. After
+``duration_s`` it stops, logs ``done`` and publishes nothing more.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from typing import Any
+
+from rclpy.clock import Clock, ClockType
+from rclpy.context import Context
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+
+from ..scenario import ScenarioError
+from ..simulation import SampledPlant, s_to_ns
+from .common import (CLOCK_TOPIC, COMMAND_TOPIC, ENCODER_TOPIC, GROUND_TRUTH_TOPIC, QOS,
+                     REFERENCE_TOPIC, ConfigurationError, NodeParameters, check_combination,
+                     encoder_msg, ground_truth_msg, main_for, ns_to_stamp, parse_command)
+
+STARTUP_POLL_S = 0.05
+"""How often the graph is checked for peers before the start (steady time, s)."""
+STARTUP_GRACE_S = 1.0
+"""Steady wait after the peers are seen, so that the discovery of other readers (recorder,
+run collector) completes before sample 0."""
+
+STEPPING_MESSAGE = 'peers matched: stepping'
+"""Logged once at the first sample (the run command watches for it)."""
+DONE_MESSAGE = 'done: '
+"""Starts the line logged once after the last sample."""
+
+
+class PlantNode(Node):
+    """The simulated stage as a ROS 2 node.
+
+    :param context: rclpy context (None: the default one).
+    :param cli_args: node arguments, e.g. ``['--ros-args', '--params-file', 'x.yaml']``.
+    :param parameter_overrides: parameter values overriding the defaults.
+    :param node_name: node name; a scenario file's section for it is ``plant``.
+    :raises ConfigurationError: for parameters of a wrong type, out of range or inconsistent.
+    """
+
+    def __init__(self, *, context: Context | None = None, cli_args: list[str] | None = None,
+                 parameter_overrides: list[Parameter] | None = None,
+                 node_name: str = 'plant') -> None:
+        super().__init__(node_name, context=context, cli_args=cli_args,
+                         parameter_overrides=parameter_overrides)
+        try:
+            self._configure()
+        except ConfigurationError:
+            self.destroy_node()
+            raise
+
+    def _configure(self) -> None:
+        self.params = NodeParameters(self, ('shared', 'plant'), check=self._check,
+                                     apply=self._apply)
+        values = self.params.values
+        reason = check_combination(self._build)
+        if reason is not None:
+            raise ConfigurationError(reason)
+        self.sim = self._build()
+        self.period_ns = s_to_ns(values['sample_period_s'])
+        self.samples = int(math.floor(s_to_ns(values['duration_s']) / self.period_ns + 1e-9))
+        """Index n of the last sample: samples 0..n are published, as in ``simulate``."""
+        self.lockstep = values['timing_mode'] == 'lockstep'
+        if self.lockstep and self.get_parameter('use_sim_time').value:
+            self.get_logger().warning('use_sim_time is true, but in lockstep the plant owns '
+                                      'time and publishes /clock itself; its steps do not '
+                                      'depend on it')
+        self.k = 0
+        self.command = 0.0
+        self.last_command_ns = 0
+        self.dropped_commands = 0
+        self.stale_commands = 0
+        self.lockstep_timeouts = 0
+        self.started = False
+        self.done = False
+        self._command_timed_out = False
+        self._start_ns = 0
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._encoder_pub = self.create_publisher(JointState, ENCODER_TOPIC, QOS)
+        self._truth_pub = self.create_publisher(JointState, GROUND_TRUTH_TOPIC, QOS)
+        self._clock_pub = (self.create_publisher(ClockMsg, CLOCK_TOPIC, QOS)
+                           if self.lockstep else None)
+        self._command_sub = self.create_subscription(JointState, COMMAND_TOPIC,
+                                                     self._on_command, QOS)
+        self._lockstep_timer = None
+        self._sample_timer = None
+        self._startup_began = self._steady.now()
+        self._ready_since = None
+        self._startup_timer = self.create_timer(STARTUP_POLL_S, self._on_startup_poll,
+                                                clock=self._steady)
+        self.get_logger().info(
+            f'{values["timing_mode"]} plant: Delta = {values["sample_period_s"]} s, '
+            f'{self.samples + 1} samples to t = {self.samples * self.period_ns / 1e9:g} s; '
+            f'waiting for controller and reference')
+
+    def _build(self) -> SampledPlant:
+        try:
+            return SampledPlant.from_scenario(self.params.scenario())
+        except ScenarioError as exc:
+            raise ConfigurationError(str(exc)) from None
+
+    # -- parameters ------------------------------------------------------------------------
+    def _check(self, candidate: dict[str, Any]) -> str | None:
+        return None  # the mutable ones (timeouts) are fully checked by their ranges
+
+    def _apply(self, changed: set[str]) -> None:
+        if 'lockstep_timeout_s' in changed and self._lockstep_timer is not None:
+            self._lockstep_timer.cancel()
+            self.destroy_timer(self._lockstep_timer)
+            self._lockstep_timer = self._create_lockstep_timer()
+        for name in changed:
+            self.get_logger().info(f'{name} set to {self.params.values[name]}')
+
+    # -- start-up --------------------------------------------------------------------------
+    def _peers(self) -> list[str]:
+        """What is still missing before the first sample (empty when ready)."""
+        def nodes(infos: Any) -> set[tuple[str, str]]:
+            return {(i.node_namespace, i.node_name) for i in infos}
+
+        missing = []
+        controllers = (nodes(self.get_publishers_info_by_topic(COMMAND_TOPIC))
+                       & nodes(self.get_subscriptions_info_by_topic(ENCODER_TOPIC)))
+        if (not controllers or self._command_sub.get_publisher_count() < 1
+                or self._encoder_pub.get_subscription_count() < 1):
+            missing.append('a controller (publishing /force_command, subscribed to /encoder)')
+        references = nodes(self.get_publishers_info_by_topic(REFERENCE_TOPIC))
+        if self.lockstep:
+            references &= nodes(self.get_subscriptions_info_by_topic(CLOCK_TOPIC))
+            if self._clock_pub.get_subscription_count() < 1:
+                references = set()
+        if not references:
+            missing.append('a reference (publishing /reference'
+                           + (', subscribed to /clock)' if self.lockstep else ')'))
+        # Every reader the graph knows of (controller, recorder, run collector) matched, so
+        # none misses sample 0.
+        for topic, pub in ((ENCODER_TOPIC, self._encoder_pub),
+                           (GROUND_TRUTH_TOPIC, self._truth_pub),
+                           (CLOCK_TOPIC, self._clock_pub)):
+            if pub is not None and pub.get_subscription_count() < self.count_subscribers(topic):
+                missing.append(f'matching every subscriber of {topic}')
+        return missing
+
+    def _on_startup_poll(self) -> None:
+        now = self._steady.now()
+        waited = (now - self._startup_began).nanoseconds / 1e9
+        missing = self._peers()
+        if not missing:
+            if self._ready_since is None:
+                self._ready_since = now
+            if (now - self._ready_since).nanoseconds / 1e9 < STARTUP_GRACE_S:
+                return
+        elif waited < self.params.values['startup_timeout_s']:
+            self._ready_since = None
+            return
+        else:
+            self.get_logger().warning(f'started after {waited:.1f} s without '
+                                      f'{" and ".join(missing)}')
+        self._startup_timer.cancel()
+        self.destroy_timer(self._startup_timer)
+        self._start()
+
+    def _start(self) -> None:
+        self.started = True
+        if self.lockstep:
+            self._lockstep_timer = self._create_lockstep_timer()
+        else:
+            self._start_ns = self.get_clock().now().nanoseconds
+            self._sample_timer = self.create_timer(self.period_ns / 1e9, self._on_sample_timer)
+        self.get_logger().info(STEPPING_MESSAGE)
+        self._publish_sample()
+        if self.k >= self.samples:
+            self._finish()
+
+    def _create_lockstep_timer(self) -> Any:
+        return self.create_timer(self.params.values['lockstep_timeout_s'],
+                                 self._on_lockstep_timeout, clock=self._steady)
+
+    # -- stepping --------------------------------------------------------------------------
+    def _stamp(self, t_ns: int) -> int:
+        """Message stamp of plant time ``t_ns``: itself in lockstep, wall time in realtime."""
+        return t_ns if self.lockstep else self._start_ns + t_ns
+
+    def _publish_sample(self) -> None:
+        """Sample k: clock (lockstep), then encoder, then ground truth, all stamped t_k."""
+        meas, truth = self.sim.sample()
+        stamp = self._stamp(self.sim.t_ns)
+        if self._clock_pub is not None:
+            self._clock_pub.publish(ClockMsg(clock=ns_to_stamp(stamp)))
+        self._encoder_pub.publish(encoder_msg(stamp, meas))
+        self._truth_pub.publish(ground_truth_msg(stamp, truth))
+        if self._lockstep_timer is not None:
+            self._lockstep_timer.reset()
+
+    def _advance(self, t_ns: int) -> None:
+        """Integrate to ``t_ns`` with the held command, or zero force once it is too old."""
+        tau2 = self.command
+        timeout_ns = s_to_ns(self.params.values['command_timeout_s'])
+        if timeout_ns > 0 and self.sim.t_ns - self.last_command_ns > timeout_ns:
+            if not self._command_timed_out:
+                self._command_timed_out = True
+                self.get_logger().warning(
+                    f'no valid command for more than {timeout_ns / 1e9:g} s (sim time) at '
+                    f't = {self.sim.t_ns / 1e9:.3f} s: force set to zero until one arrives')
+            tau2 = 0.0
+        self.sim.advance_to(t_ns, tau2)
+
+    def _next_sample(self) -> None:
+        """Integrate to t_{k+1} and publish it; finish after the last."""
+        self._advance((self.k + 1) * self.period_ns)
+        self.k += 1
+        self._publish_sample()
+        if self.k >= self.samples:
+            self._finish()
+
+    def _finish(self) -> None:
+        self.done = True
+        for timer in (self._lockstep_timer, self._sample_timer):
+            if timer is not None:
+                timer.cancel()
+        self.get_logger().info(
+            f'{DONE_MESSAGE}{self.k + 1} samples to t = {self.sim.t_ns / 1e9:g} s; '
+            f'{self.dropped_commands} malformed commands dropped, '
+            f'{self.lockstep_timeouts} lockstep timeouts')
+
+    def _take(self, tau2: float, t_ns: int) -> None:
+        self.command = tau2
+        self.last_command_ns = t_ns
+        if self._command_timed_out:
+            self._command_timed_out = False
+            self.get_logger().info(f'commands resumed at t = {t_ns / 1e9:.3f} s')
+
+    def _on_command(self, msg: JointState) -> None:
+        try:
+            stamp, tau2 = parse_command(msg)
+        except ValueError as exc:
+            self.dropped_commands += 1
+            self.get_logger().warning(f'dropped command ({self.dropped_commands} so far): '
+                                      f'{exc}', throttle_duration_sec=1.0)
+            return
+        if not self.started or self.done:
+            return
+        if self.lockstep:
+            if stamp != self.sim.t_ns:
+                self.stale_commands += 1  # answers an earlier sample, already stepped past
+                return
+            self._take(tau2, self.sim.t_ns)
+            self._next_sample()
+        else:
+            now = self._now()
+            self._catch_up(now)
+            if self.done:
+                return
+            self._advance(max(now, self.sim.t_ns))
+            self._take(tau2, self.sim.t_ns)
+
+    def _on_lockstep_timeout(self) -> None:
+        if not self.started or self.done:
+            return
+        self.lockstep_timeouts += 1
+        self.get_logger().warning(
+            f'no command for t = {self.sim.t_ns / 1e9:.3f} s within '
+            f'{self.params.values["lockstep_timeout_s"]} s (wall): continuing with the last '
+            f'({self.lockstep_timeouts} timeouts so far)', throttle_duration_sec=1.0)
+        self._next_sample()
+
+    # -- realtime --------------------------------------------------------------------------
+    def _now(self) -> int:
+        return self.get_clock().now().nanoseconds - self._start_ns
+
+    def _catch_up(self, now_ns: int) -> None:
+        while not self.done and (self.k + 1) * self.period_ns <= now_ns:
+            self._next_sample()
+
+    def _on_sample_timer(self) -> None:
+        if not self.done:
+            self._catch_up(self._now())
+
+
+def main(args: list[str] | None = None) -> int:
+    """``ros2 run friction_control plant --ros-args --params-file <scenario>``."""
+    return main_for(PlantNode, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,137 @@
+"""Node ``reference``: publishes y, y', y'' of the scenario's reference on ``/reference``.
+
+* **lockstep**: one reference per ``/clock`` tick, stamped with and evaluated at the tick's
+  time, so the controller finds the reference for every sample (no sim-time timer, whose
+  firing times would depend on how ``/clock`` is delivered);
+* **realtime**: a wall-clock timer at ``publish_rate_hz``, stamped with the node clock. Time 0
+  is the stamp of the first ``/encoder`` sample, i.e. the plant's start, so that y(0) meets
+  x(0) as in ``simulate``; until the plant starts, y(0) is published (stamped now).
+
+``amplitude_m``, ``frequency_rad_s`` and ``offset_m`` may be changed while running and apply
+from the next sample; a new frequency keeps the sine's argument continuous (the phase is
+adjusted at the time of the last published sample), so y does not jump because of it.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from typing import Any
+
+from rclpy.context import Context
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from ..reference import Reference, SineReference
+from ..scenario import ScenarioError, build_reference
+from ..simulation import ns_to_s
+from .common import (CLOCK_TOPIC, ENCODER_TOPIC, QOS, REFERENCE_TOPIC, ConfigurationError,
+                     NodeParameters, check_combination, main_for, reference_msg, stamp_to_ns)
+
+
+class ReferenceNode(Node):
+    """The reference generator as a ROS 2 node.
+
+    :param context: rclpy context (None: the default one).
+    :param cli_args: node arguments, e.g. ``['--ros-args', '--params-file', 'x.yaml']``.
+    :param parameter_overrides: parameter values overriding the defaults.
+    :param node_name: node name; a scenario file's section for it is ``reference``.
+    :raises ConfigurationError: for parameters of a wrong type, out of range or inconsistent.
+    """
+
+    def __init__(self, *, context: Context | None = None, cli_args: list[str] | None = None,
+                 parameter_overrides: list[Parameter] | None = None,
+                 node_name: str = 'reference') -> None:
+        super().__init__(node_name, context=context, cli_args=cli_args,
+                         parameter_overrides=parameter_overrides)
+        try:
+            self._configure()
+        except ConfigurationError:
+            self.destroy_node()
+            raise
+
+    def _configure(self) -> None:
+        self.params = NodeParameters(self, ('shared', 'reference'), check=self._check,
+                                     apply=self._apply)
+        values = self.params.values
+        reason = check_combination(lambda: self._build(values))
+        if reason is not None:
+            raise ConfigurationError(reason)
+        self.reference: Reference = self._build(values)
+        self.lockstep = values['timing_mode'] == 'lockstep'
+        self.published = 0
+        self.last_ns: int | None = None
+        """Stamp of the last published reference."""
+        self._last_t = 0.0
+        self._pub = self.create_publisher(JointTrajectory, REFERENCE_TOPIC, QOS)
+        if self.lockstep:
+            self.create_subscription(ClockMsg, CLOCK_TOPIC, self._on_clock, QOS)
+        else:
+            self._origin_ns: int | None = None
+            self._encoder_sub = self.create_subscription(JointState, ENCODER_TOPIC,
+                                                         self._on_first_encoder, QOS)
+            self.create_timer(1.0 / values['publish_rate_hz'], self._on_timer)
+        self.get_logger().info(f'{values["timing_mode"]} reference: {values["shape"]}')
+
+    def _build(self, values: dict[str, Any]) -> Reference:
+        try:
+            return build_reference(
+                {n: v for n, v in values.items() if self.params.sections[n] == 'reference'},
+                f'node {self.get_name()}')
+        except ScenarioError as exc:
+            raise ConfigurationError(str(exc)) from None
+
+    # -- parameters ------------------------------------------------------------------------
+    def _check(self, candidate: dict[str, Any]) -> str | None:
+        return check_combination(lambda: self._build(candidate))
+
+    def _apply(self, changed: set[str]) -> None:
+        new = self._build(self.params.values)
+        old = self.reference
+        if isinstance(old, SineReference) and isinstance(new, SineReference):
+            # Same argument at the last sample: omega_new t + phase_new = omega t + phase.
+            t = self._last_t
+            phase = math.remainder(old.omega * t + old.phase - new.omega * t, 2.0 * math.pi)
+            new = SineReference(new.amplitude, new.omega, phase, new.offset)
+        self.reference = new
+        for name in sorted(changed):
+            self.get_logger().info(f'{name} set to {self.params.values[name]} '
+                                   f'(from the next sample)')
+
+    # -- publishing ------------------------------------------------------------------------
+    def _publish(self, stamp_ns: int, t: float) -> None:
+        self._pub.publish(reference_msg(stamp_ns, self.reference.evaluate(t)))
+        self._last_t = t
+        self.last_ns = stamp_ns
+        self.published += 1
+
+    def _on_clock(self, msg: ClockMsg) -> None:
+        stamp = stamp_to_ns(msg.clock)
+        if self.last_ns is not None and stamp <= self.last_ns:
+            return  # a repeated or older tick: already answered
+        self._publish(stamp, ns_to_s(stamp))
+
+    def _on_first_encoder(self, msg: JointState) -> None:
+        """Realtime: the plant's first sample fixes time 0; then stop listening."""
+        if self._origin_ns is None:
+            self._origin_ns = stamp_to_ns(msg.header.stamp)
+            self.get_logger().info('plant started: reference time 0 set to its first sample')
+        if self._encoder_sub is not None:
+            self.destroy_subscription(self._encoder_sub)
+            self._encoder_sub = None
+
+    def _on_timer(self) -> None:
+        now = self.get_clock().now().nanoseconds
+        t = 0.0 if self._origin_ns is None else ns_to_s(max(0, now - self._origin_ns))
+        self._publish(now, t)
+
+
+def main(args: list[str] | None = None) -> int:
+    """``ros2 run friction_control reference --ros-args --params-file <scenario>``."""
+    return main_for(ReferenceNode, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,498 @@
+"""``run``: the scenario through ROS 2, each node in its own process, then the metrics.
+
+``python -m friction_control run config/x.yaml [--mode lockstep|realtime] [--duration S]
+[--out runs/NAME.mcap] [--window-start S] [--json]`` starts plant, controller and reference
+exactly as ``ros2 run`` would (``python -m friction_control.nodes.<x>_node --ros-args
+--params-file <scenario> -p timing_mode:=... -p use_sim_time:=...``) in an isolated domain with
+localhost-only discovery, collects what they publish with a small node of its own
+(:class:`Collector`), stops them with SIGINT once the plant has done ``duration_s``, and prints
+the same metrics as ``simulate``. With ``--out`` and the recorder installed, a fourth process
+records the run into that file. Node output goes to ``<log dir>/<node>.log``; the log directory
+is printed (``<out>.logs/`` with ``--out``, else a fresh temporary directory).
+"""
+from __future__ import annotations
+
+import argparse
+import bisect
+import importlib.util
+import json
+import math
+import os
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from .metrics import COLUMNS, compute_metrics, format_metrics
+from .reference import ReferenceSample
+from .scenario import Scenario, ScenarioError
+from .simulation import s_to_ns, write_trajectory_csv
+
+NODES = ('reference', 'controller', 'plant')
+"""Started in this order; the plant waits for the others anyway."""
+SIGINT_WAIT_S = 10.0
+"""Wall time a node gets to stop after SIGINT before SIGTERM, then as long before SIGKILL."""
+FIRST_SAMPLE_MARGIN_S = 60.0
+"""Wall time, beyond the plant's startup_timeout_s, for processes to start and match."""
+STALL_S = 10.0
+"""Wall time without a new plant sample (beyond the lockstep timeout) that fails the run."""
+ANSWER_GRACE_S = 3.0
+"""Wall time to wait for the controller's answer to the last sample."""
+UNSEEN_START_S = 5.0
+"""Wall time after the plant's start without any of its samples that aborts an attempt."""
+ATTEMPTS = 3
+"""Runs tried when this collector misses samples (a discovery race under heavy load)."""
+
+
+# -- collection ------------------------------------------------------------------------------
+@dataclass
+class Recording:
+    """Everything published on the package's topics, keyed by stamp (ns)."""
+
+    truth: dict[int, dict[str, float]] = field(default_factory=dict)
+    encoder: dict[int, tuple[float, float | None, float]] = field(default_factory=dict)
+    reference: dict[int, ReferenceSample] = field(default_factory=dict)
+    command: dict[int, float] = field(default_factory=dict)
+    state: dict[int, dict[str, float]] = field(default_factory=dict)
+
+    def columns(self, origin_ns: int | None = None) -> dict[str, np.ndarray]:
+        """One row per plant sample, in :data:`friction_control.metrics.COLUMNS`.
+
+        ``t`` counts from ``origin_ns`` (default: the first sample). ``y`` is the reference
+        the controller used (its state), ``yd``, ``ydd`` the published reference at the stamp
+        (extrapolated from the newest earlier one when none has that stamp); ``tau2`` the
+        command answering the sample. What was not received is NaN.
+        """
+        stamps = sorted(self.truth)
+        if origin_ns is None:
+            origin_ns = stamps[0] if stamps else 0
+        ref_stamps = sorted(self.reference)
+        rows = np.full((len(stamps), len(COLUMNS)), math.nan)
+        index = {c: i for i, c in enumerate(COLUMNS)}
+        for r, stamp in enumerate(stamps):
+            row = rows[r]
+            truth = self.truth[stamp]
+            row[index['t']] = (stamp - origin_ns) / 1e9
+            for col, key in (('x', 'x'), ('v', 'v'), ('tau1', 'tau1'),
+                             ('applied', 'applied_force'), ('friction', 'friction'),
+                             ('psi', 'psi'), ('psi_mean', 'psi_mean'),
+                             ('stuck_time', 'stuck_time')):
+                row[index[col]] = truth.get(key, math.nan)
+            if stamp in self.encoder:
+                x, v, _ = self.encoder[stamp]
+                row[index['x_meas']] = x
+                row[index['v_meas']] = math.nan if v is None else v
+            ref = self.reference.get(stamp)
+            if ref is None:
+                i = bisect.bisect_right(ref_stamps, stamp) - 1
+                if i >= 0:
+                    ref = self.reference[ref_stamps[i]].extrapolate(
+                        (stamp - ref_stamps[i]) / 1e9)
+            if ref is not None:
+                row[index['y']], row[index['yd']], row[index['ydd']] = ref.y, ref.yd, ref.ydd
+            state = self.state.get(stamp)
+            if state is not None:
+                row[index['y']] = state.get('y', row[index['y']])
+                row[index['psi_hat']] = state.get('psi_hat', math.nan)
+                row[index['tau2']] = state.get('tau2', math.nan)
+            if stamp in self.command:
+                row[index['tau2']] = self.command[stamp]
+        return {c: rows[:, i].copy() for i, c in enumerate(COLUMNS)}
+
+
+def make_collector(context: Any, recording: Recording | None = None) -> Any:
+    """A node that subscribes (reliably) to every topic and fills a :class:`Recording`.
+
+    Built lazily so that importing this module (for ``--help``) does not import rclpy.
+    """
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+    from trajectory_msgs.msg import JointTrajectory
+
+    from .nodes import common
+
+    class Collector(Node):
+        """Records the run; the ``run`` command's and the test harness's own node."""
+
+        def __init__(self) -> None:
+            super().__init__('run_collector', context=context,
+                             start_parameter_services=False)
+            self.recording = recording if recording is not None else Recording()
+            self.malformed = 0
+            q = common.COLLECTOR_QOS
+            self.subscriptions_by_topic = {
+                common.GROUND_TRUTH_TOPIC: self.create_subscription(
+                    JointState, common.GROUND_TRUTH_TOPIC, self._on_truth, q),
+                common.ENCODER_TOPIC: self.create_subscription(
+                    JointState, common.ENCODER_TOPIC, self._on_encoder, q),
+                common.REFERENCE_TOPIC: self.create_subscription(
+                    JointTrajectory, common.REFERENCE_TOPIC, self._on_reference, q),
+                common.COMMAND_TOPIC: self.create_subscription(
+                    JointState, common.COMMAND_TOPIC, self._on_command, q),
+                common.CONTROLLER_STATE_TOPIC: self.create_subscription(
+                    JointState, common.CONTROLLER_STATE_TOPIC, self._on_state, q),
+            }
+
+        def _guard(self, parse: Any, msg: Any) -> Any:
+            try:
+                return parse(msg)
+            except ValueError:
+                self.malformed += 1
+                return None
+
+        def _on_truth(self, msg: JointState) -> None:
+            got = self._guard(common.parse_named_values, msg)
+            if got is not None:
+                self.recording.truth[got[0]] = got[1]
+
+        def _on_state(self, msg: JointState) -> None:
+            got = self._guard(common.parse_named_values, msg)
+            if got is not None:
+                self.recording.state[got[0]] = got[1]
+
+        def _on_encoder(self, msg: JointState) -> None:
+            got = self._guard(common.parse_encoder, msg)
+            if got is not None:
+                self.recording.encoder[got[0]] = got[1:]
+
+        def _on_reference(self, msg: JointTrajectory) -> None:
+            got = self._guard(common.parse_reference, msg)
+            if got is not None:
+                self.recording.reference[got[0]] = got[1]
+
+        def _on_command(self, msg: JointState) -> None:
+            got = self._guard(common.parse_command, msg)
+            if got is not None:
+                self.recording.command[got[0]] = got[1]
+
+    return Collector()
+
+
+def sample_count(scenario: Scenario, duration: float) -> int:
+    """Index n of the last sample of a run of ``duration`` seconds (as ``simulate``)."""
+    period_ns = s_to_ns(scenario.sample_period)
+    return int(math.floor(s_to_ns(duration) / period_ns + 1e-9))
+
+
+# -- processes -------------------------------------------------------------------------------
+@dataclass
+class NodeProcess:
+    """One node's OS process and its log file."""
+
+    name: str
+    process: subprocess.Popen
+    log_path: Path
+    log: IO[bytes]
+
+    def tail(self, lines: int = 20) -> str:
+        self.log.flush()
+        try:
+            text = self.log_path.read_text(errors='replace')
+        except OSError:
+            return '(no log)'
+        return '\n'.join(text.splitlines()[-lines:])
+
+
+def node_command(module: str, scenario: str, overrides: dict[str, str]) -> list[str]:
+    """What ``ros2 run`` executes for a node: its module, the scenario and ``-p`` overrides."""
+    cmd = [sys.executable, '-m', module, '--ros-args', '--params-file', scenario]
+    for name, value in overrides.items():
+        cmd += ['-p', f'{name}:={value}']
+    return cmd
+
+
+def child_environment(domain_id: int, log_dir: Path) -> dict[str, str]:
+    """The nodes' environment: the run's domain, localhost discovery, logs in the run dir."""
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(domain_id)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['ROS_LOG_DIR'] = str(log_dir)
+    env['PYTHONUNBUFFERED'] = '1'
+    package_root = str(Path(__file__).resolve().parent.parent)
+    env['PYTHONPATH'] = os.pathsep.join(p for p in (package_root, env.get('PYTHONPATH'))
+                                        if p)
+    return env
+
+
+def stop_processes(processes: list[NodeProcess]) -> dict[str, int]:
+    """SIGINT, a bounded wait, then SIGTERM and SIGKILL; the exit codes by node."""
+    for p in processes:
+        if p.process.poll() is None:
+            p.process.send_signal(signal.SIGINT)
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        deadline = time.monotonic() + SIGINT_WAIT_S
+        while time.monotonic() < deadline and any(p.process.poll() is None for p in processes):
+            time.sleep(0.05)
+        for p in processes:
+            if p.process.poll() is None:
+                p.process.send_signal(sig)
+    codes = {}
+    for p in processes:
+        codes[p.name] = p.process.wait()
+        p.log.close()
+    return codes
+
+
+class RunError(RuntimeError):
+    """The run failed; the message says which node and why."""
+
+
+class MissedStart(RunError):
+    """This collector missed the start of the run (the run may be retried)."""
+
+
+_stepping_seen: dict[int, float] = {}
+
+
+def plant_done(plant: NodeProcess) -> bool:
+    """Whether the plant's log says it has done its duration."""
+    from .nodes.plant_node import DONE_MESSAGE
+    plant.log.flush()
+    try:
+        return DONE_MESSAGE in plant.log_path.read_text(errors='replace')
+    except OSError:
+        return False
+
+
+def plant_stepping_since(plant: NodeProcess, now: float) -> float:
+    """Seconds since the plant's log said it started stepping (0 before)."""
+    from .nodes.plant_node import STEPPING_MESSAGE
+    pid = plant.process.pid
+    if pid not in _stepping_seen:
+        plant.log.flush()
+        try:
+            if STEPPING_MESSAGE in plant.log_path.read_text(errors='replace'):
+                _stepping_seen[pid] = now
+        except OSError:
+            pass
+    return now - _stepping_seen.get(pid, now)
+
+
+# -- command ---------------------------------------------------------------------------------
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('scenario', help='scenario file (ROS 2 parameter YAML)')
+    parser.add_argument('--mode', choices=('lockstep', 'realtime'), default=None,
+                        help='timing mode; default the scenario\'s timing_mode')
+    parser.add_argument('--duration', type=float, default=None,
+                        help='simulated time (s); default the scenario\'s duration_s')
+    parser.add_argument('--out', metavar='FILE.mcap', default=None,
+                        help='record the run with the recorder node into this file')
+    parser.add_argument('--window-start', type=float, default=None,
+                        help='start of the metric window (s); default 20 s')
+    parser.add_argument('--json', action='store_true', help='print metrics as JSON')
+    parser.add_argument('--trajectory', metavar='FILE.csv',
+                        help='write one row per sample, as simulate --trajectory does')
+    parser.add_argument('--log-dir', default=None,
+                        help='directory for the node logs; default <out>.logs or a temporary '
+                        'directory')
+
+
+def recorder_available() -> bool:
+    """Whether the recorder node is part of this build (``--out`` needs it)."""
+    try:
+        return importlib.util.find_spec('friction_control.nodes.recorder_node') is not None
+    except ImportError:
+        return False
+
+
+def execute(args: argparse.Namespace) -> int:
+    try:
+        scenario = Scenario.from_file(args.scenario)
+    except ScenarioError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
+    duration = scenario.duration if args.duration is None else args.duration
+    if not duration > 0.0:
+        print(f'error: --duration must be > 0 s, got {duration}', file=sys.stderr)
+        return 2
+    if args.out and not recorder_available():
+        print('error: --out needs the recorder node (friction_control.nodes.recorder_node), '
+              'which is not installed', file=sys.stderr)
+        return 2
+    mode = args.mode or scenario.values['shared']['timing_mode']
+    if 'ROS_DOMAIN_ID' in os.environ:
+        domain_id = int(os.environ['ROS_DOMAIN_ID'])
+    else:
+        domain_id = random.randint(100, 200)
+    if args.log_dir:
+        log_dir = Path(args.log_dir)
+    elif args.out:
+        log_dir = Path(str(Path(args.out).with_suffix('')) + '.logs')
+    else:
+        log_dir = Path(tempfile.mkdtemp(prefix='friction_control_run_'))
+    log_dir.mkdir(parents=True, exist_ok=True)
+    print(f'run: {mode}, {duration:g} s of {args.scenario} in ROS domain {domain_id}; node '
+          f'logs in {log_dir}', file=sys.stderr)
+    started = time.perf_counter()
+    expected = sample_count(scenario, duration) + 1
+    for attempt in range(1, ATTEMPTS + 1):
+        retry = attempt < ATTEMPTS
+        try:
+            recording, unanswered = run_nodes(
+                scenario, args.scenario, mode=mode, duration=duration, domain_id=domain_id,
+                log_dir=log_dir, out=args.out)
+        except MissedStart as exc:
+            if not retry:
+                print(f'error: {exc}', file=sys.stderr)
+                return 1
+            print(f'warning: attempt {attempt}: {exc}; starting again', file=sys.stderr)
+            continue
+        except RunError as exc:
+            print(f'error: {exc}', file=sys.stderr)
+            return 1
+        except KeyboardInterrupt:
+            print('interrupted', file=sys.stderr)
+            return 130
+        missed = expected - len(recording.truth)
+        if mode == 'lockstep' and (missed or unanswered) and retry:
+            # Lockstep is deterministic: a run this collector heard incompletely is rerun.
+            print(f'warning: attempt {attempt}: collector missed {missed} samples and '
+                  f'{unanswered} answers; starting again', file=sys.stderr)
+            continue
+        break
+    elapsed = time.perf_counter() - started
+    columns = recording.columns(0 if mode == 'lockstep' else None)
+    try:
+        metrics: dict[str, Any] = compute_metrics(columns, args.window_start)
+    except ValueError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
+    metrics.update({'scenario': args.scenario, 'mode': mode, 'samples_received':
+                    len(recording.truth), 'unanswered_samples': unanswered,
+                    'domain_id': domain_id, 'log_dir': str(log_dir), 'attempts': attempt,
+                    'wall_time_s': elapsed})
+    if args.out:
+        metrics['output'] = args.out
+    if args.trajectory:
+        write_trajectory_csv(columns, args.trajectory)
+    print(json.dumps(metrics, indent=2) if args.json else format_metrics(metrics))
+    return 0
+
+
+def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: float,
+              domain_id: int, log_dir: Path, out: str | None = None) -> tuple[Recording, int]:
+    """Start the nodes, collect until the plant is done, stop them; the recording.
+
+    :returns: the recording and the number of samples the controller did not answer.
+    :raises RunError: when a node dies, the plant never starts or stalls.
+    """
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    import rclpy
+    from rclpy.experimental import EventsExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    from .nodes.common import COMMAND_TOPIC, CONTROLLER_STATE_TOPIC, REFERENCE_TOPIC
+
+    n = sample_count(scenario, duration)
+    period_ns = s_to_ns(scenario.sample_period)
+    plant_values = scenario.values['plant']
+    first_sample_s = plant_values['startup_timeout_s'] + FIRST_SAMPLE_MARGIN_S
+    stall_s = plant_values['lockstep_timeout_s'] + STALL_S
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain_id,
+               signal_handler_options=SignalHandlerOptions.NO)
+    processes: list[NodeProcess] = []
+    collector = None
+    executor = None
+    try:
+        collector = make_collector(context)
+        # The collector takes five topics at the sample rate while the nodes compete for two
+        # cores: the events executor's per-message overhead is a fraction of the wait-set one.
+        executor = EventsExecutor(context=context)
+        executor.add_node(collector)
+        env = child_environment(domain_id, log_dir)
+        sim_time = 'true' if mode == 'lockstep' else 'false'
+        names = list(NODES)
+        if out:
+            names.insert(0, 'recorder')
+
+        def start(name: str) -> None:
+            overrides = {'timing_mode': mode, 'duration_s': repr(float(duration)),
+                         'use_sim_time': 'false' if name == 'plant' else sim_time}
+            if name == 'recorder':
+                overrides = {'output': out, 'use_sim_time': sim_time}
+            log_path = log_dir / f'{name}.log'
+            log = open(log_path, 'wb')
+            cmd = node_command(f'friction_control.nodes.{name}_node', scenario_path,
+                               overrides)
+            processes.append(NodeProcess(name, subprocess.Popen(
+                cmd, env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL),
+                log_path, log))
+
+        def check_alive() -> None:
+            for p in processes:
+                code = p.process.poll()
+                if code is not None:
+                    raise RunError(f'node {p.name} exited with code {code} before the run '
+                                   f'finished; last lines of {p.log_path}:\n{p.tail()}')
+
+        # The plant starts stepping as soon as it sees its peers: start it only once this
+        # collector hears the others, so that nothing they publish is missed.
+        begin = time.monotonic()
+        for name in names[:-1]:
+            start(name)
+        subs = collector.subscriptions_by_topic
+        while not all(subs[t].get_publisher_count() > 0
+                      for t in (COMMAND_TOPIC, CONTROLLER_STATE_TOPIC, REFERENCE_TOPIC)):
+            check_alive()
+            if time.monotonic() - begin > first_sample_s:
+                raise RunError(f'controller and reference not discovered within '
+                               f'{first_sample_s:g} s; see the logs in {log_dir}')
+            executor.spin_once(timeout_sec=0.02)
+        start('plant')
+        rec = collector.recording
+        last_progress = begin
+        seen = 0
+        final_at = None
+        while True:
+            executor.spin_once(timeout_sec=0.02)
+            now = time.monotonic()
+            check_alive()
+            if len(rec.truth) != seen:
+                seen, last_progress = len(rec.truth), now
+            if seen == 0 and plant_stepping_since(processes[-1], now) > UNSEEN_START_S:
+                raise MissedStart(f'the plant started stepping but none of its samples '
+                                  f'arrived within {UNSEEN_START_S:g} s (discovery between '
+                                  f'it and this collector incomplete)')
+            if seen == 0 and now - begin > first_sample_s:
+                raise RunError(f'the plant published no sample within {first_sample_s:g} s; '
+                               f'see the logs in {log_dir}')
+            if seen and plant_done(processes[-1]) and now - last_progress > ANSWER_GRACE_S:
+                break  # the plant is done; what this collector missed is reported
+            if 0 < seen <= n and now - last_progress > stall_s:
+                raise RunError(f'the plant stalled after {seen} samples; see the logs in '
+                               f'{log_dir}')
+            if seen and max(rec.truth) - (0 if mode == 'lockstep' else min(rec.truth)) >= \
+                    n * period_ns:
+                final_at = final_at or now
+                last = max(rec.truth)
+                if last in rec.command or now - final_at > ANSWER_GRACE_S:
+                    break
+        # Let the last messages in flight arrive, then stop the nodes (the recorder last).
+        end = time.monotonic() + 0.2
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.02)
+    finally:
+        nodes = [p for p in processes if p.name != 'recorder']
+        codes = stop_processes(nodes)
+        codes.update(stop_processes([p for p in processes if p.name == 'recorder']))
+        if executor is not None:
+            executor.shutdown()
+        if collector is not None:
+            collector.destroy_node()
+        rclpy.try_shutdown(context=context)
+    unclean = {name: code for name, code in codes.items() if code not in (0, -2, 130)}
+    if unclean:
+        print(f'warning: nodes did not stop cleanly on SIGINT: {unclean}; see {log_dir}',
+              file=sys.stderr)
+    unanswered = sum(1 for s in rec.truth if s not in rec.command)
+    if len(rec.truth) < n + 1:
+        print(f'warning: received {len(rec.truth)} of {n + 1} plant samples', file=sys.stderr)
+    return rec, unanswered

@@ -1,0 +1,86 @@
+"""Shared fixtures: one ROS domain id per test, localhost-only discovery, node subprocess env.
+
+Domain ids come from 30..99 (the recorder tests use 120 and up, ``run`` picks 100..200 unless
+``ROS_DOMAIN_ID`` is set), starting at an offset derived from the process id, and each is
+claimed with an exclusive lock file for the whole session, so concurrent pytest sessions on
+this machine never share a domain.
+"""
+from __future__ import annotations
+
+import fcntl
+import os
+import sys
+from pathlib import Path
+from typing import IO, Iterator
+
+import pytest
+
+_VENV_SHARE = Path(sys.prefix, 'share', 'ament_index')
+if 'AMENT_PREFIX_PATH' not in os.environ and _VENV_SHARE.is_dir():
+    os.environ['AMENT_PREFIX_PATH'] = sys.prefix  # pip wheels leave it unset
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIG = REPO / 'config'
+DOMAIN_LOW, DOMAIN_HIGH = 30, 99
+_LOCK_DIR = Path('/tmp/friction_control_test_domains')
+_held: list[IO[str]] = []
+
+
+def _claim_domain() -> int:
+    """Lock and return a domain id no other test process on this machine holds."""
+    _LOCK_DIR.mkdir(exist_ok=True)
+    span = DOMAIN_HIGH - DOMAIN_LOW + 1
+    start = (os.getpid() * 7 + len(_held) * 13) % span
+    for i in range(span):
+        domain = DOMAIN_LOW + (start + i) % span
+        handle = open(_LOCK_DIR / f'{domain}.lock', 'w')
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            continue
+        _held.append(handle)
+        return domain
+    raise RuntimeError(f'no free ROS domain id in {DOMAIN_LOW}..{DOMAIN_HIGH}')
+
+
+@pytest.fixture
+def domain_id() -> int:
+    """A ROS domain id of this test alone (locked until the session ends)."""
+    return _claim_domain()
+
+
+@pytest.fixture
+def node_env(domain_id: int, tmp_path: Path) -> dict[str, str]:
+    """Environment for node subprocesses: this test's domain, localhost, logs in tmp_path."""
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(domain_id)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['ROS_LOG_DIR'] = str(tmp_path / 'ros_log')
+    env['PYTHONUNBUFFERED'] = '1'
+    env['PYTHONPATH'] = os.pathsep.join(p for p in (str(REPO), env.get('PYTHONPATH')) if p)
+    return env
+
+
+@pytest.fixture
+def ros_context(domain_id: int) -> Iterator[object]:
+    """An initialised rclpy Context on this test's domain, shut down afterwards."""
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain_id,
+               signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        yield context
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+def scenario_path(name: str) -> Path:
+    """A scenario of config/, skipping the test when the lead has not added it yet."""
+    path = CONFIG / f'{name}.yaml'
+    if not path.exists():
+        pytest.skip(f'{path} not written yet')
+    return path

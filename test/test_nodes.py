@@ -1,0 +1,409 @@
+"""The nodes one at a time and together: parameters, malformed input, timeouts, realtime.
+
+Each test has its own Context and domain id; a test node plays the missing peer.
+"""
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import pytest
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from friction_control.control import TrackingGains
+from friction_control.encoder import Measurement
+from friction_control.metrics import compute_metrics
+from friction_control.nodes import common
+from friction_control.nodes.common import ConfigurationError
+from friction_control.nodes.controller_node import ControllerNode
+from friction_control.nodes.plant_node import PlantNode
+from friction_control.nodes.reference_node import ReferenceNode
+from friction_control.parameters import SPECS
+from friction_control.reference import ReferenceSample
+from friction_control.scenario import Scenario
+from friction_control.simulation import SampledPlant, s_to_ns, simulate
+from friction_control.testing import Harness, scenario_overrides
+
+from conftest import REPO, scenario_path
+
+WAIT_S = 30.0  # bound on discovery and delivery, never a timing assertion
+FIG3 = 'paper_fig3_full_state'
+
+
+def spin_until(executor: SingleThreadedExecutor, predicate: Callable[[], bool],
+               timeout: float = WAIT_S) -> bool:
+    import time
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        executor.spin_once(timeout_sec=0.01)
+    return True
+
+
+class FakeController(Node):
+    """Answers the plant's encoder samples with whatever ``answer(k)`` returns.
+
+    ``answer`` gives a list of JointState commands for sample k (stamped by this class unless
+    they carry a stamp already), or None to stay silent. Also records ground truth.
+    """
+
+    def __init__(self, context: Any, answer: Callable[[int], list[JointState] | None],
+                 period_ns: int) -> None:
+        super().__init__('fake_controller', context=context)
+        self.answer = answer
+        self.period_ns = period_ns
+        self.truth: dict[int, dict[str, float]] = {}
+        self.pub = self.create_publisher(JointState, common.COMMAND_TOPIC, common.QOS)
+        self.create_subscription(JointState, common.ENCODER_TOPIC, self._on_encoder,
+                                 common.QOS)
+        self.create_subscription(JointState, common.GROUND_TRUTH_TOPIC, self._on_truth,
+                                 common.QOS)
+        # The plant waits for a reference too: pretend to be one.
+        self.create_publisher(JointTrajectory, common.REFERENCE_TOPIC, common.QOS)
+        self.create_subscription(ClockMsg, common.CLOCK_TOPIC, lambda _: None, common.QOS)
+
+    def _on_encoder(self, msg: JointState) -> None:
+        stamp = common.stamp_to_ns(msg.header.stamp)
+        for command in self.answer(stamp // self.period_ns) or []:
+            if common.stamp_to_ns(command.header.stamp) == 0:
+                command.header.stamp = msg.header.stamp
+            self.pub.publish(command)
+
+    def _on_truth(self, msg: JointState) -> None:
+        stamp, values = common.parse_named_values(msg)
+        self.truth[stamp // self.period_ns] = values
+
+
+def command(effort: list[float], name: tuple[str, ...] = ('stage',)) -> JointState:
+    msg = JointState()
+    msg.name = list(name)
+    msg.effort = effort
+    return msg
+
+
+def plant_with_fake(context: Any, answer: Callable[[int], list[JointState] | None],
+                    duration: float, **plant_params: Any) -> tuple[PlantNode, FakeController,
+                                                                   SingleThreadedExecutor]:
+    path = scenario_path(FIG3)
+    extra = {'duration_s': duration, 'timing_mode': 'lockstep', 'startup_timeout_s': 10.0}
+    extra.update(plant_params)
+    plant = PlantNode(context=context,
+                      parameter_overrides=scenario_overrides(path, 'plant', extra))
+    fake = FakeController(context, answer, plant.period_ns)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(plant)
+    executor.add_node(fake)
+    return plant, fake, executor
+
+
+# -- parameters --------------------------------------------------------------------------------
+@pytest.mark.parametrize('node_class, section', [
+    (PlantNode, 'plant'), (ControllerNode, 'controller'), (ReferenceNode, 'reference')])
+def test_parameters_are_declared_from_the_table(ros_context: Any, node_class: type,
+                                                section: str) -> None:
+    node = node_class(context=ros_context)
+    try:
+        for spec in SPECS['shared'] + SPECS[section]:
+            d = node.describe_parameter(spec.name)
+            assert d.description == spec.description
+            assert d.read_only == spec.read_only
+            if spec.kind is float and spec.low is not None:
+                assert d.floating_point_range[0].from_value == spec.low
+                assert d.floating_point_range[0].to_value == spec.high
+            if spec.kind is int and spec.low is not None:
+                assert d.integer_range[0].from_value == spec.low
+            if spec.kind is str and spec.choices:
+                assert all(c in d.additional_constraints for c in spec.choices)
+        builtin = {'use_sim_time', 'start_type_description_service'}
+        own = {s.name for s in SPECS['shared'] + SPECS[section]} | builtin
+        assert set(node._parameters) == own, 'a node declares only shared and its section'
+    finally:
+        node.destroy_node()
+
+
+def test_invalid_parameter_changes_are_rejected_with_a_reason(ros_context: Any) -> None:
+    node = ControllerNode(context=ros_context)
+    try:
+        for name, value, words in (('g1', 0.0, ('g1', 'range')),
+                                   ('g2', -1.0, ('g2', 'range')),
+                                   ('g1', 'fast', ('type',)),
+                                   ('mass_kg', 2.0, ('read-only',)),
+                                   ('law', 'pd', ('read-only',)),
+                                   ('force_limit_n', -3.0, ('force_limit_n',))):
+            result = node.set_parameters([Parameter(name, value=value)])[0]
+            assert not result.successful, (name, value)
+            assert all(w in result.reason for w in words), result.reason
+        assert node.controller.gains == TrackingGains(2.0, 1.0), 'nothing was applied'
+        ok = node.set_parameters([Parameter('g1', value=3.0), Parameter('force_limit_n',
+                                                                        value=4.0)])
+        assert all(r.successful for r in ok)
+        assert node.controller.gains.g1 == 3.0 and node.controller.force_limit == 4.0
+    finally:
+        node.destroy_node()
+
+
+def test_stability_is_checked_by_the_core(ros_context: Any) -> None:
+    """The on-set check builds the gains, whose error explains the stability condition."""
+    node = ControllerNode(context=ros_context)
+    try:
+        assert 'Hurwitz' in node._check({'g1': 0.0, 'g2': 1.0})
+        assert node._check({'g1': 1.0, 'g2': 1.0}) is None
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.parametrize('overrides, words', [
+    ({'g1': 2}, ('g1', 'type')),               # a YAML int for a float
+    ({'g1': -1.0}, ('g1',)),                   # out of range
+    ({'law': 'bogus'}, ('law', 'one of')),     # not a choice
+    ({'measure_velocity': False}, ('position_only',)),  # full_state needs a velocity sensor
+])
+def test_bad_node_parameters_raise_configuration_error(ros_context: Any,
+                                                       overrides: dict[str, Any],
+                                                       words: tuple[str, ...]) -> None:
+    with pytest.raises(ConfigurationError) as info:
+        ControllerNode(context=ros_context,
+                       parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
+    assert all(w in str(info.value) for w in words), str(info.value)
+
+
+@pytest.mark.parametrize('text, words', [
+    ('/**:\n  ros__parameters:\n    mass_kg: [1.0\n', ('params',)),        # not YAML
+    ('controller:\n  ros__parameters:\n    g1: 2\n', ('g1',)),             # int for float
+    ('/**:\n  ros__parameters:\n    mass_kg: -1.0\n', ('mass_kg',)),       # out of range
+    ('controller:\n  ros__parameters:\n    law: bogus\n', ('law', 'one of')),
+])
+def test_malformed_parameter_files_are_rejected(tmp_path: Path, node_env: dict[str, str],
+                                                text: str, words: tuple[str, ...]) -> None:
+    path = tmp_path / 'bad.yaml'
+    path.write_text(text)
+    proc = subprocess.run(
+        [sys.executable, '-m', 'friction_control.nodes.controller_node', '--ros-args',
+         '--params-file', str(path)], env=node_env, cwd=REPO, capture_output=True, text=True,
+        timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    assert 'Traceback' not in proc.stderr, proc.stderr
+    assert all(w in proc.stderr for w in words), proc.stderr
+
+
+# -- plant: commands ---------------------------------------------------------------------------
+def test_malformed_commands_never_reach_the_physics(ros_context: Any) -> None:
+    garbage = [command([math.nan]), command([math.inf]), command([-math.inf]),
+               command([1.0, 2.0]), command([]), command([5.0], name=('other',)),
+               command([5.0], name=())]
+
+    def answer(k: int) -> list[JointState]:
+        return [command(list(g.effort), tuple(g.name)) for g in garbage] + [command([0.3])]
+
+    plant, fake, executor = plant_with_fake(ros_context, answer, duration=0.3)
+    try:
+        assert spin_until(executor, lambda: plant.done and len(fake.truth) == 31)
+        assert plant.dropped_commands == len(garbage) * 30  # sample 30 is never answered
+        assert plant.lockstep_timeouts == 0
+        applied = [fake.truth[k]['applied_force'] for k in range(1, 31)]
+        assert applied == [0.3] * 30, 'only the valid command was applied'
+        assert all(math.isfinite(v) for t in fake.truth.values() for v in t.values())
+    finally:
+        executor.shutdown()
+        fake.destroy_node()
+        plant.destroy_node()
+
+
+def test_command_timeout_zeroes_the_force(ros_context: Any) -> None:
+    def answer(k: int) -> list[JointState] | None:
+        return [command([1.5])] if k <= 19 else None  # the controller dies after sample 19
+
+    plant, fake, executor = plant_with_fake(ros_context, answer, duration=0.4,
+                                            command_timeout_s=0.05, lockstep_timeout_s=0.02)
+    try:
+        assert spin_until(executor, lambda: plant.done and len(fake.truth) == 41)
+        applied = [fake.truth[k]['applied_force'] for k in range(41)]
+        # Held for command_timeout_s after the last command (t19), zero from t25 on.
+        assert applied[1:26] == [1.5] * 25
+        assert applied[26:] == [0.0] * 15
+        assert plant.lockstep_timeouts == 20
+        assert plant._command_timed_out
+    finally:
+        executor.shutdown()
+        fake.destroy_node()
+        plant.destroy_node()
+
+
+# -- controller: buffering by stamp ------------------------------------------------------------
+class Feeder(Node):
+    """Publishes encoder samples and references to a controller and records its answers."""
+
+    def __init__(self, context: Any) -> None:
+        super().__init__('feeder', context=context)
+        self.encoder = self.create_publisher(JointState, common.ENCODER_TOPIC, common.QOS)
+        self.reference = self.create_publisher(JointTrajectory, common.REFERENCE_TOPIC,
+                                               common.QOS)
+        self.commands: list[tuple[int, float]] = []
+        self.states: list[tuple[int, dict[str, float]]] = []
+        self.create_subscription(JointState, common.COMMAND_TOPIC,
+                                 lambda m: self.commands.append(common.parse_command(m)),
+                                 common.QOS)
+        self.create_subscription(JointState, common.CONTROLLER_STATE_TOPIC,
+                                 lambda m: self.states.append(common.parse_named_values(m)),
+                                 common.QOS)
+
+    def sample(self, stamp_ns: int, x: float, v: float) -> None:
+        self.encoder.publish(common.encoder_msg(stamp_ns, Measurement(0.0, x, v)))
+
+    def ref(self, stamp_ns: int, y: float, yd: float = 0.0, ydd: float = 0.0) -> None:
+        self.reference.publish(common.reference_msg(stamp_ns, ReferenceSample(y, yd, ydd)))
+
+
+def controller_and_feeder(context: Any, mode: str) -> tuple[ControllerNode, Feeder,
+                                                             SingleThreadedExecutor]:
+    controller = ControllerNode(context=context, parameter_overrides=[
+        Parameter('timing_mode', value=mode), Parameter('law', value='pd')])
+    feeder = Feeder(context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(controller)
+    executor.add_node(feeder)
+    assert spin_until(executor, lambda: feeder.encoder.get_subscription_count() > 0
+                      and feeder.reference.get_subscription_count() > 0
+                      and len(feeder.get_publishers_info_by_topic(common.COMMAND_TOPIC)) > 0)
+    spin_until(executor, lambda: False, 0.3)  # let the reverse matches complete
+    return controller, feeder, executor
+
+
+def test_lockstep_controller_waits_for_the_reference_and_ignores_old_stamps(
+        ros_context: Any) -> None:
+    controller, feeder, executor = controller_and_feeder(ros_context, 'lockstep')
+    ms = 1_000_000
+    try:
+        feeder.sample(10 * ms, 0.1, 0.0)
+        feeder.ref(20 * ms, 1.0)  # a reference for another sample does not answer it
+        spin_until(executor, lambda: False, 0.3)
+        assert feeder.commands == []
+        feeder.ref(10 * ms, 0.5)
+        assert spin_until(executor, lambda: len(feeder.commands) == 1)
+        assert feeder.commands[0][0] == 10 * ms
+        # PD: tau2 = m (-g1 v - g2 (x - y)) + alpha x = -(0.1 - 0.5) + 0.1 = 0.5
+        assert feeder.commands[0][1] == pytest.approx(0.5, abs=1e-12)
+        feeder.sample(10 * ms, 0.2, 0.0)  # duplicate stamp
+        feeder.sample(5 * ms, 0.2, 0.0)   # older than the last answered
+        feeder.sample(20 * ms, 0.2, 0.0)  # its reference is already buffered
+        assert spin_until(executor, lambda: len(feeder.commands) == 2)
+        spin_until(executor, lambda: False, 0.3)
+        assert [s for s, _ in feeder.commands] == [10 * ms, 20 * ms]
+        assert controller.ignored == 2
+        assert feeder.states[-1][1]['y'] == 1.0
+    finally:
+        executor.shutdown()
+        feeder.destroy_node()
+        controller.destroy_node()
+
+
+def test_realtime_controller_extrapolates_then_holds_the_reference(ros_context: Any) -> None:
+    controller, feeder, executor = controller_and_feeder(ros_context, 'realtime')
+    s = 1_000_000_000
+    try:
+        feeder.ref(100 * s, 1.0, 2.0, 4.0)
+        spin_until(executor, lambda: False, 0.2)
+        feeder.sample(100 * s + s // 10, 0.0, 0.0)  # 0.1 s later: extrapolated
+        assert spin_until(executor, lambda: len(feeder.states) == 1)
+        assert feeder.states[0][1]['y'] == pytest.approx(1.0 + 0.2 + 0.02, abs=1e-12)
+        feeder.sample(101 * s, 0.0, 0.0)  # 1 s > reference_timeout_s: held, zero y', y''
+        assert spin_until(executor, lambda: len(feeder.states) == 2)
+        state = feeder.states[1][1]
+        assert state['y'] == 1.0
+        # PD at x = v = 0 with y' = y'' = 0: v_des = g2 y = 1.
+        assert state['desired_acceleration'] == pytest.approx(1.0, abs=1e-12)
+    finally:
+        executor.shutdown()
+        feeder.destroy_node()
+        controller.destroy_node()
+
+
+# -- reference ---------------------------------------------------------------------------------
+def test_reference_frequency_change_keeps_the_sine_continuous(ros_context: Any) -> None:
+    node = ReferenceNode(context=ros_context, parameter_overrides=[
+        Parameter('timing_mode', value='lockstep'), Parameter('amplitude_m', value=2.0)])
+    ticker = Node('ticker', context=ros_context)
+    clock = ticker.create_publisher(ClockMsg, common.CLOCK_TOPIC, common.QOS)
+    got: dict[int, ReferenceSample] = {}
+    ticker.create_subscription(JointTrajectory, common.REFERENCE_TOPIC,
+                               lambda m: got.__setitem__(*common.parse_reference(m)),
+                               common.QOS)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    executor.add_node(ticker)
+    ms = 1_000_000
+    try:
+        assert spin_until(executor, lambda: clock.get_subscription_count() > 0 and len(
+            ticker.get_publishers_info_by_topic(common.REFERENCE_TOPIC)) > 0)
+        spin_until(executor, lambda: False, 0.3)
+        clock.publish(ClockMsg(clock=common.ns_to_stamp(500 * ms)))
+        assert spin_until(executor, lambda: 500 * ms in got)
+        assert got[500 * ms].y == pytest.approx(2.0 * math.sin(0.5), abs=1e-15)
+        assert node.set_parameters([Parameter('frequency_rad_s', value=3.0)])[0].successful
+        clock.publish(ClockMsg(clock=common.ns_to_stamp(500 * ms)))  # repeated tick: ignored
+        clock.publish(ClockMsg(clock=common.ns_to_stamp(600 * ms)))
+        assert spin_until(executor, lambda: 600 * ms in got)
+        # Argument continuous at t = 0.5: 0.5 + 3 (t - 0.5).
+        arg = 0.5 + 3.0 * 0.1
+        assert got[600 * ms].y == pytest.approx(2.0 * math.sin(arg), abs=1e-12)
+        assert got[600 * ms].yd == pytest.approx(6.0 * math.cos(arg), abs=1e-12)
+        assert node.published == 2
+        bad = node.set_parameters([Parameter('frequency_rad_s', value=-1.0)])[0]
+        assert not bad.successful and 'frequency_rad_s' in bad.reason
+    finally:
+        executor.shutdown()
+        ticker.destroy_node()
+        node.destroy_node()
+
+
+# -- closed loop -------------------------------------------------------------------------------
+def test_runtime_gain_change_takes_effect_at_the_next_sample(domain_id: int) -> None:
+    path = scenario_path(FIG3)
+    duration = 4.0
+    with Harness(path, domain_id=domain_id, duration=duration) as harness:
+        controller = harness.nodes['controller']
+        assert harness.spin_until(lambda: controller.answered >= 150, 120.0)
+        result = controller.set_parameters([Parameter('g1', value=6.0),
+                                            Parameter('g2', value=9.0)])
+        assert all(r.successful for r in result)
+        k_change = controller.last_ns // harness.nodes['plant'].period_ns + 1
+        got = harness.run(timeout=120.0)
+    # The same loop offline, the gains switched before sample k_change.
+    scenario = Scenario.from_file(path)
+    plant = SampledPlant.from_scenario(scenario)
+    ref, ctrl = scenario.reference(), scenario.controller()
+    period = s_to_ns(scenario.sample_period)
+    tau2 = []
+    for k in range(len(got['t'])):
+        meas, _ = plant.sample()
+        if k == k_change:
+            ctrl.gains = TrackingGains(6.0, 9.0)
+        tau2.append(ctrl.update(meas, ref.evaluate(meas.t)).tau2)
+        plant.advance_to((k + 1) * period, tau2[-1])
+    np.testing.assert_array_equal(got['tau2'], np.array(tau2))
+    unchanged = simulate(scenario, duration=duration)
+    assert np.array_equal(got['tau2'][:k_change], unchanged['tau2'][:k_change])
+    assert not np.allclose(got['tau2'][k_change:], unchanged['tau2'][k_change:])
+
+
+def test_realtime_converges_close_to_lockstep(domain_id: int) -> None:
+    path = scenario_path(FIG3)
+    offline = compute_metrics(simulate(Scenario.from_file(path), duration=10.0), 5.0)
+    with Harness(path, domain_id=domain_id, duration=10.0, mode='realtime') as harness:
+        got = harness.run(timeout=120.0)
+        assert harness.nodes['plant'].dropped_commands == 0
+    assert len(got['t']) == 1001
+    assert np.all(np.isfinite(got['tau2'][:-1]))
+    live = compute_metrics(got, 5.0)
+    assert live['rms_tracking_error_m'] <= 3.0 * offline['rms_tracking_error_m'], live
+    assert live['rms_estimation_error_n'] <= 3.0 * offline['rms_estimation_error_n'], live

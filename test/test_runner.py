@@ -1,0 +1,83 @@
+"""``python -m friction_control run``: each node its own process, as ``ros2 run`` starts it."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from friction_control.metrics import COLUMNS, compute_metrics
+from friction_control.runner import recorder_available
+from friction_control.scenario import Scenario
+from friction_control.simulation import simulate
+
+from conftest import REPO, scenario_path
+
+RUN_TIMEOUT_S = 300  # bound on a hung run, never a timing assertion
+
+
+def run(args: list[str], env: dict[str, str]) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, '-m', 'friction_control', 'run', *args], env=env,
+                          cwd=REPO, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+
+
+def test_run_as_processes_equals_simulate(tmp_path: Path, node_env: dict[str, str]) -> None:
+    path = scenario_path('paper_fig3_position_only')
+    duration = 6.0
+    csv = tmp_path / 'run.csv'
+    proc = run([str(path), '--duration', str(duration), '--json', '--trajectory', str(csv),
+                '--log-dir', str(tmp_path / 'logs')], node_env)
+    assert proc.returncode == 0, proc.stderr
+    metrics = json.loads(proc.stdout)
+    want = simulate(Scenario.from_file(path), duration=duration)
+    n = len(want['t'])
+    assert metrics['samples_received'] == n and metrics['unanswered_samples'] == 0
+    assert metrics['mode'] == 'lockstep'
+    offline = compute_metrics(want)
+    for key, value in offline.items():
+        if isinstance(value, float):
+            assert metrics[key] == pytest.approx(value, abs=1e-9), key
+    data = np.genfromtxt(csv, delimiter=',', names=True)
+    assert list(data.dtype.names) == list(COLUMNS)
+    for name in COLUMNS:
+        np.testing.assert_allclose(data[name], want[name], rtol=0, atol=1e-9,
+                                   equal_nan=True, err_msg=name)
+    logs = tmp_path / 'logs'
+    assert 'done: ' in (logs / 'plant.log').read_text()
+    assert {'plant.log', 'controller.log', 'reference.log'} <= {p.name for p in logs.iterdir()}
+    assert 'Traceback' not in proc.stderr
+
+
+def test_a_node_that_dies_fails_the_run(tmp_path: Path, node_env: dict[str, str]) -> None:
+    """A YAML int for a float passes the offline check but rclpy rejects it in the node."""
+    text = scenario_path('paper_fig3_full_state').read_text().replace('g1: 2.0', 'g1: 2')
+    assert 'g1: 2\n' in text
+    path = tmp_path / 'int_gain.yaml'
+    path.write_text(text)
+    proc = run([str(path), '--duration', '2', '--log-dir', str(tmp_path / 'logs')], node_env)
+    assert proc.returncode == 1, proc.stderr
+    assert 'node controller exited with code 2' in proc.stderr, proc.stderr
+    assert "parameter g1: Trying to set parameter 'g1'" in proc.stderr  # tail of its log
+
+
+def test_a_bad_scenario_is_rejected_before_starting(tmp_path: Path,
+                                                    node_env: dict[str, str]) -> None:
+    path = tmp_path / 'bad.yaml'
+    path.write_text('controller:\n  ros__parameters:\n    gain_one: 2.0\n')
+    proc = run([str(path)], node_env)
+    assert proc.returncode == 2
+    assert 'unknown parameter controller.ros__parameters.gain_one' in proc.stderr
+
+
+@pytest.mark.skipif(not recorder_available(), reason='recorder node not in this build')
+def test_out_starts_the_recorder(tmp_path: Path, node_env: dict[str, str]) -> None:
+    out = tmp_path / 'runs' / 'short.mcap'
+    proc = run([str(scenario_path('paper_fig3_full_state')), '--duration', '1', '--json',
+                '--out', str(out)], node_env)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)['output'] == str(out)
+    assert out.stat().st_size > 0
+    assert (tmp_path / 'runs' / 'short.logs' / 'recorder.log').exists()
