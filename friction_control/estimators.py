@@ -1,0 +1,599 @@
+"""Disturbance estimators beyond the paper's: they close (or filter) its one-sample lag.
+
+Every class here implements :class:`friction_control.control.DisturbanceEstimator`
+(``update(meas, applied_force) -> Estimate``, ``reset()``) and plugs into
+:class:`friction_control.control.ForceBalanceController` through ``estimator=``, offline and in
+the controller node alike. They all estimate ``psi = tau1 - F`` of ``m a = -alpha x + psi +
+tau2`` with the known ``m`` and ``alpha``.
+
+Why the paper's estimate lags: the exact force balance over ``[t_{k-1}, t_k]`` gives the *mean*
+of ``psi`` over that window (centred at ``t_k - Delta/2``), and the controller holds it over
+``[t_k, t_{k+1}]`` (centred at ``t_k + Delta/2``): a lag of one full sample. The sampled ideal
+control holds ``psi(t_k)``, a lag of half a sample; hence the factor of about two in tracking
+error. The estimators:
+
+* :class:`ExtendedStateObserver`: Gao's linear ESO on position, poles at ``-omega_o``,
+  discretised exactly (ZOH); a noise/lag trade-off set by one bandwidth, optionally with a
+  ramp disturbance model (``disturbance_order=2``) that extrapolates to the hold interval.
+* :class:`DisturbanceObserver`: the force balance (the nominal inverse plant) followed by a
+  low-pass ``Q(z) = ((1 - a) / (1 - a z^-1))^n``. ``a = 0`` is the default ``'applied'``
+  balance; ``a = 0.5, n = 1`` is exactly the paper's eq. (11) (``balance='paper'``).
+* :class:`PredictiveEstimator`: a critically damped alpha-beta (level and trend) tracker on the
+  force balance that predicts the mean of ``psi`` over the coming hold interval; it drops the
+  trend whenever the balance window contains a velocity reversal (or rest), where friction
+  jumps and extrapolation would overshoot.
+* :class:`ModelResidualEstimator`: a friction model (e.g. identified by
+  :mod:`friction_control.identification`) supplies the part of ``psi`` that jumps at
+  reversals, including the direction change predicted inside the next hold interval; the
+  predictive tracker estimates only the smooth residual the model misses.
+
+The linear algebra uses numpy only (:func:`expm` by scaling and squaring).
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+from .control import VARIANTS, DisturbanceEstimator, Estimate, ForceBalanceEstimator
+from .encoder import Measurement
+from .friction import (ConstantLoad, CoulombFriction, FrictionModel, LinearLoad,
+                       StribeckFriction, ViscousFriction)
+
+ESTIMATORS = ('force_balance', 'eso', 'dob', 'predictive', 'model_residual')
+"""Names accepted by the controller parameter ``estimator``."""
+
+
+# -- linear algebra ------------------------------------------------------------------------
+def expm(a: np.ndarray) -> np.ndarray:
+    """Matrix exponential by scaling and squaring with a degree-18 Taylor polynomial.
+
+    Accurate to machine precision for the small, well-scaled matrices of this module (the
+    scaled matrix has norm <= 0.5, where the Taylor remainder is below 1e-22).
+
+    >>> bool(np.allclose(expm(np.array([[0.0, 1.0], [0.0, 0.0]])), [[1.0, 1.0], [0.0, 1.0]]))
+    True
+    """
+    a = np.asarray(a, dtype=float)
+    if a.ndim != 2 or a.shape[0] != a.shape[1]:
+        raise ValueError(f'expm needs a square matrix, got shape {a.shape}')
+    norm = float(np.max(np.sum(np.abs(a), axis=1))) if a.size else 0.0
+    if not math.isfinite(norm):
+        raise ValueError('expm needs a finite matrix')
+    squarings = max(0, int(math.ceil(math.log2(norm / 0.5)))) if norm > 0.5 else 0
+    scaled = a / (2.0 ** squarings)
+    result = np.eye(a.shape[0])
+    term = np.eye(a.shape[0])
+    for j in range(1, 19):
+        term = term @ scaled / j
+        result = result + term
+    for _ in range(squarings):
+        result = result @ result
+    return result
+
+
+def zoh_discretize(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact discretisation of ``x' = A x + B u`` for an input held over ``dt`` seconds.
+
+    :returns: ``(Phi, Gamma)`` with ``x_{k+1} = Phi x_k + Gamma u_k``, from the exponential of
+        the augmented matrix ``[[A, B], [0, 0]] dt``.
+    """
+    a = np.atleast_2d(np.asarray(a, dtype=float))
+    b = np.asarray(b, dtype=float).reshape(a.shape[0], -1)
+    n, m = b.shape
+    aug = np.zeros((n + m, n + m))
+    aug[:n, :n] = a
+    aug[:n, n:] = b
+    e = expm(aug * dt)
+    return e[:n, :n], e[:n, n:]
+
+
+def current_observer_gain(phi: np.ndarray, c: np.ndarray, poles: list[float]) -> np.ndarray:
+    """Gain ``L`` of the current (filtered) observer with ``eig((I - L C) Phi) = poles``.
+
+    Correction ``x_k|k = x_k|k-1 + L (y_k - C x_k|k-1)`` with ``x_k|k-1 = Phi x_k-1|k-1 + ...``;
+    the error obeys ``e_k = (Phi - L C Phi) e_k-1``. Ackermann's formula for the pair
+    ``(Phi, C Phi)``.
+    """
+    n = phi.shape[0]
+    c = np.asarray(c, dtype=float).reshape(1, n)
+    h = c @ phi
+    rows = [h]
+    for _ in range(n - 1):
+        rows.append(rows[-1] @ phi)
+    obs = np.vstack(rows)
+    coeffs = np.poly(poles)  # monic, highest power first
+    q = np.zeros((n, n))
+    power = np.eye(n)
+    for coeff in coeffs[::-1]:
+        q = q + coeff * power
+        power = power @ phi
+    e_n = np.zeros((n, 1))
+    e_n[-1, 0] = 1.0
+    return q @ np.linalg.solve(obs, e_n)
+
+
+def _check_positive(name: str, value: float) -> float:
+    if not (math.isfinite(value) and value > 0.0):
+        raise ValueError(f'{name} must be finite and > 0, got {value}')
+    return float(value)
+
+
+def _check_pole(name: str, value: float) -> float:
+    if not (math.isfinite(value) and 0.0 <= value < 1.0):
+        raise ValueError(f'{name} must be in [0, 1) (a stable, non-oscillating z-plane pole), '
+                         f'got {value}')
+    return float(value)
+
+
+def _sign(v: float) -> float:
+    return 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
+
+
+# -- extended state observer ---------------------------------------------------------------
+class ExtendedStateObserver:
+    """Linear ESO on position (Gao's bandwidth tuning), discretised exactly.
+
+    The extended model ``x' = v``, ``m v' = -alpha x + psi + u`` with ``psi' = 0``
+    (``disturbance_order=1``) or ``psi'' = 0`` (``2``) is discretised for the actual sample
+    interval with the applied force held (ZOH), and the current-form observer gain puts every
+    error pole at ``exp(-omega_o Delta)``: the exact image of continuous poles all at
+    ``-omega_o``. For order 1 the disturbance estimate then follows ``psi`` like
+    ``omega_o^3 / (s + omega_o)^3`` (lag about ``3 / omega_o``): a large ``omega_o`` approaches
+    the dead-beat differencing estimator, a small one filters encoder noise. Order 2 also
+    estimates ``psi'`` and outputs ``psi_hat + psi'_hat Delta / 2``, the mean over the coming
+    hold interval.
+
+    :param mass: m (kg).
+    :param stiffness: alpha (N/m).
+    :param bandwidth: omega_o (rad/s), > 0.
+    :param disturbance_order: 1 (constant) or 2 (ramp) disturbance model.
+    """
+
+    def __init__(self, mass: float, stiffness: float, bandwidth: float, *,
+                 disturbance_order: int = 1) -> None:
+        self.mass = _check_positive('mass', mass)
+        if not (math.isfinite(stiffness) and stiffness >= 0.0):
+            raise ValueError(f'stiffness alpha must be finite and >= 0 N/m, got {stiffness}')
+        self.stiffness = float(stiffness)
+        self.bandwidth = _check_positive('ESO bandwidth omega_o (rad/s)', bandwidth)
+        if disturbance_order not in (1, 2):
+            raise ValueError(f'disturbance_order must be 1 or 2, got {disturbance_order}')
+        self.disturbance_order = disturbance_order
+        n = 2 + disturbance_order
+        a = np.zeros((n, n))
+        a[0, 1] = 1.0
+        a[1, 0] = -self.stiffness / self.mass
+        a[1, 2] = 1.0 / self.mass
+        if disturbance_order == 2:
+            a[2, 3] = 1.0
+        b = np.zeros((n, 1))
+        b[1, 0] = 1.0 / self.mass
+        self._a, self._b = a, b
+        self._c = np.zeros((1, n))
+        self._c[0, 0] = 1.0
+        self._cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self.reset()
+
+    def matrices(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(Phi, Gamma, L)`` for a sample interval of ``dt`` seconds (cached per ns)."""
+        key = int(round(dt * 1e9))
+        if key not in self._cache:
+            if len(self._cache) > 64:
+                self._cache.clear()  # jittery timing: keep the cache bounded
+            phi, gamma = zoh_discretize(self._a, self._b, dt)
+            pole = math.exp(-self.bandwidth * dt)
+            gain = current_observer_gain(phi, self._c, [pole] * phi.shape[0])
+            self._cache[key] = (phi, gamma, gain)
+        return self._cache[key]
+
+    @property
+    def state(self) -> np.ndarray:
+        """Current estimate ``[x, v, psi(, psi')]`` (copy), NaN before the first sample."""
+        return self._z.copy()
+
+    def reset(self) -> None:
+        self._z = np.full(2 + self.disturbance_order, math.nan)
+        self._t = math.nan
+
+    def update(self, meas: Measurement, applied_force: float) -> Estimate:
+        if not math.isfinite(self._t):
+            z = np.zeros(2 + self.disturbance_order)
+            z[0] = meas.x
+            z[1] = meas.v if meas.v is not None else 0.0
+            self._z, self._t = z, meas.t
+            return Estimate(math.nan, z[1] if meas.v is None else meas.v)
+        dt = meas.t - self._t
+        if not dt > 0.0:
+            raise ValueError(f'samples must advance in time, got dt = {dt} s')
+        phi, gamma, gain = self.matrices(dt)
+        u = applied_force if math.isfinite(applied_force) else 0.0
+        prior = phi @ self._z + gamma[:, 0] * u
+        self._z = prior + gain[:, 0] * (meas.x - prior[0])
+        self._t = meas.t
+        psi_hat = float(self._z[2])
+        if self.disturbance_order == 2:
+            psi_hat += 0.5 * dt * float(self._z[3])
+        velocity = meas.v if meas.v is not None else float(self._z[1])
+        return Estimate(psi_hat, velocity)
+
+
+# -- disturbance observer with a Q filter --------------------------------------------------
+class DisturbanceObserver:
+    """Force balance (nominal inverse plant) followed by ``Q(z) = ((1 - a)/(1 - a z^-1))^n``.
+
+    ``Q`` has unit DC gain (a steady disturbance passes unbiased) and, per stage, the time
+    constant ``-Delta / ln a``. The paper's estimator is the special case ``a = 0.5, n = 1``:
+    eq. (11), ``psi_hat_k = (psi_bar_k + psi_hat_{k-1}) / 2`` with ``psi_bar_k`` the exact
+    balance, i.e. ``ForceBalanceEstimator(balance='paper')``; ``a = 0`` is the dead-beat
+    ``'applied'`` balance, the package default. Each filter stage starts at its first input,
+    as eq. (11) does.
+
+    :param mass: m (kg).
+    :param stiffness: alpha (N/m).
+    :param variant: ``'full_state'`` or ``'position_only'`` balance.
+    :param pole: a, the z-plane pole of each Q stage, in [0, 1).
+    :param order: n, number of first-order stages (>= 1).
+    """
+
+    def __init__(self, mass: float, stiffness: float, *, variant: str = 'full_state',
+                 pole: float = 0.5, order: int = 1) -> None:
+        self.pole = _check_pole('Q-filter pole', pole)
+        if not (isinstance(order, int) and order >= 1):
+            raise ValueError(f'Q-filter order must be an integer >= 1, got {order}')
+        self.order = order
+        self._balance = ForceBalanceEstimator(mass, stiffness, variant=variant,
+                                              balance='applied')
+        self._stages: list[float] = [math.nan] * order
+
+    @classmethod
+    def from_cutoff(cls, mass: float, stiffness: float, cutoff: float, sample_period: float,
+                    **kwargs: object) -> 'DisturbanceObserver':
+        """Q stages with the pole ``exp(-cutoff Delta)`` for a cutoff in rad/s."""
+        return cls(mass, stiffness, pole=math.exp(-_check_positive('cutoff', cutoff)
+                                                  * _check_positive('sample period',
+                                                                    sample_period)),
+                   **kwargs)  # type: ignore[arg-type]
+
+    def reset(self) -> None:
+        self._balance.reset()
+        self._stages = [math.nan] * self.order
+
+    def update(self, meas: Measurement, applied_force: float) -> Estimate:
+        est = self._balance.update(meas, applied_force)
+        raw = est.psi_hat  # the exact balance over the window just closed, once it exists
+        if math.isfinite(raw):
+            a = self.pole
+            value = raw
+            for i, prev in enumerate(self._stages):
+                value = value if not math.isfinite(prev) else a * prev + (1.0 - a) * value
+                self._stages[i] = value
+        return Estimate(self._stages[-1], est.velocity)
+
+
+# -- predictive estimator ------------------------------------------------------------------
+@dataclass
+class _Window:
+    """The force-balance window just closed: its centre time and whether it is smooth."""
+
+    raw: float
+    centre: float
+    smooth: bool
+    lead: float
+
+
+class _BalanceWindows:
+    """The exact (``'applied'``) force balance plus what the predictors need to know about
+    its window: where its centre is, and whether the motion in it was a clean slide."""
+
+    def __init__(self, mass: float, stiffness: float, variant: str, guard_speed: float) -> None:
+        if variant not in VARIANTS:
+            raise ValueError(f'estimator variant must be one of {VARIANTS}, got {variant!r}')
+        if not (math.isfinite(guard_speed) and guard_speed >= 0.0):
+            raise ValueError(f'guard speed must be finite and >= 0 m/s, got {guard_speed}')
+        self.variant = variant
+        self.guard_speed = float(guard_speed)
+        self.balance = ForceBalanceEstimator(mass, stiffness, variant=variant,
+                                             balance='applied')
+        self.samples: deque[tuple[float, float, float]] = deque(maxlen=3)  # t, x, velocity
+
+    def reset(self) -> None:
+        self.balance.reset()
+        self.samples.clear()
+
+    def update(self, meas: Measurement, applied_force: float) -> tuple[Estimate, _Window | None]:
+        est = self.balance.update(meas, applied_force)
+        self.samples.append((meas.t, meas.x, est.velocity))
+        s = self.samples
+        need = 2 if self.variant == 'full_state' else 3
+        if len(s) < need or not math.isfinite(est.psi_hat):
+            return est, None
+        g = self.guard_speed
+        if self.variant == 'full_state':
+            (t0, _, v0), (t1, _, v1) = s[-2], s[-1]
+            centre = 0.5 * (t0 + t1)
+            smooth = v0 * v1 > 0.0 and abs(v0) > g and abs(v1) > g
+            dt = t1 - t0
+        else:
+            (t0, _, _), (t1, _, v1), (t2, _, v2) = s[-3], s[-2], s[-1]
+            centre = (t0 + t1 + t2) / 3.0
+            smooth = v1 * v2 > 0.0 and abs(v1) > g and abs(v2) > g
+            dt = t2 - t1
+        lead = meas.t + 0.5 * dt - centre
+        return est, _Window(est.psi_hat, centre, smooth, lead)
+
+
+class _TrendTracker:
+    """Critically damped alpha-beta tracker of a level and its slope (both poles at ``a``).
+
+    ``a = 0`` is dead-beat linear extrapolation through the last two inputs. Type 2: a ramp is
+    followed without lag in steady state, whatever ``a``.
+    """
+
+    def __init__(self, pole: float) -> None:
+        self.pole = _check_pole('trend-tracker pole', pole)
+        self.g_level = 1.0 - pole * pole
+        self.g_trend = (1.0 - pole) ** 2
+        self.reset()
+
+    def reset(self) -> None:
+        self.level = math.nan
+        self.trend = 0.0
+        self.time = math.nan
+        self.count = 0
+
+    def update(self, value: float, time: float) -> None:
+        if self.count == 0:
+            self.level, self.trend = value, 0.0
+        elif self.count == 1:
+            self.trend = (value - self.level) / (time - self.time)
+            self.level = value
+        else:
+            h = time - self.time
+            predicted = self.level + self.trend * h
+            residual = value - predicted
+            self.level = predicted + self.g_level * residual
+            self.trend = self.trend + self.g_trend * residual / h
+        self.time = time
+        self.count += 1
+
+    def predict(self, time: float) -> float:
+        """Extrapolated value at ``time`` (the level alone until a trend is known)."""
+        if self.count == 0:
+            return math.nan
+        if self.count == 1:
+            return self.level
+        return self.level + self.trend * (time - self.time)
+
+
+GUARDS = ('impulse', 'reset', 'none')
+"""What :class:`PredictiveEstimator` does with a balance window spanning a reversal or rest."""
+
+
+class PredictiveEstimator:
+    """Force balance extrapolated across the hold interval, guarded at velocity reversals.
+
+    The exact balance gives the mean of ``psi`` over the window just closed; a critically
+    damped level-and-trend tracker (:class:`_TrendTracker`) predicts the mean over the coming
+    hold interval, one window-centre-to-hold-centre ``lead`` ahead (``Delta`` for the
+    full-state balance, ``1.5 Delta`` for the position-only one). For smooth ``psi`` the lag is
+    gone (error ``O(Delta^2 psi'')``).
+
+    Friction jumps where the velocity changes sign. A window that contains a reversal or rest
+    (a sign change, or ``|v| <= guard_speed``) is handled by ``guard``:
+
+    * ``'impulse'`` (default): the level jumps to the balance but the trend is frozen (the
+      jump is not extrapolated), and the impulse the estimate missed over the last interval,
+      ``(psi_bar - psi_hat) Delta``, is paid back over the next one until the tracker runs on
+      clean windows again. The net impulse error of a jump is then zero, which is what the
+      slow tracking loop feels (its error is the double integral of ``psi - psi_hat``);
+    * ``'reset'``: forget the trend and use the raw balance until two clean windows are seen:
+      no overshoot, but the jump's impulse is lost as with the paper's estimator;
+    * ``'none'``: extrapolate through the jump (for a dead-beat tracker this equals
+      ``'impulse'``; with ``pole > 0`` the jump leaves a long tail in the trend).
+
+    :param mass: m (kg).
+    :param stiffness: alpha (N/m).
+    :param variant: ``'full_state'`` or ``'position_only'`` balance.
+    :param pole: z-plane pole of the tracker, in [0, 1): 0 dead-beat, larger smooths noise.
+    :param guard_speed: speed (m/s) at or below which the stage counts as reversing or at
+        rest; set it above the velocity noise.
+    :param guard: one of :data:`GUARDS`.
+    """
+
+    def __init__(self, mass: float, stiffness: float, *, variant: str = 'full_state',
+                 pole: float = 0.5, guard_speed: float = 0.0, guard: str = 'impulse') -> None:
+        if guard not in GUARDS:
+            raise ValueError(f'guard must be one of {GUARDS}, got {guard!r}')
+        self.guard = guard
+        self._windows = _BalanceWindows(mass, stiffness, variant, guard_speed)
+        self._tracker = _TrendTracker(pole)
+        self.reset()
+
+    @property
+    def psi_hat(self) -> float:
+        return self._psi_hat
+
+    def reset(self) -> None:
+        self._windows.reset()
+        self._tracker.reset()
+        self._psi_hat = math.nan
+        self._prediction = math.nan
+        self._repaying = 0
+        self._t = math.nan
+
+    def update(self, meas: Measurement, applied_force: float) -> Estimate:
+        est, window = self._windows.update(meas, applied_force)
+        dt = meas.t - self._t if math.isfinite(self._t) else math.nan
+        self._t = meas.t
+        if window is None:
+            return Estimate(self._psi_hat, est.velocity)
+        tracker = self._tracker
+        if self.guard == 'reset':
+            if window.smooth:
+                tracker.update(window.raw, window.centre)
+                self._psi_hat = tracker.predict(window.centre + window.lead)
+            else:
+                tracker.reset()
+                self._psi_hat = window.raw
+            return Estimate(self._psi_hat, est.velocity)
+        if window.smooth and self._repaying == 1:
+            self._repaying = 0  # second clean window: the trend may move again
+        if self.guard == 'none' or (window.smooth and self._repaying == 0):
+            tracker.update(window.raw, window.centre)
+            self._psi_hat = self._prediction = tracker.predict(window.centre + window.lead)
+            return Estimate(self._psi_hat, est.velocity)
+        # 'impulse': missed impulse over the interval just ended (N s), paid back next.
+        # Against the prediction without the last repayment, so a repayment is not repaid.
+        missed = ((window.raw - self._prediction) * dt if math.isfinite(self._prediction)
+                  else 0.0)
+        if tracker.count < 2:
+            tracker.update(window.raw, window.centre)
+        else:
+            tracker.level, tracker.time = window.raw, window.centre  # trend frozen
+        self._repaying = 1 if window.smooth else 2
+        self._prediction = tracker.predict(window.centre + window.lead)
+        self._psi_hat = self._prediction + missed / dt
+        return Estimate(self._psi_hat, est.velocity)
+
+
+# -- model plus residual -------------------------------------------------------------------
+class ModelResidualEstimator:
+    """A friction model for the part of ``psi`` that jumps, a predictor for the rest.
+
+    ``psi = tau1 - F = r - F_model`` with the residual ``r = tau1 - (F - F_model)``. Over each
+    sliding window the exact balance plus the window mean of the model friction measures
+    ``r``, which is smooth (the external load and what the model misses), so a
+    :class:`_TrendTracker` predicts it over the coming hold interval. Windows that touch rest
+    or a reversal, where the real friction is whatever holds the stage, do not update ``r``:
+    its prediction carries on. The model part is predicted for the coming hold interval
+    from the velocity and the last acceleration: if the velocity is predicted to change sign
+    inside the interval, the friction is split at the crossing; at rest it is the static
+    limit in the direction of the last acceleration (the direction a decelerating stage is
+    about to reverse into), as the sampled ideal control does with the commanded direction.
+
+    With a zero model this is :class:`PredictiveEstimator` without the reset at reversals.
+
+    :param mass: m (kg).
+    :param stiffness: alpha (N/m).
+    :param model: friction model ``F(x, v)`` believed to act (e.g. identified).
+    :param variant: ``'full_state'`` or ``'position_only'`` balance.
+    :param pole: z-plane pole of the residual tracker, in [0, 1).
+    :param rest_speed: speed (m/s) at or below which the stage counts as at rest; set it above
+        the velocity noise.
+    """
+
+    def __init__(self, mass: float, stiffness: float, model: FrictionModel, *,
+                 variant: str = 'full_state', pole: float = 0.0,
+                 rest_speed: float = 0.0) -> None:
+        self.model = model
+        self._windows = _BalanceWindows(mass, stiffness, variant, rest_speed)
+        self._tracker = _TrendTracker(pole)
+        self.rest_speed = float(rest_speed)
+        self._psi_hat = math.nan
+        self._direction = 0.0
+        self._last: tuple[float, float] | None = None  # t, velocity of the previous sample
+
+    @property
+    def psi_hat(self) -> float:
+        return self._psi_hat
+
+    def reset(self) -> None:
+        self._windows.reset()
+        self._tracker.reset()
+        self._psi_hat = math.nan
+        self._direction = 0.0
+        self._last = None
+
+    def _friction(self, x: float, v: float) -> float:
+        return self.model.sliding_force(x, v, _sign(v))
+
+    def _window_friction(self) -> float:
+        """Model friction averaged over the balance window (weighted as the balance is)."""
+        s = self._windows.samples
+        if self._windows.variant == 'full_state':
+            (_, x0, v0), (_, x1, v1) = s[-2], s[-1]
+            return 0.5 * (self._friction(x0, v0) + self._friction(x1, v1))
+        (t0, x0, _), (t1, x1, v1), (t2, x2, v2) = s[-3], s[-2], s[-1]
+        d0, d1 = t1 - t0, t2 - t1
+        return (d0 * self._friction(0.5 * (x0 + x1), v1)
+                + d1 * self._friction(0.5 * (x1 + x2), v2)) / (d0 + d1)
+
+    def _next_friction(self, x: float, v: float, accel: float, dt: float) -> float:
+        """Model friction averaged over the coming hold interval ``[t_k, t_k + dt]``."""
+        if abs(v) <= self.rest_speed:
+            if self._direction == 0.0:
+                return 0.0
+            return self.model.static_limit(x) * self._direction
+        v_end = v + accel * dt
+        if v_end * v > 0.0 or v_end == v:
+            return 0.5 * (self._friction(x, v) + self._friction(x + 0.5 * (v + v_end) * dt,
+                                                                 v_end))
+        theta = v / (v - v_end)  # fraction of the interval before the reversal
+        before = 0.5 * (self._friction(x, v) + self.model.sliding_force(x, 0.0, _sign(v)))
+        after = self.model.sliding_force(x, 0.5 * v_end, -_sign(v))
+        return theta * before + (1.0 - theta) * after
+
+    def update(self, meas: Measurement, applied_force: float) -> Estimate:
+        est, window = self._windows.update(meas, applied_force)
+        velocity = est.velocity
+        accel = 0.0
+        if self._last is not None and meas.t > self._last[0]:
+            accel = (velocity - self._last[1]) / (meas.t - self._last[0])
+            if abs(velocity) > self.rest_speed or abs(self._last[1]) > self.rest_speed:
+                if accel != 0.0:
+                    self._direction = _sign(accel)
+        dt = meas.t - self._last[0] if self._last is not None else 0.0
+        self._last = (meas.t, velocity)
+        if window is None:
+            return Estimate(self._psi_hat, velocity)
+        if window.smooth:
+            self._tracker.update(window.raw + self._window_friction(), window.centre)
+        residual = self._tracker.predict(window.centre + window.lead)
+        if not math.isfinite(residual):
+            residual = window.raw + self._window_friction()  # no clean window yet
+        self._psi_hat = residual - self._next_friction(meas.x, velocity, accel, dt)
+        return Estimate(self._psi_hat, velocity)
+
+
+def build_estimator(mass: float, stiffness: float, sample_period: float,
+                    values: Mapping[str, Any]) -> DisturbanceEstimator | None:
+    """The estimator the controller parameters name (``estimator`` and its tuning).
+
+    :param values: the ``controller`` section (see :mod:`friction_control.parameters`).
+    :returns: None for ``'force_balance'``: the controller then builds the paper's own
+        estimator from ``variant`` and ``balance``, exactly as without this parameter.
+    """
+    name = values.get('estimator', 'force_balance')
+    variant = values['variant']
+    if name == 'force_balance':
+        return None
+    if name == 'eso':
+        return ExtendedStateObserver(mass, stiffness, values['eso.bandwidth_rad_s'],
+                                     disturbance_order=values['eso.disturbance_order'])
+    if name == 'dob':
+        return DisturbanceObserver(mass, stiffness, variant=variant, pole=values['dob.q_pole'],
+                                   order=values['dob.q_order'])
+    if name == 'predictive':
+        return PredictiveEstimator(mass, stiffness, variant=variant,
+                                   pole=values['predictive.pole'],
+                                   guard=values['predictive.guard'],
+                                   guard_speed=values['predictive.guard_speed_m_s'])
+    if name == 'model_residual':
+        return ModelResidualEstimator(mass, stiffness, model_from_values(values),
+                                      variant=variant, pole=values['model.pole'],
+                                      rest_speed=values['model.rest_speed_m_s'])
+    raise ValueError(f'estimator must be one of {ESTIMATORS}, got {name!r}')
+
+
+def model_from_values(values: Mapping[str, Any]) -> FrictionModel:
+    """The friction model of the ``model.*`` controller parameters."""
+    k = values['model.load_k_per_m']
+    return FrictionModel(coulomb=CoulombFriction(values['model.beta1_n']),
+                         stribeck=StribeckFriction(values['model.beta2_n'],
+                                                   values['model.mu_s_per_m']),
+                         viscous=ViscousFriction(values['model.beta3_n_s_per_m']),
+                         load=LinearLoad(k) if k != 0.0 else ConstantLoad(1.0))

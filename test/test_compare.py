@@ -1,0 +1,69 @@
+"""``compare``: all runs on one scenario, the table, the JSON and the figure."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from friction_control.cli import main
+from friction_control.compare import RUNS, compare, format_table
+from friction_control.scenario import Scenario
+
+PAPER = 'config/paper_fig3_full_state.yaml'
+
+
+@pytest.fixture(scope='module')
+def paper_comparison():
+    return compare(Scenario.from_file(PAPER), duration=30.0, window_start=10.0)
+
+
+def test_every_run_is_measured(paper_comparison) -> None:
+    assert list(paper_comparison.metrics) == list(RUNS)
+    table = format_table(paper_comparison)
+    for name in RUNS:
+        assert f'| {name} |' in table
+    for m in paper_comparison.metrics.values():
+        assert m['window_start_s'] == 10.0
+        assert m['rms_tracking_error_m'] > 0.0
+        assert m['control_total_variation_n'] > 0.0
+    assert paper_comparison.identification is not None
+
+
+def test_orderings(paper_comparison) -> None:
+    m = paper_comparison.metrics
+    rms = {k: v['rms_tracking_error_m'] for k, v in m.items()}
+    # compensation beats none; the paper's estimator lags the sampled ideal control
+    assert max(rms[k] for k in RUNS if k != 'pd') < 0.1 * rms['pd']
+    assert rms['force_balance'] > 1.25 * rms['ideal']
+    # the target: the best estimator within 1.25 x ideal at no more than 1.2 x its force
+    best = min((k for k in RUNS if k not in ('ideal', 'pd')), key=rms.__getitem__)
+    assert rms[best] <= 1.25 * rms['ideal']
+    assert m[best]['rms_control_force_n'] <= 1.2 * m['ideal']['rms_control_force_n']
+
+
+def test_dob_default_reproduces_the_paper_balance() -> None:
+    scenario = Scenario.from_file(PAPER)
+    scenario.set('controller', 'balance', 'paper')
+    result = compare(scenario, ['force_balance', 'dob'], duration=12.0, window_start=4.0)
+    a, b = result.metrics['force_balance'], result.metrics['dob']
+    assert a['rms_tracking_error_m'] == b['rms_tracking_error_m']
+
+
+def test_cli_json_and_figure(tmp_path: Path, capsys) -> None:
+    pytest.importorskip('matplotlib')
+    figure = tmp_path / 'errors.png'
+    code = main(['compare', PAPER, '--estimators', 'force_balance', 'predictive', 'ideal',
+                 '--duration', '12', '--window-start', '4', '--json', '--figure', str(figure)])
+    assert code == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out['runs']) == {'force_balance', 'predictive', 'ideal'}
+    assert out['runs']['predictive']['rms_tracking_error_m'] < \
+        out['runs']['force_balance']['rms_tracking_error_m']
+    assert figure.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+
+
+def test_cli_rejects_unknown_runs_and_bad_duration(capsys) -> None:
+    assert main(['compare', PAPER, '--estimators', 'kalman', '--duration', '2']) == 2
+    assert 'kalman' in capsys.readouterr().err
+    assert main(['compare', PAPER, '--duration', '-1']) == 2
