@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--scenario', default=str(ROOT / 'config' / 'paper_fig3_full_state.yaml'),
                         help='scenario file (default: the paper, Fig. 3, full state)')
     parser.add_argument('--duration', type=float, default=None,
-                        help='base simulated time (s); default the scenario\'s duration_s')
+                        help="base simulated time (s); default the scenario's duration_s")
     parser.add_argument('--repeat', type=int, default=3, help='runs per length, best kept')
     args = parser.parse_args(argv)
     scenario = Scenario.from_file(args.scenario)

@@ -219,12 +219,12 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--estimators', nargs='+', default=list(RUNS), metavar='RUN',
                         help=f'what to run, from {", ".join(RUNS)} (default: all)')
     parser.add_argument('--duration', type=float, default=None,
-                        help='simulated time (s); default the scenario\'s duration_s')
+                        help="simulated time (s); default the scenario's duration_s")
     parser.add_argument('--window-start', type=float, default=None,
                         help='start of the metric window (s); default 20 s')
     parser.add_argument('--model', choices=('identified', 'scenario'), default='identified',
                         help='friction model of model_residual: identified from a calibration '
-                        'run (default) or the scenario\'s model.* parameters')
+                        "run (default) or the scenario's model.* parameters")
     parser.add_argument('--json', action='store_true', help='print the metrics as JSON')
     parser.add_argument('--figure', metavar='FILE.png', help='write the error traces here')
 

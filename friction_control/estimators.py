@@ -530,8 +530,8 @@ class ModelResidualEstimator:
             return self.model.static_limit(x) * self._direction
         v_end = v + accel * dt
         if v_end * v > 0.0 or v_end == v:
-            return 0.5 * (self._friction(x, v) + self._friction(x + 0.5 * (v + v_end) * dt,
-                                                                 v_end))
+            x_end = x + 0.5 * (v + v_end) * dt
+            return 0.5 * (self._friction(x, v) + self._friction(x_end, v_end))
         theta = v / (v - v_end)  # fraction of the interval before the reversal
         before = 0.5 * (self._friction(x, v) + self.model.sliding_force(x, 0.0, _sign(v)))
         after = self.model.sliding_force(x, 0.5 * v_end, -_sign(v))

@@ -125,7 +125,7 @@ SPECS: dict[str, tuple[ParameterSpec, ...]] = {
     ),
     'plant': (
         _p('initial_position_m', 0.0, 'Initial position x(0) (m)', -1e9, 1e9),
-        _p('initial_velocity_m_s', 0.0, 'Initial velocity x\'(0) (m/s)', -1e9, 1e9),
+        _p('initial_velocity_m_s', 0.0, "Initial velocity x'(0) (m/s)", -1e9, 1e9),
         _p('external_force.sine_amplitude_n', 0.0, 'Amplitude A of tau1 = A sin(Omega t) (N)',
            -1e9, 1e9),
         _p('external_force.sine_frequency_rad_s', 0.0, 'Frequency Omega of the sine (rad/s)',
@@ -148,6 +148,9 @@ SPECS: dict[str, tuple[ParameterSpec, ...]] = {
         _p('encoder.seed', 0, 'Seed of the encoder noise', 0, 2 ** 31 - 1),
         _p('actuator_limit_n', 0.0, 'Force the actuator can deliver (N); 0 for unlimited',
            0.0, 1e9),
+        _p('max_command_n', 1e6, 'Commands larger than this in magnitude (N) are implausible: '
+           'dropped and counted like malformed ones, never integrated (the actuator limit '
+           'saturates plausible ones)', 1e-6, 1e12, read_only=False),
         _p('command_timeout_s', 0.5, 'Drop the force to zero when no command arrived for this '
            'long (s, sim time); 0 disables', 0.0, 1e3, read_only=False),
         _p('lockstep_timeout_s', 2.0, 'Lockstep: wall-clock wait for the command answering a '
@@ -165,8 +168,12 @@ SPECS: dict[str, tuple[ParameterSpec, ...]] = {
         _p('balance', 'applied', 'Force in the balance: applied (mean force actually applied '
            'over the differencing window, exact) or paper (eq. 11 averaging)',
            choices=('applied', 'paper')),
-        _p('g1', 2.0, 'Tracking gain g1 (1/s), > 0', 1e-9, 1e6, read_only=False),
-        _p('g2', 1.0, 'Tracking gain g2 (1/s^2), > 0', 1e-9, 1e9, read_only=False),
+        # No lower bound in the descriptor: g <= 0 is rejected by the core's stability check,
+        # whose message says why (rclpy's range check would only say "out of range").
+        _p('g1', 2.0, 'Tracking gain g1 (1/s); must be > 0: the error dynamics '
+           's^2 + g1 s + g2 are stable only for g1, g2 > 0', None, 1e6, read_only=False),
+        _p('g2', 1.0, 'Tracking gain g2 (1/s^2); must be > 0 (see g1)', None, 1e9,
+           read_only=False),
         _p('force_limit_n', 0.0, 'Saturation of the commanded force (N); 0 for none',
            0.0, 1e9, read_only=False),
         _p('reference_timeout_s', 0.5, 'Realtime: hold the last reference with zero velocity '
@@ -175,7 +182,7 @@ SPECS: dict[str, tuple[ParameterSpec, ...]] = {
         _p('max_sample_gap_s', 0.1, 'Re-initialise the estimator when samples are further '
            'apart than this (s)', 1e-4, 1e3, read_only=False),
         _p('estimator', 'force_balance', 'Disturbance estimator of the force_balance law: '
-           'force_balance (the paper\'s, eq. 10, with balance and variant); eso (extended '
+           "force_balance (the paper's, eq. 10, with balance and variant); eso (extended "
            'state observer on position, poles at -eso.bandwidth_rad_s); dob (balance plus '
            'low-pass Q filter); predictive (balance extrapolated over the hold interval); '
            'model_residual (friction model model.* plus a predicted residual)',
@@ -185,7 +192,7 @@ SPECS: dict[str, tuple[ParameterSpec, ...]] = {
         _p('eso.disturbance_order', 2, 'ESO disturbance model: 1 constant psi, 2 ramp (also '
            'estimates dpsi/dt and outputs the hold-interval mean)', 1, 2),
         _p('dob.q_pole', 0.5, 'DOB: z-plane pole a of each Q stage (1 - a)/(1 - a z^-1) '
-           '(dimensionless; cutoff -ln(a)/Delta rad/s); 0.5 with order 1 is the paper\'s '
+           "(dimensionless; cutoff -ln(a)/Delta rad/s); 0.5 with order 1 is the paper's "
            'eq. 11, 0 the dead-beat balance', 0.0, 0.999),
         _p('dob.q_order', 1, 'DOB: number of first-order Q stages', 1, 8),
         _p('predictive.pole', 0.5, 'Predictive: z-plane pole of the level-and-trend tracker '
@@ -226,13 +233,16 @@ SPECS: dict[str, tuple[ParameterSpec, ...]] = {
         _p('publish_rate_hz', 100.0, 'Realtime: rate of the reference topic (Hz)', 0.1, 1e4),
     ),
     'recorder': (
-        _p('output', 'runs/recording.mcap', 'Output .mcap file, or a bag directory'),
+        _p('output', '', 'Bag to write: a path ending in .mcap is a bare MCAP file, any other '
+           'path a bag directory with <name>_0.mcap and metadata.yaml; empty: '
+           'friction_control_<date-time> in the working directory'),
         _p('topics', ['/clock', '/encoder', '/force_command', '/reference',
                       '/plant/ground_truth', '/controller/state'],
-           'Topics to record', choices=_STRING_LIST),
-        _p('compression', 'none', 'Chunk compression', choices=('none', 'zstd')),
-        _p('flush_period_s', 1.0, 'Flush the file this often (s, wall clock): the most a '
-           'killed recorder can lose', 0.01, 60.0),
+           'Topics to record; one whose type is not known yet is recorded once a publisher '
+           'shows its type', choices=_STRING_LIST),
+        _p('compression', 'none', 'MCAP chunk compression', choices=('none', 'zstd')),
+        _p('flush_period_s', 1.0, 'Longest time (steady clock, s) recorded data stays in the '
+           'process: a recorder killed with SIGKILL loses at most this much', 0.01, 60.0),
     ),
 }
 
@@ -265,7 +275,9 @@ def markdown_table() -> str:
             if s.choices and s.choices != _STRING_LIST:
                 allowed = ', '.join(s.choices)
             elif s.low is not None or s.high is not None:
-                allowed = f'[{s.low:g}, {s.high:g}]'
+                low = '-inf' if s.low is None else f'{s.low:g}'
+                high = 'inf' if s.high is None else f'{s.high:g}'
+                allowed = f'[{low}, {high}]'
             else:
                 allowed = ''
             kind = {float: 'double', int: 'integer', bool: 'bool', str: 'string'}.get(

@@ -30,7 +30,7 @@ class Reference:
 
 @dataclass(frozen=True)
 class SineReference(Reference):
-    """``y = offset + B sin(Omega_bar t + phase)``: the paper's reference (B = 1, Omega_bar = 1)."""
+    """``y = offset + B sin(Omega_bar t + phase)``; the paper's is B = 1, Omega_bar = 1."""
 
     amplitude: float = 1.0
     omega: float = 1.0

@@ -314,7 +314,7 @@ def _reference_columns(items: list[_Msg], stamps_ns: np.ndarray,
     """y, y', y'' at each stamp: newest reference valid at or before it, extrapolated."""
     n = len(stamps_ns)
     if not items:
-        notes.append(f'no {REFERENCE_TOPIC} recorded: y = y\' = y\'\' = 0')
+        notes.append(f"no {REFERENCE_TOPIC} recorded: y = y' = y'' = 0")
         return np.zeros(n), np.zeros(n), np.zeros(n)
     rows = []
     for item in items:
@@ -405,7 +405,7 @@ def join(messages: Mapping[str, list[_Msg]], source: str = '<messages>',
         raise ReportError(f'{source}: no {ENCODER_TOPIC} messages: nothing to report on')
     if not truth:
         raise ReportError(f'{source}: no {TRUTH_TOPIC} messages: the report needs the '
-                          f'plant\'s ground truth')
+                          f"plant's ground truth")
     stamps = sorted(encoder)
     no_truth = [s for s in stamps if s not in truth]
     if no_truth:
@@ -574,11 +574,11 @@ def plot_open_loop_time(columns: Mapping[str, np.ndarray], path: Path,
     sel = t >= t[-1] - span_s
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=FIGURE_SIZE, sharex=True)
     ax1.plot(t[sel], columns['x'][sel], lw=0.9, label='x (m)')
-    ax1.plot(t[sel], columns['v'][sel], lw=0.9, label='x\' (m/s)')
+    ax1.plot(t[sel], columns['v'][sel], lw=0.9, label="x' (m/s)")
     stuck = np.asarray(columns['stuck_time'])[sel] > 0.0
     ax1.fill_between(t[sel], 0, 1, where=stuck, transform=ax1.get_xaxis_transform(),
                      color='tab:red', alpha=0.15, lw=0, label='stuck')
-    ax1.set_ylabel('x (m), x\' (m/s)')
+    ax1.set_ylabel("x (m), x' (m/s)")
     ax1.set_title('Open loop: stick-slip motion')
     ax1.legend(loc='upper right', fontsize=8, ncol=3)
     ax2.plot(t[sel], columns['tau1'][sel], lw=0.9, color='tab:green',

@@ -19,6 +19,7 @@ import json
 import math
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -48,7 +49,7 @@ ANSWER_GRACE_S = 3.0
 UNSEEN_START_S = 5.0
 """Wall time after the plant's start without any of its samples that aborts an attempt."""
 ATTEMPTS = 3
-"""Runs tried when this collector misses samples (a discovery race under heavy load)."""
+"""Runs tried when the plant starts stepping but none of its samples reach this collector."""
 
 
 # -- collection ------------------------------------------------------------------------------
@@ -110,13 +111,26 @@ class Recording:
 def make_collector(context: Any, recording: Recording | None = None) -> Any:
     """A node that subscribes (reliably) to every topic and fills a :class:`Recording`.
 
-    Built lazily so that importing this module (for ``--help``) does not import rclpy.
+    Its callbacks only store the raw CDR bytes (as the recorder does); messages are decoded
+    in :meth:`decode` once the run is over. A Python callback that decoded and parsed five
+    topics at lockstep speed fell behind the plant on two loaded cores until the reader's
+    history overflowed; storing bytes keeps up. Built lazily so that importing this module
+    (for ``--help``) does not import rclpy.
     """
     from rclpy.node import Node
+    from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import JointState
     from trajectory_msgs.msg import JointTrajectory
 
     from .nodes import common
+
+    topics = {
+        common.GROUND_TRUTH_TOPIC: (JointState, common.parse_named_values, 'truth'),
+        common.ENCODER_TOPIC: (JointState, common.parse_encoder, 'encoder'),
+        common.REFERENCE_TOPIC: (JointTrajectory, common.parse_reference, 'reference'),
+        common.COMMAND_TOPIC: (JointState, common.parse_command, 'command'),
+        common.CONTROLLER_STATE_TOPIC: (JointState, common.parse_named_values, 'state'),
+    }
 
     class Collector(Node):
         """Records the run; the ``run`` command's and the test harness's own node."""
@@ -126,51 +140,30 @@ def make_collector(context: Any, recording: Recording | None = None) -> Any:
                              start_parameter_services=False)
             self.recording = recording if recording is not None else Recording()
             self.malformed = 0
-            q = common.COLLECTOR_QOS
+            self.raw: dict[str, list[bytes]] = {topic: [] for topic in topics}
             self.subscriptions_by_topic = {
-                common.GROUND_TRUTH_TOPIC: self.create_subscription(
-                    JointState, common.GROUND_TRUTH_TOPIC, self._on_truth, q),
-                common.ENCODER_TOPIC: self.create_subscription(
-                    JointState, common.ENCODER_TOPIC, self._on_encoder, q),
-                common.REFERENCE_TOPIC: self.create_subscription(
-                    JointTrajectory, common.REFERENCE_TOPIC, self._on_reference, q),
-                common.COMMAND_TOPIC: self.create_subscription(
-                    JointState, common.COMMAND_TOPIC, self._on_command, q),
-                common.CONTROLLER_STATE_TOPIC: self.create_subscription(
-                    JointState, common.CONTROLLER_STATE_TOPIC, self._on_state, q),
-            }
+                topic: self.create_subscription(
+                    kind, topic, self._store(topic), common.COLLECTOR_QOS, raw=True)
+                for topic, (kind, _, _) in topics.items()}
 
-        def _guard(self, parse: Any, msg: Any) -> Any:
-            try:
-                return parse(msg)
-            except ValueError:
-                self.malformed += 1
-                return None
+        def _store(self, topic: str) -> Any:
+            def on_message(data: bytes) -> None:
+                self.raw[topic].append(data)
+            return on_message
 
-        def _on_truth(self, msg: JointState) -> None:
-            got = self._guard(common.parse_named_values, msg)
-            if got is not None:
-                self.recording.truth[got[0]] = got[1]
-
-        def _on_state(self, msg: JointState) -> None:
-            got = self._guard(common.parse_named_values, msg)
-            if got is not None:
-                self.recording.state[got[0]] = got[1]
-
-        def _on_encoder(self, msg: JointState) -> None:
-            got = self._guard(common.parse_encoder, msg)
-            if got is not None:
-                self.recording.encoder[got[0]] = got[1:]
-
-        def _on_reference(self, msg: JointTrajectory) -> None:
-            got = self._guard(common.parse_reference, msg)
-            if got is not None:
-                self.recording.reference[got[0]] = got[1]
-
-        def _on_command(self, msg: JointState) -> None:
-            got = self._guard(common.parse_command, msg)
-            if got is not None:
-                self.recording.command[got[0]] = got[1]
+        def decode(self) -> Recording:
+            """Decode what arrived since the last call into :attr:`recording`."""
+            for topic, (kind, parse, field_name) in topics.items():
+                target = getattr(self.recording, field_name)
+                buffer, self.raw[topic] = self.raw[topic], []
+                for data in buffer:
+                    try:
+                        got = parse(deserialize_message(data, kind))
+                    except ValueError:
+                        self.malformed += 1
+                        continue
+                    target[got[0]] = got[1] if field_name != 'encoder' else got[1:]
+            return self.recording
 
     return Collector()
 
@@ -279,9 +272,9 @@ def plant_stepping_since(plant: NodeProcess, now: float) -> float:
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('scenario', help='scenario file (ROS 2 parameter YAML)')
     parser.add_argument('--mode', choices=('lockstep', 'realtime'), default=None,
-                        help='timing mode; default the scenario\'s timing_mode')
+                        help="timing mode; default the scenario's timing_mode")
     parser.add_argument('--duration', type=float, default=None,
-                        help='simulated time (s); default the scenario\'s duration_s')
+                        help="simulated time (s); default the scenario's duration_s")
     parser.add_argument('--out', metavar='FILE.mcap', default=None,
                         help='record the run with the recorder node into this file')
     parser.add_argument('--window-start', type=float, default=None,
@@ -343,6 +336,7 @@ def execute(args: argparse.Namespace) -> int:
                 print(f'error: {exc}', file=sys.stderr)
                 return 1
             print(f'warning: attempt {attempt}: {exc}; starting again', file=sys.stderr)
+            remove_output(args.out)
             continue
         except RunError as exc:
             print(f'error: {exc}', file=sys.stderr)
@@ -350,13 +344,11 @@ def execute(args: argparse.Namespace) -> int:
         except KeyboardInterrupt:
             print('interrupted', file=sys.stderr)
             return 130
-        missed = expected - len(recording.truth)
-        if mode == 'lockstep' and (missed or unanswered) and retry:
-            # Lockstep is deterministic: a run this collector heard incompletely is rerun.
-            print(f'warning: attempt {attempt}: collector missed {missed} samples and '
-                  f'{unanswered} answers; starting again', file=sys.stderr)
-            continue
         break
+    missed = expected - len(recording.truth)
+    if missed:
+        print(f'warning: {missed} of {expected} samples were not received; the metrics are '
+              f'computed from the rest', file=sys.stderr)
     elapsed = time.perf_counter() - started
     columns = recording.columns(0 if mode == 'lockstep' else None)
     try:
@@ -374,6 +366,17 @@ def execute(args: argparse.Namespace) -> int:
         write_trajectory_csv(columns, args.trajectory)
     print(json.dumps(metrics, indent=2) if args.json else format_metrics(metrics))
     return 0
+
+
+def remove_output(out: str | None) -> None:
+    """Delete what a failed attempt's recorder wrote, so the next attempt starts clean."""
+    if not out:
+        return
+    path = Path(out)
+    if path.is_dir():
+        shutil.rmtree(path)
+    elif path.exists():
+        path.unlink()
 
 
 def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: float,
@@ -453,6 +456,7 @@ def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: fl
         final_at = None
         while True:
             executor.spin_once(timeout_sec=0.02)
+            collector.decode()
             now = time.monotonic()
             check_alive()
             if len(rec.truth) != seen:
@@ -479,6 +483,7 @@ def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: fl
         end = time.monotonic() + 0.2
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.02)
+        collector.decode()
     finally:
         nodes = [p for p in processes if p.name != 'recorder']
         codes = stop_processes(nodes)

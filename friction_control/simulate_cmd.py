@@ -15,7 +15,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('scenario', help='scenario file (ROS 2 parameter YAML), e.g. '
                         'config/paper_fig3_full_state.yaml')
     parser.add_argument('--duration', type=float, default=None,
-                        help='simulated time (s); default the scenario\'s duration_s')
+                        help="simulated time (s); default the scenario's duration_s")
     parser.add_argument('--window-start', type=float, default=None,
                         help='start of the metric window (s); default 20 s')
     parser.add_argument('--json', action='store_true', help='print metrics as JSON')

@@ -125,7 +125,8 @@ class Harness:
 
     @property
     def recording(self) -> Recording:
-        return self.collector.recording
+        """Everything the collector received so far, decoded."""
+        return self.collector.decode()
 
     def spin_until(self, predicate: Callable[[], bool], timeout: float) -> bool:
         """Spin until ``predicate()`` holds or ``timeout`` wall seconds pass; whether it held."""

@@ -11,7 +11,7 @@ CORE = ('friction', 'forces', 'plant', 'encoder', 'reference', 'control', 'param
         'scenario', 'simulation', 'metrics', 'simulate_cmd', 'cli')
 
 # A meta-path finder that makes any import of rclpy (or its submodules) fail loudly.
-BLOCKER = textwrap.dedent('''
+BLOCKER = textwrap.dedent("""
     import sys
 
     class BlockROS:
@@ -21,7 +21,7 @@ BLOCKER = textwrap.dedent('''
             return None
 
     sys.meta_path.insert(0, BlockROS())
-''')
+""")
 
 
 def run_blocked(body, *args):
@@ -32,12 +32,12 @@ def run_blocked(body, *args):
 
 def test_blocker_really_blocks():
     """Sanity check of the harness: with the finder installed, importing rclpy fails."""
-    proc = run_blocked('''
+    proc = run_blocked("""
         try:
             import rclpy
         except ImportError as exc:
             print('blocked:', exc)
-    ''')
+    """)
     assert proc.returncode == 0, proc.stderr
     assert 'blocked: blocked in test: rclpy' in proc.stdout
 
@@ -45,19 +45,19 @@ def test_blocker_really_blocks():
 @pytest.mark.parametrize('module', CORE)
 def test_core_module_imports_without_rclpy(module):
     """Each core module imports with rclpy unavailable and pulls no ROS module in."""
-    proc = run_blocked(f'''
+    proc = run_blocked(f"""
         import importlib
         importlib.import_module('friction_control.{module}')
         ros = sorted(m for m in sys.modules if m.split('.')[0] in ('rclpy', 'rosidl_runtime_py'))
         print('ROS modules:', ros)
-    ''')
+    """)
     assert proc.returncode == 0, proc.stderr
     assert 'ROS modules: []' in proc.stdout
 
 
 def test_all_core_modules_together_and_a_simulation():
     """All core modules at once, then a short closed-loop run, all without rclpy."""
-    proc = run_blocked('''
+    proc = run_blocked("""
         import importlib
         mods = %r
         for m in mods:
@@ -68,7 +68,7 @@ def test_all_core_modules_together_and_a_simulation():
         cols = simulate(Scenario.from_file('config/paper_fig3_full_state.yaml'), duration=3.0)
         print('rms', compute_metrics(cols)['rms_tracking_error_m'])
         print('rclpy' in sys.modules)
-    ''' % (CORE,))
+    """ % (CORE,))
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.split()
     assert lines[-1] == 'False'
@@ -78,7 +78,7 @@ def test_all_core_modules_together_and_a_simulation():
 def test_simulate_command_runs_without_rclpy():
     """``python -m friction_control simulate`` works with rclpy blocked: the dispatcher must
     not import a ROS-only command module on its way to simulate."""
-    proc = run_blocked('''
+    proc = run_blocked("""
         import runpy
         sys.argv = ['friction_control', 'simulate', 'config/paper_fig3_full_state.yaml',
                     '--duration', '2', '--json']
@@ -86,7 +86,7 @@ def test_simulate_command_runs_without_rclpy():
             runpy.run_module('friction_control', run_name='__main__')
         except SystemExit as exc:
             print('exit', exc.code)
-    ''')
+    """)
     assert proc.returncode == 0, proc.stderr
     assert 'rms_tracking_error_m' in proc.stdout
     assert proc.stdout.strip().endswith('exit 0')

@@ -134,8 +134,8 @@ def test_parameters_are_declared_from_the_table(ros_context: Any, node_class: ty
 def test_invalid_parameter_changes_are_rejected_with_a_reason(ros_context: Any) -> None:
     node = ControllerNode(context=ros_context)
     try:
-        for name, value, words in (('g1', 0.0, ('g1', 'range')),
-                                   ('g2', -1.0, ('g2', 'range')),
+        for name, value, words in (('g1', 0.0, ('g1', 'Hurwitz')),
+                                   ('g2', -1.0, ('g2', 'Hurwitz')),
                                    ('g1', 'fast', ('type',)),
                                    ('mass_kg', 2.0, ('read-only',)),
                                    ('law', 'pd', ('read-only',)),
@@ -264,8 +264,8 @@ class Feeder(Node):
         self.reference.publish(common.reference_msg(stamp_ns, ReferenceSample(y, yd, ydd)))
 
 
-def controller_and_feeder(context: Any, mode: str) -> tuple[ControllerNode, Feeder,
-                                                             SingleThreadedExecutor]:
+def controller_and_feeder(
+        context: Any, mode: str) -> tuple[ControllerNode, Feeder, SingleThreadedExecutor]:
     controller = ControllerNode(context=context, parameter_overrides=[
         Parameter('timing_mode', value=mode), Parameter('law', value='pd')])
     feeder = Feeder(context)

@@ -512,7 +512,8 @@ def test_recorder_rejects_invalid_parameters(tmp_path):
         try:
             result = recorder.set_parameters([Parameter('compression', value='zstd')])[0]
             assert not result.successful  # read-only
-            assert recorder.subscribed_topics == DEFAULT_TOPICS
+            # As rosbag2: nothing is subscribed before a publisher shows (its QoS decides).
+            assert recorder.subscribed_topics == []
         finally:
             recorder.destroy_node()
     assert not (tmp_path / 'a.mcap').exists()
@@ -528,8 +529,8 @@ def test_recorder_records_every_message_of_late_publishers(tmp_path):
         ])
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(recorder)
-        # The package's topics are subscribed before any publisher exists; /extra is not.
-        assert '/encoder' in recorder.subscribed_topics
+        # Topics are subscribed once a publisher shows, with QoS matching it.
+        assert '/encoder' not in recorder.subscribed_topics
         assert '/extra' not in recorder.subscribed_topics
         for _ in range(10):
             executor.spin_once(timeout_sec=0.01)
@@ -585,13 +586,13 @@ def test_recorder_holds_first_messages_until_publishers_show_or_timeout(tmp_path
     with ros_context(7) as context:
         recorder = RecorderNode(context=context, parameter_overrides=[
             Parameter('output', value=str(path)), Parameter('topics', value=['/encoder'])])
-        # As if ROS discovery information lagged behind DDS matching for good.
-        recorder.get_publishers_info_by_topic = lambda topic: []
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(recorder)
         talker = Talker(context, {'/encoder': JointState}, executor)
         try:
             talker.wait_for_subscribers('/encoder')
+            # As if ROS discovery information lagged behind DDS matching for good.
+            recorder.get_publishers_info_by_topic = lambda topic: []
             for index in range(8):
                 talker.publish('/encoder', joint_state(index))
             assert spin_until(executor, lambda: '/encoder' in recorder.stats()

@@ -50,23 +50,36 @@ CONTROLLER_STATE_NAMES = ('psi_hat', 'tracking_error', 'tau2', 'velocity',
                           'desired_acceleration', 'y')
 """Quantities of ``/controller/state``, in ``name`` with their values in ``position``."""
 
-QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                  reliability=ReliabilityPolicy.RELIABLE,
-                 durability=DurabilityPolicy.VOLATILE)
-"""QoS of every topic of the package (publishers and subscriptions).
+                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+"""QoS of every publisher of the package.
 
 Reliable, because lockstep needs every sample answered, the estimator's finite differences
 need every sample, and the recorder must lose nothing; a reliable publisher still serves
 best-effort subscribers (``ros2 topic echo --qos-reliability best_effort``), while the reverse
-does not match, so reliable is the choice that works with every reader. KEEP_LAST 100 bounds
-memory yet covers a second of samples at 100 Hz if a reader stalls. Volatile: a late joiner
-must not receive stale samples (a stale command or encoder sample would be acted upon).
+does not match, so reliable is the choice that works with every reader. KEEP_LAST 1000 keeps
+10 s of samples at 100 Hz (about 2 s at lockstep speed): a reliable writer can only resend
+what its history still holds, so a reader that stalls catches up without loss. Transient
+local, so that a recording reader that matches late (discovery under load can take seconds)
+still receives the samples published before it matched; the control loop's own readers are
+volatile (:data:`SUBSCRIPTION_QOS`) and never see such history.
+"""
+
+SUBSCRIPTION_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                              reliability=ReliabilityPolicy.RELIABLE,
+                              durability=DurabilityPolicy.VOLATILE)
+"""QoS of the control loop's subscriptions (plant, controller, reference).
+
+Volatile: a node that starts or restarts late must not act on the samples or commands stored
+for late joiners (a restarted plant would otherwise apply a second of old commands).
 """
 
 COLLECTOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                            reliability=ReliabilityPolicy.RELIABLE,
-                           durability=DurabilityPolicy.VOLATILE)
-"""Reader side of the run collector: reliable like :data:`QOS`, deeper to absorb bursts."""
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
+"""Recording readers (run collector, recorder): transient local, to receive what the
+publishers stored for late joiners, so a reader matched after the first samples misses none."""
 
 
 class ConfigurationError(RuntimeError):
@@ -122,8 +135,12 @@ def command_msg(stamp_ns: int, tau2: float) -> JointState:
     return msg
 
 
-def parse_command(msg: JointState) -> tuple[int, float]:
-    """``(stamp_ns, tau2)``; ``ValueError`` saying why for a command that must be dropped."""
+def parse_command(msg: JointState, limit: float = math.inf) -> tuple[int, float]:
+    """``(stamp_ns, tau2)``; ``ValueError`` saying why for a command that must be dropped.
+
+    :param limit: largest plausible magnitude (N); a larger command is dropped, not clamped,
+        since it signals a broken sender rather than a saturated loop.
+    """
     if list(msg.name) != [JOINT]:
         raise ValueError(f'command for joints {list(msg.name)}, expected [{JOINT!r}]')
     if len(msg.effort) != 1:
@@ -131,6 +148,8 @@ def parse_command(msg: JointState) -> tuple[int, float]:
     tau2 = float(msg.effort[0])
     if not math.isfinite(tau2):
         raise ValueError(f'command force is not finite ({tau2})')
+    if abs(tau2) > limit:
+        raise ValueError(f'command force {tau2:g} N exceeds the plausible {limit:g} N')
     return stamp_to_ns(msg.header.stamp), tau2
 
 
@@ -211,7 +230,7 @@ def _python_value(value: Any) -> Any:
     return value
 
 
-def _declared_type(spec: ParameterSpec) -> Any:
+def declared_default(spec: ParameterSpec) -> Any:
     """The default to declare with; an empty list needs its element type spelled out."""
     if spec.kind is list and not spec.default:
         return (Parameter.Type.STRING_ARRAY if spec.choices == ('str',)
@@ -248,7 +267,7 @@ class NodeParameters:
         self.values: dict[str, Any] = {}
         for name, s in self.specs.items():
             try:
-                param = node.declare_parameter(name, _declared_type(s), descriptor(s))
+                param = node.declare_parameter(name, declared_default(s), descriptor(s))
             except (InvalidParameterTypeException, InvalidParameterValueException,
                     ParameterException) as exc:
                 raise ConfigurationError(f'parameter {name}: {exc}') from None

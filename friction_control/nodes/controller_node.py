@@ -34,7 +34,7 @@ from ..reference import ReferenceSample
 from ..scenario import ScenarioError, build_controller
 from ..simulation import ns_to_s, s_to_ns
 from .common import (COMMAND_TOPIC, CONTROLLER_STATE_NAMES, CONTROLLER_STATE_TOPIC,
-                     ENCODER_TOPIC, GROUND_TRUTH_TOPIC, QOS, REFERENCE_TOPIC,
+                     ENCODER_TOPIC, GROUND_TRUTH_TOPIC, QOS, REFERENCE_TOPIC, SUBSCRIPTION_QOS,
                      ConfigurationError, NodeParameters, check_combination, command_msg,
                      main_for, named_values_msg, parse_encoder, parse_named_values,
                      parse_reference)
@@ -88,12 +88,15 @@ class ControllerNode(Node):
         self._holding = False
         self._command_pub = self.create_publisher(JointState, COMMAND_TOPIC, QOS)
         self._state_pub = self.create_publisher(JointState, CONTROLLER_STATE_TOPIC, QOS)
-        self.create_subscription(JointState, ENCODER_TOPIC, self._on_encoder, QOS)
-        self.create_subscription(JointTrajectory, REFERENCE_TOPIC, self._on_reference, QOS)
+        self.create_subscription(JointState, ENCODER_TOPIC, self._on_encoder,
+                                 SUBSCRIPTION_QOS)
+        self.create_subscription(JointTrajectory, REFERENCE_TOPIC, self._on_reference,
+                                 SUBSCRIPTION_QOS)
         self._needs_oracle = bool(self.controller is not None
                                   and self.controller.requires_oracle)
         if self._needs_oracle:
-            self.create_subscription(JointState, GROUND_TRUTH_TOPIC, self._on_truth, QOS)
+            self.create_subscription(JointState, GROUND_TRUTH_TOPIC, self._on_truth,
+                                     SUBSCRIPTION_QOS)
             self.get_logger().warning(
                 'law ideal: oracle baseline; it reads the true state and external force from '
                 f'{GROUND_TRUTH_TOPIC}, which a real controller cannot')

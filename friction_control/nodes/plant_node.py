@@ -36,6 +36,7 @@ from sensor_msgs.msg import JointState
 from ..scenario import ScenarioError
 from ..simulation import SampledPlant, s_to_ns
 from .common import (CLOCK_TOPIC, COMMAND_TOPIC, ENCODER_TOPIC, GROUND_TRUTH_TOPIC, QOS,
+                     SUBSCRIPTION_QOS,
                      REFERENCE_TOPIC, ConfigurationError, NodeParameters, check_combination,
                      encoder_msg, ground_truth_msg, main_for, ns_to_stamp, parse_command)
 
@@ -104,7 +105,7 @@ class PlantNode(Node):
         self._clock_pub = (self.create_publisher(ClockMsg, CLOCK_TOPIC, QOS)
                            if self.lockstep else None)
         self._command_sub = self.create_subscription(JointState, COMMAND_TOPIC,
-                                                     self._on_command, QOS)
+                                                     self._on_command, SUBSCRIPTION_QOS)
         self._lockstep_timer = None
         self._sample_timer = None
         self._startup_began = self._steady.now()
@@ -254,7 +255,7 @@ class PlantNode(Node):
 
     def _on_command(self, msg: JointState) -> None:
         try:
-            stamp, tau2 = parse_command(msg)
+            stamp, tau2 = parse_command(msg, self.params.values['max_command_n'])
         except ValueError as exc:
             self.dropped_commands += 1
             self.get_logger().warning(f'dropped command ({self.dropped_commands} so far): '

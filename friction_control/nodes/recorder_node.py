@@ -16,7 +16,6 @@ from typing import Any, Sequence
 
 import rclpy
 import rclpy.logging
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -30,6 +29,8 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 
 from friction_control.bag import BagWriter, COMPRESSIONS, OfferedQos, TopicStats
+from friction_control.nodes.common import declared_default, descriptor
+from friction_control.parameters import spec
 
 #: Topics recorded by default and their types (``/rosout`` is left out on purpose).
 DEFAULT_TOPIC_TYPES: dict[str, str] = {
@@ -88,8 +89,9 @@ def subscription_qos(publishers: Sequence[TopicEndpointInfo] = ()) -> QoSProfile
     publishers are all transient-local is recorded transient-local to get their stored samples
     (the adaptation rosbag2 makes).
 
-    :param publishers: The publishers known when subscribing (none for the package's topics,
-        which are all reliable and volatile).
+    :param publishers: The publishers known when subscribing. The package's own are reliable
+        and transient local (``nodes.common.QOS``), so the recorder receives their stored
+        samples and misses none even when it matches late.
     """
     reliability = ReliabilityPolicy.RELIABLE
     durability = DurabilityPolicy.VOLATILE
@@ -128,10 +130,11 @@ def default_output() -> str:
 class RecorderNode(Node):
     """Subscribes raw to the configured topics and writes every message to one bag.
 
-    Topics of known type (the package's, or any whose type is already in the graph) are
-    subscribed at once, so a publisher that appears later is recorded from its first matched
-    message; the others are looked up periodically until their type shows up. A topic's channel
-    is created at its first message, with the offered QoS of the publishers present then.
+    As rosbag2 does, a configured topic is subscribed once a publisher of it shows in the
+    graph (looked up every 0.25 s), with QoS matching the publishers: the package's topics are
+    published reliable and transient local, so the recorder also receives what was published
+    before it matched. A topic's channel is created at its first message, with the offered QoS
+    of the publishers present then.
     """
 
     def __init__(self, *, node_name: str = 'recorder', **kwargs: Any) -> None:
@@ -142,25 +145,14 @@ class RecorderNode(Node):
             ``parameter_overrides``, ``namespace``, ...).
         """
         super().__init__(node_name, **kwargs)
-        output = self.declare_parameter('output', '', ParameterDescriptor(
-            description='Bag to write: a path ending in .mcap is a bare MCAP file, any other '
-                        'path a bag directory with <name>_0.mcap and metadata.yaml. Empty: '
-                        'friction_control_<date-time> in the working directory.',
-            read_only=True)).value
-        topics = self.declare_parameter('topics', DEFAULT_TOPICS, ParameterDescriptor(
-            description='Topics to record. A topic whose type is not known yet is recorded '
-                        'once a publisher shows its type.',
-            read_only=True)).value
-        compression = self.declare_parameter('compression', 'none', ParameterDescriptor(
-            description="MCAP chunk compression: 'none' or 'zstd'.",
-            additional_constraints="one of 'none', 'zstd'",
-            read_only=True)).value
-        flush_period_s = self.declare_parameter('flush_period_s', 1.0, ParameterDescriptor(
-            description='Longest time (steady clock, s) recorded data stays in this process; '
-                        'a killed recorder loses at most this much.',
-            floating_point_range=[FloatingPointRange(
-                from_value=0.01, to_value=60.0, step=0.0)],
-            read_only=True)).value
+        # Declared from the package's one parameter table, like every node's.
+        values = {}
+        for name in ('output', 'topics', 'compression', 'flush_period_s'):
+            entry = spec('recorder', name)
+            values[name] = self.declare_parameter(
+                name, declared_default(entry), descriptor(entry)).value
+        output, topics = values['output'], list(values['topics'])
+        compression, flush_period_s = values['compression'], values['flush_period_s']
         if compression not in COMPRESSIONS:
             raise ValueError(f"parameter 'compression' must be one of {COMPRESSIONS}, "
                              f'got {compression!r}')
@@ -210,9 +202,14 @@ class RecorderNode(Node):
         pending = [t for t in self._topics
                    if t not in self._subscriptions_by_topic and t not in self._unrecordable]
         graph: dict[str, list[str]] = {}
-        if any(t not in DEFAULT_TOPIC_TYPES for t in pending):
+        if pending:
             graph = dict(self.get_topic_names_and_types())
         for topic in pending:
+            # As rosbag2 does: subscribe once a publisher shows, with QoS that matches it
+            # (transient local for the package's topics, so nothing published before the
+            # match is missed).
+            if not self.get_publishers_info_by_topic(topic):
+                continue
             types = graph.get(topic) or ([DEFAULT_TOPIC_TYPES[topic]]
                                          if topic in DEFAULT_TOPIC_TYPES else [])
             if not types:

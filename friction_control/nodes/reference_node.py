@@ -27,7 +27,8 @@ from trajectory_msgs.msg import JointTrajectory
 from ..reference import Reference, SineReference
 from ..scenario import ScenarioError, build_reference
 from ..simulation import ns_to_s
-from .common import (CLOCK_TOPIC, ENCODER_TOPIC, QOS, REFERENCE_TOPIC, ConfigurationError,
+from .common import (CLOCK_TOPIC, ENCODER_TOPIC, QOS, REFERENCE_TOPIC, SUBSCRIPTION_QOS,
+                     ConfigurationError,
                      NodeParameters, check_combination, main_for, reference_msg, stamp_to_ns)
 
 
@@ -67,11 +68,12 @@ class ReferenceNode(Node):
         self._last_t = 0.0
         self._pub = self.create_publisher(JointTrajectory, REFERENCE_TOPIC, QOS)
         if self.lockstep:
-            self.create_subscription(ClockMsg, CLOCK_TOPIC, self._on_clock, QOS)
+            self.create_subscription(ClockMsg, CLOCK_TOPIC, self._on_clock,
+                                     SUBSCRIPTION_QOS)
         else:
             self._origin_ns: int | None = None
             self._encoder_sub = self.create_subscription(JointState, ENCODER_TOPIC,
-                                                         self._on_first_encoder, QOS)
+                                                         self._on_first_encoder, SUBSCRIPTION_QOS)
             self.create_timer(1.0 / values['publish_rate_hz'], self._on_timer)
         self.get_logger().info(f'{values["timing_mode"]} reference: {values["shape"]}')
 

@@ -1,0 +1,356 @@
+"""``bench``: lockstep throughput against the DDS ceiling, realtime timing, offline speed.
+
+Every machine-dependent figure is reported next to a baseline measured in the same run, as a
+ratio, because absolute numbers on a shared 2-core machine mean little:
+
+* **lockstep**: samples/s of the full pipeline (plant, controller, reference and recorder as
+  separate processes, the runner's command lines) on the paper scenario, against a bare rclpy
+  ping-pong between two processes with the same message type and QoS
+  (:mod:`friction_control.pingpong`). The lockstep critical path
+  plant -> /clock -> reference -> /reference -> controller -> /force_command -> plant has three
+  hops to the ping-pong's two, so a 3-process ring is measured too: it is the ceiling of the
+  present design, the ping-pong that of a reference published one tick ahead.
+* **realtime**: encoder wake-ups against the absolute schedule t0 + k Delta (from the DDS
+  source timestamps the recorder stores), command latency (encoder stamp to the command's
+  arrival, which is when the plant applies it), samples lost, CPU and RSS per node from /proc.
+  Jitter is given as a fraction of the period, like ros2/demos pendulum_control (bar: mean
+  < 3 %).
+* **offline**: simulation steps/s at 1x and 10x the scenario's duration (cost growth).
+
+``--profile DIR`` also runs the lockstep pipeline with cProfile in the plant and controller and
+prints where their time goes. Prints a table, or JSON with ``--json``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import pstats
+import random
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+DEFAULT_SCENARIO = 'config/paper_fig3_full_state.yaml'
+NODES = ('plant', 'controller', 'reference', 'recorder')
+
+
+def machine() -> dict[str, Any]:
+    """nproc and CPU model, for the README's description of the figures."""
+    model = platform.processor() or 'unknown'
+    try:
+        for line in Path('/proc/cpuinfo').read_text().splitlines():
+            if line.startswith('model name'):
+                model = line.split(':', 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {'nproc': os.cpu_count(), 'cpu_model': model, 'python': platform.python_version(),
+            'kernel': platform.release()}
+
+
+def _stats(values: np.ndarray, scale: float = 1.0) -> dict[str, float]:
+    v = np.asarray(values, dtype=float) * scale
+    if v.size == 0:
+        return {}
+    return {'min': float(v.min()), 'mean': float(v.mean()), 'p50': float(np.median(v)),
+            'p99': float(np.percentile(v, 99)), 'max': float(v.max()), 'std': float(v.std())}
+
+
+# -- offline -----------------------------------------------------------------------------------
+def bench_offline(scenario_path: str, *, quick: bool) -> dict[str, Any]:
+    """Offline steps/s at 1x and 10x the scenario duration (quick: a tenth of each)."""
+    from .scenario import Scenario
+    from .simulation import simulate
+    scenario = Scenario.from_file(scenario_path)
+    base = scenario.duration / (10.0 if quick else 1.0)
+    out: dict[str, Any] = {}
+    for factor in (1, 10):
+        duration = base * factor
+        started = time.perf_counter()
+        columns = simulate(scenario, duration=duration)
+        elapsed = time.perf_counter() - started
+        out[f'{factor}x'] = {'duration_s': duration, 'steps': int(len(columns['t'])),
+                             'wall_s': elapsed, 'steps_per_s': len(columns['t']) / elapsed}
+    out['cost_growth_10x'] = out['10x']['wall_s'] / out['1x']['wall_s']
+    out['realtime_factor_1x'] = out['1x']['duration_s'] / out['1x']['wall_s']
+    return out
+
+
+# -- lockstep ----------------------------------------------------------------------------------
+def bench_ceiling(*, quick: bool, domain_id: int) -> dict[str, Any]:
+    """Round trips/s of the 2- and 3-process rings (and the 2-ring under EventsExecutor)."""
+    from .pingpong import run_ring
+    count = 1000 if quick else 4000
+    out: dict[str, Any] = {}
+    for key, hops, executor in (('pingpong', 2, 'single'), ('ring3', 3, 'single'),
+                                ('pingpong_events_executor', 2, 'events')):
+        result = run_ring(hops=hops, count=count, warmup=200, domain_id=domain_id,
+                          executor=executor)
+        if not result.ok:
+            raise RuntimeError(f'{key}: {result.figures} exit codes {result.exit_codes}')
+        out[key] = result.figures
+    return out
+
+
+def bench_lockstep(scenario_path: str, *, duration: float, domain_id: int, log_dir: Path,
+                   profile_dir: Path | None = None) -> dict[str, Any]:
+    """Samples/s of the full lockstep pipeline, measured between the 10th and 90th percentile
+    of the ground-truth arrivals (start-up and the stop are not throughput)."""
+    from .faults import Rig, proc_stats
+    rig = Rig(scenario_path, mode='lockstep', duration=duration, domain_id=domain_id,
+              log_dir=log_dir, collect=True)
+    rig.standard(record=log_dir / 'lockstep.mcap')
+    if profile_dir is not None:
+        profile_dir.mkdir(parents=True, exist_ok=True)
+        for name in ('plant', 'controller', 'reference'):
+            rig.specs[name].profile = str(profile_dir / f'{name}.prof')
+    with rig:
+        rig.start()
+        if not rig.wait_done(120.0 + 10.0 * duration):
+            raise RuntimeError(f'lockstep run did not finish; logs in {log_dir}')
+        cpu = {n: proc_stats(rig.pid(n)) for n in NODES if rig.alive(n)}
+        rig.stop()
+    arrivals = sorted(rig.arrivals)
+    times = np.array([a[0] for a in arrivals])
+    lo, hi = int(0.1 * len(times)), int(0.9 * len(times))
+    rate = (hi - lo) / (times[hi] - times[lo]) if hi > lo else float('nan')
+    wall = times[-1] - times[0] if len(times) > 1 else float('nan')
+    return {'duration_s': duration, 'samples': rig.samples + 1,
+            'samples_collected': len(rig.recording.truth), 'samples_per_s': rate,
+            'stepping_wall_s': wall, 'cpu_s': {n: c['cpu_s'] for n, c in cpu.items()},
+            'rss_mb': {n: c['rss_mb'] for n, c in cpu.items()}}
+
+
+def profile_summary(profile_dir: Path, top: int = 12) -> dict[str, list[dict[str, Any]]]:
+    """The functions with most own time (and cumulative share) per profiled node."""
+    out: dict[str, list[dict[str, Any]]] = {}
+    for path in sorted(profile_dir.glob('*.prof')):
+        stats = pstats.Stats(str(path))
+        total = stats.total_tt  # type: ignore[attr-defined]
+        rows = []
+        entries = stats.stats  # type: ignore[attr-defined]
+        for (file, line, func), (_, ncalls, tottime, cumtime, _) in sorted(
+                entries.items(), key=lambda kv: -kv[1][2])[:top]:
+            rows.append({'function': f'{Path(file).name}:{line}({func})', 'calls': ncalls,
+                         'tottime_s': tottime, 'share': tottime / total if total else 0.0,
+                         'cumtime_s': cumtime})
+        out[path.stem] = rows
+    return out
+
+
+# -- realtime ----------------------------------------------------------------------------------
+def realtime_figures(mcap: Path, period_ns: int, expected: int) -> dict[str, Any]:
+    """Timing figures of a realtime recording (see the module docstring)."""
+    from .report import read_messages
+    msgs = read_messages(mcap, ('/encoder', '/force_command', '/plant/ground_truth'))
+
+    def stamp(m: Any) -> int:
+        return int(m.msg.header.stamp.sec) * 1_000_000_000 + int(m.msg.header.stamp.nanosec)
+
+    enc = sorted(msgs['/encoder'], key=stamp)
+    stamps = np.array([stamp(m) for m in enc], dtype=np.int64)
+    published = np.array([m.publish_ns for m in enc], dtype=np.int64)
+    received = np.array([m.log_ns for m in enc], dtype=np.int64)
+    cmd = msgs['/force_command']
+    cmd_stamp = np.array([stamp(m) for m in cmd], dtype=np.int64)
+    cmd_pub = np.array([m.publish_ns for m in cmd], dtype=np.int64)
+    cmd_recv = np.array([m.log_ns for m in cmd], dtype=np.int64)
+    # Stamps are the schedule t0 + k Delta (the plant stamps t_k, not its wake-up); the DDS
+    # source timestamp is when sample k really left the plant.
+    lateness = published - stamps
+    periods = np.diff(published)
+    slots = (np.rint((stamps - stamps[0]) / period_ns).astype(np.int64) if stamps.size
+             else np.zeros(1, dtype=np.int64))
+    answered = set(cmd_stamp.tolist())
+    sent_at = dict(zip(stamps.tolist(), published.tolist()))
+    compute = np.array([p - sent_at[s] for s, p in zip(cmd_stamp.tolist(), cmd_pub.tolist())
+                        if s in sent_at], dtype=np.int64)
+    return {
+        'samples_expected': expected,
+        'samples_recorded': int(stamps.size),
+        # A gap inside the recording is a lost sample; samples before the recorder matched
+        # the plant are a start-up race, counted apart.
+        'samples_missing_in_recording': int(slots[-1] + 1 - len(np.unique(slots))),
+        'recording_started_late_by_samples': int(expected - (slots[-1] + 1)),
+        'unanswered_samples': int(sum(1 for s in stamps.tolist() if s not in answered)),
+        'wakeup_lateness_frac': _stats(lateness, 1.0 / period_ns),
+        'period_frac': _stats(periods, 1.0 / period_ns),
+        'period_error_frac': _stats(np.abs(periods - period_ns), 1.0 / period_ns),
+        'misses_over_half_period': int(np.sum(lateness > period_ns // 2)),
+        'encoder_transport_ms': _stats(received - published, 1e-6),
+        'command_latency_ms': _stats(cmd_recv - cmd_stamp, 1e-6),
+        'encoder_to_command_published_ms': _stats(compute, 1e-6),
+    }
+
+
+def bench_realtime(scenario_path: str, *, duration: float, domain_id: int,
+                   log_dir: Path) -> dict[str, Any]:
+    """A realtime run with recording; timing, losses, CPU and RSS per node."""
+    from .faults import Rig, proc_stats
+    from .metrics import compute_metrics
+    from .report import read_recording
+    rig = Rig(scenario_path, mode='realtime', duration=duration, domain_id=domain_id,
+              log_dir=log_dir, collect=False)
+    out = log_dir / 'realtime.mcap'
+    rig.standard(record=out)
+    with rig:
+        rig.start()
+        if not rig.spin_until(lambda: ' stepping' in rig.log('plant'), 120.0):
+            raise RuntimeError(f'realtime plant never started; logs in {log_dir}')
+        started = time.monotonic()
+        before = {n: proc_stats(rig.pid(n)) for n in NODES}
+        if not rig.wait_done(60.0 + 3.0 * duration):
+            raise RuntimeError(f'realtime run did not finish; logs in {log_dir}')
+        wall = time.monotonic() - started
+        after = {n: proc_stats(rig.pid(n)) for n in NODES}
+        codes = rig.stop()
+    period_ns = int(round(rig.scenario.sample_period * 1e9))
+    figures = realtime_figures(out, period_ns, rig.samples + 1)
+    figures['duration_s'] = duration
+    figures['cpu_percent_of_one_core'] = {
+        n: 100.0 * (after[n]['cpu_s'] - before[n]['cpu_s']) / wall for n in NODES}
+    figures['rss_mb'] = {n: after[n]['rss_mb'] for n in NODES}
+    figures['exit_codes'] = codes
+    try:
+        recording = read_recording(out, rig.scenario.sample_period)
+        metrics = compute_metrics(recording.columns)
+        figures['rms_tracking_error_m'] = metrics['rms_tracking_error_m']
+    except Exception as exc:  # the figures above stand without it
+        figures['rms_tracking_error_m'] = None
+        figures['tracking_note'] = str(exc)
+    return figures
+
+
+# -- command -----------------------------------------------------------------------------------
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--quick', action='store_true',
+                        help='short runs (lockstep 10 s, realtime 10 s, ceilings 1000 round '
+                        'trips) instead of 60 s each')
+    parser.add_argument('--json', action='store_true', help='print the figures as JSON')
+    parser.add_argument('--scenario', default=DEFAULT_SCENARIO)
+    parser.add_argument('--only', choices=('offline', 'lockstep', 'realtime'), action='append',
+                        help='run only these parts (repeatable)')
+    parser.add_argument('--profile', metavar='DIR', default=None,
+                        help='cProfile the lockstep plant, controller and reference into DIR')
+    parser.add_argument('--log-dir', default=None, help='node logs and recordings')
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    parts = set(args.only or ('offline', 'lockstep', 'realtime'))
+    log_dir = Path(args.log_dir or tempfile.mkdtemp(prefix='friction_control_bench_'))
+    domain = int(os.environ.get('ROS_DOMAIN_ID', random.randint(201, 230)))
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    duration = 10.0 if args.quick else 60.0
+    result: dict[str, Any] = {'machine': machine(), 'scenario': args.scenario,
+                              'quick': bool(args.quick), 'log_dir': str(log_dir)}
+    if 'offline' in parts:
+        result['offline'] = bench_offline(args.scenario, quick=args.quick)
+    if 'lockstep' in parts:
+        ceiling = bench_ceiling(quick=args.quick, domain_id=domain)
+        pipeline = bench_lockstep(args.scenario, duration=duration, domain_id=domain,
+                                  log_dir=log_dir / 'lockstep')
+        rate = pipeline['samples_per_s']
+        result['lockstep'] = {
+            'pipeline': pipeline, 'ceiling': ceiling,
+            'ratio_to_pingpong': rate / ceiling['pingpong']['round_trips_per_s'],
+            'ratio_to_ring3': rate / ceiling['ring3']['round_trips_per_s'],
+            'ring3_over_pingpong': (ceiling['ring3']['round_trips_per_s']
+                                    / ceiling['pingpong']['round_trips_per_s']),
+            'events_executor_over_single': (
+                ceiling['pingpong_events_executor']['round_trips_per_s']
+                / ceiling['pingpong']['round_trips_per_s'])}
+        if args.profile:
+            profile_dir = Path(args.profile)
+            bench_lockstep(args.scenario, duration=duration, domain_id=domain,
+                           log_dir=log_dir / 'profiled', profile_dir=profile_dir)
+            result['profile'] = profile_summary(profile_dir)
+    if 'realtime' in parts:
+        result['realtime'] = bench_realtime(args.scenario, duration=duration,
+                                            domain_id=domain, log_dir=log_dir / 'realtime')
+    return result
+
+
+def _f(value: Any, fmt: str = '.3g') -> str:
+    return format(value, fmt) if isinstance(value, (int, float)) else str(value)
+
+
+def table(result: dict[str, Any]) -> str:
+    """The figures as a Markdown table (what goes into the README)."""
+    m = result['machine']
+    lines = [f'Machine: {m["nproc"]} x {m["cpu_model"]}, Python {m["python"]}, kernel '
+             f'{m["kernel"]}; scenario {result["scenario"]}'
+             f'{" (quick)" if result["quick"] else ""}.', '',
+             '| figure | value | baseline (same run) | ratio |', '|---|---|---|---|']
+    off = result.get('offline')
+    if off:
+        lines.append(f'| offline steps/s (1x = {off["1x"]["duration_s"]:g} s) | '
+                     f'{_f(off["1x"]["steps_per_s"], ".0f")} | realtime needs 100 | '
+                     f'{_f(off["realtime_factor_1x"], ".0f")}x realtime |')
+        lines.append(f'| offline cost 10x duration | {_f(off["10x"]["wall_s"])} s | '
+                     f'{_f(off["1x"]["wall_s"])} s | {_f(off["cost_growth_10x"])} |')
+    ls = result.get('lockstep')
+    if ls:
+        c = ls['ceiling']
+        lines.append(f'| lockstep samples/s (4 processes + recorder) | '
+                     f'{_f(ls["pipeline"]["samples_per_s"], ".0f")} | ping-pong '
+                     f'{_f(c["pingpong"]["round_trips_per_s"], ".0f")} RT/s | '
+                     f'{_f(ls["ratio_to_pingpong"], ".2f")} |')
+        lines.append(f'| lockstep vs 3-process ring (the 3-hop path) | '
+                     f'{_f(ls["pipeline"]["samples_per_s"], ".0f")} | ring '
+                     f'{_f(c["ring3"]["round_trips_per_s"], ".0f")} RT/s | '
+                     f'{_f(ls["ratio_to_ring3"], ".2f")} |')
+        lines.append(f'| ping-pong, EventsExecutor | '
+                     f'{_f(c["pingpong_events_executor"]["round_trips_per_s"], ".0f")} RT/s | '
+                     f'SingleThreadedExecutor | '
+                     f'{_f(ls["events_executor_over_single"], ".2f")} |')
+    rt = result.get('realtime')
+    if rt:
+        w = rt['wakeup_lateness_frac']
+        p = rt['period_error_frac']
+        lat = rt['command_latency_ms']
+        lines.append(f'| realtime wake-up lateness (fraction of Delta) | mean {_f(w["mean"])}, '
+                     f'p99 {_f(w["p99"])}, max {_f(w["max"])}, std {_f(w["std"])} | '
+                     f'pendulum_control bar: mean < 0.03 | min {_f(w["min"])} |')
+        lines.append(f'| realtime period error (fraction of Delta) | mean {_f(p["mean"])}, '
+                     f'p99 {_f(p["p99"])}, max {_f(p["max"])} | | |')
+        lines.append(f'| realtime misses (> Delta/2 late) | {rt["misses_over_half_period"]} | '
+                     f'{rt["samples_expected"]} samples | |')
+        lines.append(f'| command latency, stamp to plant (ms) | p50 {_f(lat.get("p50"))}, '
+                     f'p99 {_f(lat.get("p99"))}, max {_f(lat.get("max"))} | Delta = 10 ms | '
+                     f'{_f(lat.get("p50", 0) / 10.0, ".2f")} |')
+        lines.append(f'| samples lost (recorded / expected; unanswered) | '
+                     f'{rt["samples_recorded"]} / {rt["samples_expected"]}; '
+                     f'{rt["unanswered_samples"]} | gaps inside the recording: '
+                     f'{rt["samples_missing_in_recording"]} | |')
+        cpu = ', '.join(f'{n} {_f(v, ".0f")}%' for n, v in rt['cpu_percent_of_one_core'].items())
+        rss = ', '.join(f'{n} {_f(v, ".0f")}' for n, v in rt['rss_mb'].items())
+        lines.append(f'| CPU per node (% of one core) | {cpu} | | |')
+        lines.append(f'| RSS per node (MB) | {rss} | | |')
+        lines.append(f'| realtime RMS tracking error (m) | {_f(rt.get("rms_tracking_error_m"))} '
+                     f'| | |')
+    prof = result.get('profile')
+    if prof:
+        lines.append('')
+        for node, rows in prof.items():
+            lines.append(f'Profile {node} (own time): ' + '; '.join(
+                f'{r["function"]} {100 * r["share"]:.0f}%' for r in rows[:6]))
+    return '\n'.join(lines)
+
+
+def execute(args: argparse.Namespace) -> int:
+    try:
+        result = run(args)
+    except (RuntimeError, OSError) as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(result, indent=2, default=str))
+    else:
+        print(table(result))
+    return 0

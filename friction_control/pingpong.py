@@ -1,0 +1,239 @@
+"""Bare rclpy ping-pong: the DDS ceiling the lockstep pipeline is measured against.
+
+Two (or more) OS processes pass one ``sensor_msgs/JointState`` around a ring of topics with the
+QoS the nodes use (reliable, keep_last 100, volatile): member 0 publishes on ``/ring_0``, member
+``i`` echoes ``/ring_{i-1}`` to ``/ring_i`` and member 0 answers ``/ring_{n-1}`` by sending the
+next message. With ``hops=2`` that is a ping-pong, the least a lockstep sample can cost (the
+plant's sample out, the command back); ``hops=3`` is the lockstep critical path
+plant -> reference -> controller -> plant without any node work.
+
+No numerics and no node logic: only ``rclpy`` callbacks, so the ratio
+``pipeline samples/s / round trips/s`` says how much of the ceiling the package keeps.
+
+Run ``python -m friction_control.pingpong --hops 2 --count 2000`` for the figure as JSON.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from typing import Sequence
+
+QOS_DEPTH = 100
+EXECUTORS = ('single', 'events')
+
+
+def ring_qos():  # noqa: ANN201 - rclpy is imported lazily
+    """Reliable, keep_last 100, volatile: the QoS of the package's command and sample topics."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=QOS_DEPTH,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def ros_env(domain_id: int, *, discovery_range: str = 'LOCALHOST',
+            static_peers: str | None = None, base: dict[str, str] | None = None
+            ) -> dict[str, str]:
+    """Environment for a ROS process kept on one domain (and this host, by default)."""
+    env = dict(os.environ if base is None else base)
+    env['ROS_DOMAIN_ID'] = str(domain_id)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery_range
+    if static_peers:
+        env['ROS_STATIC_PEERS'] = static_peers
+    else:
+        env.pop('ROS_STATIC_PEERS', None)
+    env.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+def _make_executor(kind: str, context):  # noqa: ANN001, ANN202
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    from rclpy.executors import SingleThreadedExecutor
+    return SingleThreadedExecutor(context=context)
+
+
+def member(index: int, hops: int, count: int, warmup: int, executor_kind: str,
+           timeout_s: float) -> int:
+    """Run one ring member in this process; member 0 prints the figures as one JSON line."""
+    import rclpy
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = Node(f'ring_{index}', context=context)
+    qos = ring_qos()
+    pub = node.create_publisher(JointState, f'/ring_{index}', qos)
+    executor = _make_executor(executor_kind, context)
+    executor.add_node(node)
+    state = {'done': False, 'rtt': [], 'sent_at': 0.0, 'next': 0, 'started': 0.0,
+             'elapsed': 0.0}
+
+    def stamp(msg: JointState, seq: int) -> None:
+        msg.header.stamp.sec = seq // 1_000_000
+        msg.header.stamp.nanosec = seq % 1_000_000
+
+    def seq_of(msg: JointState) -> int:
+        return msg.header.stamp.sec * 1_000_000 + msg.header.stamp.nanosec
+
+    def send(seq: int) -> None:
+        msg = JointState()
+        msg.name = ['stage']
+        msg.position = [float(seq)]
+        msg.velocity = [0.0]
+        msg.effort = [0.0]
+        stamp(msg, seq)
+        state['sent_at'] = time.perf_counter()
+        pub.publish(msg)
+
+    if index == 0:
+        def on_return(msg: JointState) -> None:
+            seq = seq_of(msg)
+            if msg.header.frame_id == 'stop' or seq != state['next']:
+                return  # a stale warm-up probe, or the stop marker coming round
+            now = time.perf_counter()
+            if seq == warmup:
+                state['started'] = now
+            elif seq > warmup:
+                state['rtt'].append(now - state['sent_at'])
+            if seq == warmup + count:
+                state['elapsed'] = now - state['started']
+                state['done'] = True
+                return
+            state['next'] = seq + 1
+            send(seq + 1)
+    else:
+        def on_return(msg: JointState) -> None:
+            pub.publish(msg)
+            if msg.header.frame_id == 'stop':
+                state['done'] = True
+
+    node.create_subscription(JointState, f'/ring_{(index - 1) % hops}', on_return, qos)
+    code = 0
+    try:
+        deadline = time.monotonic() + timeout_s
+        if index == 0:
+            # Probe until the ring is closed (discovery), then run the measured round trips.
+            while state['next'] == 0 and time.monotonic() < deadline:
+                send(0)
+                end = time.monotonic() + 0.2
+                while state['next'] == 0 and time.monotonic() < end:
+                    executor.spin_once(timeout_sec=0.05)
+        while not state['done'] and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+        if index == 0:
+            stop = JointState()
+            stop.header.frame_id = 'stop'
+            pub.publish(stop)
+            if not state['done']:
+                print(json.dumps({'error': f'ring of {hops} did not complete {count} round '
+                                           f'trips in {timeout_s} s',
+                                  'completed': max(0, state['next'] - warmup)}), flush=True)
+                code = 1
+            else:
+                rtt = sorted(state['rtt'])
+                cpu = os.times()
+                print(json.dumps({
+                    'hops': hops, 'round_trips': count, 'executor': executor_kind,
+                    'elapsed_s': state['elapsed'],
+                    'round_trips_per_s': count / state['elapsed'],
+                    'rtt_p50_us': 1e6 * rtt[len(rtt) // 2],
+                    'rtt_p99_us': 1e6 * rtt[min(len(rtt) - 1, int(0.99 * len(rtt)))],
+                    'rtt_mean_us': 1e6 * statistics.fmean(rtt),
+                    'cpu_s': cpu.user + cpu.system}), flush=True)
+            time.sleep(0.2)  # let the stop marker leave before the participant goes
+        elif not state['done']:
+            code = 1
+    except KeyboardInterrupt:
+        code = 130
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    return code
+
+
+@dataclass
+class RingResult:
+    """Figures of one ring run (member 0's JSON plus the exit codes)."""
+
+    figures: dict
+    exit_codes: list[int]
+
+    @property
+    def ok(self) -> bool:
+        return 'error' not in self.figures and all(c == 0 for c in self.exit_codes)
+
+
+def run_ring(*, hops: int = 2, count: int = 2000, warmup: int = 200, domain_id: int = 77,
+             executor: str = 'single', timeout_s: float = 120.0,
+             prefixes: Sequence[Sequence[str]] | None = None,
+             envs: Sequence[dict[str, str]] | None = None) -> RingResult:
+    """Start ``hops`` member processes and return member 0's figures.
+
+    :param prefixes: per member, a command prefix (e.g. ``['ip', 'netns', 'exec', 'a']``) so
+        members can run in different network namespaces; default none.
+    :param envs: per member, the environment; default :func:`ros_env` on ``domain_id``.
+    """
+    procs: list[subprocess.Popen] = []
+    try:
+        for i in reversed(range(hops)):  # echoers first, so member 0 finds them listening
+            prefix = list(prefixes[i]) if prefixes else []
+            env = envs[i] if envs else ros_env(domain_id)
+            cmd = prefix + [sys.executable, '-m', 'friction_control.pingpong', '--member',
+                            str(i), '--hops', str(hops), '--count', str(count), '--warmup',
+                            str(warmup), '--executor', executor, '--timeout', str(timeout_s)]
+            procs.append(subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE,
+                                          stderr=subprocess.PIPE, text=True))
+        procs.reverse()
+        out, err = procs[0].communicate(timeout=timeout_s + 30)
+        codes = [procs[0].returncode]
+        for p in procs[1:]:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.terminate()
+                p.wait(timeout=10)
+            codes.append(p.returncode)
+        lines = [line for line in out.splitlines() if line.startswith('{')]
+        figures = json.loads(lines[-1]) if lines else {'error': f'no figures; stderr: {err}'}
+        return RingResult(figures, codes)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--member', type=int, default=None,
+                        help='internal: run ring member N in this process')
+    parser.add_argument('--hops', type=int, default=2, help='processes in the ring (2: ping-pong)')
+    parser.add_argument('--count', type=int, default=2000, help='measured round trips')
+    parser.add_argument('--warmup', type=int, default=200, help='unmeasured round trips first')
+    parser.add_argument('--executor', choices=EXECUTORS, default='single')
+    parser.add_argument('--domain', type=int, default=77, help='ROS_DOMAIN_ID')
+    parser.add_argument('--timeout', type=float, default=120.0, help='give up after (s)')
+    args = parser.parse_args(argv)
+    if args.hops < 2:
+        parser.error('--hops must be >= 2')
+    if args.member is not None:
+        return member(args.member, args.hops, args.count, args.warmup, args.executor,
+                      args.timeout)
+    result = run_ring(hops=args.hops, count=args.count, warmup=args.warmup,
+                      domain_id=args.domain, executor=args.executor, timeout_s=args.timeout)
+    print(json.dumps({**result.figures, 'exit_codes': result.exit_codes}, indent=2))
+    return 0 if result.ok else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())

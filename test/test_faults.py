@@ -1,0 +1,344 @@
+"""Reliability under faults: a killed controller, a lossy encoder link, a stalled reference,
+malformed messages and malformed parameter files.
+
+Every node runs as its own OS process (:class:`friction_control.faults.Rig`, the runner's
+command lines), in realtime mode where the fault is about time, with the recorder writing an
+MCAP file; the assertions read the recording (ground truth, commands, controller state), the
+node logs and the exit codes. Durations are short; nothing asserts wall time.
+"""
+from __future__ import annotations
+
+import math
+import signal
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from friction_control.faults import (Mangler, Rig, bad_commands, bad_encoder_samples,
+                                     log_lines, named, recorded)
+
+REPO = Path(__file__).resolve().parents[1]
+SCENARIO = REPO / 'config' / 'paper_fig3_full_state.yaml'
+PERIOD_NS = 10_000_000
+COMMAND_TIMEOUT_S = 0.5  # the plant's default command_timeout_s
+STARTUP_S = 90.0  # wall time for processes to start and match (2 loaded cores)
+
+pytestmark = pytest.mark.timeout(400)
+
+
+def _series(rec: dict[str, dict[int, Any]], topic: str) -> tuple[np.ndarray, list[dict]]:
+    stamps = np.array(sorted(rec[topic]), dtype=np.int64)
+    return stamps, [named(rec[topic][s]) for s in stamps]
+
+
+def _contiguous(stamps: np.ndarray) -> bool:
+    return len(stamps) > 1 and bool(np.all(np.diff(stamps) == PERIOD_NS))
+
+
+def _truth_finite(rec: dict[str, dict[int, Any]]) -> bool:
+    _, truth = _series(rec, '/plant/ground_truth')
+    return bool(truth) and all(math.isfinite(v) for row in truth for v in row.values())
+
+
+def _clean(codes: dict[str, int]) -> bool:
+    return all(code in (0, -2, 130) for code in codes.values())
+
+
+def _tracking_rms(rec: dict[str, dict[int, Any]], start_s: float) -> float:
+    """RMS of x - y over the samples from ``start_s`` (s after the first), y as the controller
+    used it (its state), x the true position."""
+    stamps, truth = _series(rec, '/plant/ground_truth')
+    origin = stamps[0]
+    errors = []
+    for stamp, row in zip(stamps, truth):
+        state = rec['/controller/state'].get(int(stamp))
+        if state is not None and (stamp - origin) / 1e9 >= start_s:
+            errors.append(row['x'] - named(state)['y'])
+    assert errors, 'no answered samples in the window'
+    return float(np.sqrt(np.mean(np.square(errors))))
+
+
+def _run_realtime(tmp_path: Path, domain_id: int, duration: float, name: str,
+                  **node_kwargs: Any) -> tuple[dict, dict[str, int], Rig]:
+    """A plain realtime run; ``node_kwargs`` per node name go to :meth:`Rig.node`."""
+    rig = Rig(SCENARIO, mode='realtime', duration=duration, domain_id=domain_id,
+              log_dir=tmp_path / name, collect=False)
+    out = tmp_path / name / 'run.mcap'
+    rig.node('recorder', overrides={'output': str(out)})
+    for node in ('reference', 'controller', 'plant'):
+        rig.node(node, **node_kwargs.get(node, {}))
+    for extra, kwargs in node_kwargs.items():
+        if extra not in rig.specs:
+            rig.node(extra, **kwargs)
+    with rig:
+        rig.start()
+        assert rig.wait_done(STARTUP_S + 3 * duration), rig.log('plant')[-2000:]
+        codes = rig.stop()
+    return recorded(out), codes, rig
+
+
+# -- a killed controller -----------------------------------------------------------------------
+def test_controller_killed_and_restarted(tmp_path: Path, domain_id: int) -> None:
+    """Kill -9 the controller mid-run: the plant zeroes the force within its command timeout
+    and keeps publishing, the recorder keeps recording; a restarted controller starts from
+    fresh samples (estimate right from its first differences, no force spike) and tracking
+    recovers."""
+    duration = 20.0
+    out = tmp_path / 'run.mcap'
+    rig = Rig(SCENARIO, mode='realtime', duration=duration, domain_id=domain_id,
+              log_dir=tmp_path, collect=False)
+    rig.standard(record=out)
+    with rig:
+        rig.start()
+        assert rig.spin_until(lambda: ' stepping' in rig.log('plant'), STARTUP_S)
+        rig.spin(3.0)
+        assert rig.kill('controller') == -signal.SIGKILL
+        rig.spin(2.0)  # > command_timeout_s: the plant must have zeroed the force
+        rig.start('controller')
+        assert rig.wait_done(STARTUP_S + 3 * duration), rig.log('plant')[-2000:]
+        codes = rig.stop()
+    assert _clean(codes), codes
+    rec = recorded(out)
+    stamps, truth = _series(rec, '/plant/ground_truth')
+    # The plant never stopped publishing and the recorder never stopped recording (it may
+    # start a little late: the plant does not wait for it, see the report).
+    assert _contiguous(stamps), 'ground truth has gaps'
+    assert len(rec['/plant/ground_truth']) == len(rec['/encoder'])
+    assert _contiguous(np.array(sorted(rec['/encoder']))), 'encoder recording has gaps'
+    commands = np.array(sorted(rec['/force_command']), dtype=np.int64)
+    assert stamps[-1] == commands[-1]
+    gaps = np.nonzero(np.diff(commands) > 5 * PERIOD_NS)[0]
+    assert len(gaps) == 1, f'expected one outage of commands, got {len(gaps)}'
+    last_before, first_after = int(commands[gaps[0]]), int(commands[gaps[0] + 1])
+    applied = np.array([row['applied_force'] for row in truth])
+    # The last command before the kill is held, then from command_timeout_s after it (+ one
+    # sample for the check, one for the command in flight at the kill) the force is zero
+    # until the restarted controller's first command takes effect.
+    k_last = int(np.searchsorted(stamps, last_before))
+    zeros = np.nonzero(applied[k_last:] == 0.0)[0]
+    assert zeros.size, 'the force never dropped to zero'
+    k_zero = k_last + int(zeros[0])
+    held_s = (stamps[k_zero] - last_before) / 1e9
+    assert held_s <= COMMAND_TIMEOUT_S + 2 * PERIOD_NS / 1e9, f'zeroed only after {held_s} s'
+    k_back = k_zero + int(np.argmax(applied[k_zero:] != 0.0))
+    assert (stamps[k_back] - stamps[k_zero]) / 1e9 > 0.5, 'zero-force phase too short'
+    # (It stays zero until the plant has matched the new controller, which DDS discovery
+    # makes 0.1 to 2.5 s after its first command: no bound on that here.)
+    assert log_lines(rig.log('plant'), r'no valid command .*force set to zero')
+    assert log_lines(rig.log('plant'), r'commands resumed')
+    # The restarted controller's estimate matches the true window-mean psi from its second
+    # sample on (a difference taken across the outage would be off by m dv / Delta).
+    psi_mean = {int(s): row['psi_mean'] for s, row in zip(stamps, truth)}
+    after = [s for s in sorted(rec['/controller/state']) if s >= first_after]
+    errors = [abs(named(rec['/controller/state'][s])['psi_hat'] - psi_mean[s])
+              for s in after[2:]]
+    assert max(errors) < 0.5, f'estimate off by {max(errors):.3g} N after the restart'
+    pre = [abs(rec['/force_command'][s].effort[0]) for s in commands if s <= last_before]
+    post = [abs(rec['/force_command'][s].effort[0]) for s in commands if s >= first_after]
+    assert max(post) < 3.0 * max(pre), f'force spike after restart: {max(post):.3g} N'
+    # Tracking recovers: by the last 4 s the error is back in the realtime band (about 0.1 m
+    # on this loaded machine, see bench) and a tenth of what the outage left.
+    errs = [abs(named(rec['/controller/state'][s])['tracking_error']) for s in after]
+    assert _tracking_rms(rec, duration - 4.0) < min(0.2, 0.1 * max(errs[:20]))
+    assert _truth_finite(rec)
+
+
+# -- a lossy encoder link ----------------------------------------------------------------------
+def test_mangler_is_deterministic_and_counts() -> None:
+    """Same seed, same decisions; drops, duplicates and swaps happen at about their rates."""
+    runs = []
+    for _ in range(2):
+        m = Mangler(drop=0.1, duplicate=0.03, reorder=0.03, seed=7)
+        runs.append([y for x in range(5000) for y in m.feed(x)])
+    assert runs[0] == runs[1]
+    out = runs[0]
+    assert 0.08 < 1 - len(set(out)) / 5000 < 0.12
+    assert len(out) > len(set(out))  # duplicates
+    assert any(b < a for a, b in zip(out, out[1:]))  # out of order
+
+
+def test_lossy_encoder_link_tracks_within_twice_lossless(
+        tmp_path: Path, domain_id: int) -> None:
+    """10 % of encoder samples dropped, 3 % duplicated, 3 % swapped (a relay between plant and
+    controller): the controller gates samples by stamp and tracks within 2x the lossless
+    run."""
+    duration = 14.0
+    lossless, codes0, _ = _run_realtime(tmp_path, domain_id, duration, 'lossless')
+    assert _clean(codes0), codes0
+    relay = {'module': 'friction_control.faults', 'params_file': False,
+             'args': ['relay', '--input', '/encoder_raw', '--output', '/encoder', '--drop',
+                      '0.1', '--duplicate', '0.03', '--reorder', '0.03', '--seed', '3'],
+             'overrides': {}}
+    lossy, codes1, rig = _run_realtime(
+        tmp_path, domain_id, duration, 'lossy',
+        plant={'ros_args': ['-r', '/encoder:=/encoder_raw']}, relay=relay)
+    assert _clean({k: v for k, v in codes1.items() if k != 'relay'}), codes1
+    relay_log = rig.log('relay')
+    assert '"dropped"' in relay_log, relay_log[-1000:]
+    # The faults really happened: the controller saw only ~90 % of the samples.
+    n = len(lossy['/plant/ground_truth'])
+    seen = len(lossy['/encoder'])
+    assert 0.8 * n < seen < 0.95 * n, (seen, n)
+    assert lossy['#count']['/encoder'] > seen, 'no duplicates reached the controller'
+    assert len(lossy['/force_command']) <= seen
+    rms0 = _tracking_rms(lossless, duration / 2)
+    rms1 = _tracking_rms(lossy, duration / 2)
+    assert rms1 < 2.0 * rms0, f'lossy {rms1:.4g} m vs lossless {rms0:.4g} m'
+    assert _truth_finite(lossy)
+
+
+# -- a stalled reference -----------------------------------------------------------------------
+def test_reference_stall_holds_then_resumes_without_jump(
+        tmp_path: Path, domain_id: int) -> None:
+    """SIGSTOP the reference for 2 s: after reference_timeout_s the controller holds the last
+    y with zero y', y'' (and logs it); when the reference returns it resumes, the command
+    changing by no more than the reference's own step can explain."""
+    duration = 12.0
+    out = tmp_path / 'run.mcap'
+    rig = Rig(SCENARIO, mode='realtime', duration=duration, domain_id=domain_id,
+              log_dir=tmp_path, collect=False)
+    rig.standard(record=out)
+    with rig:
+        rig.start()
+        assert rig.spin_until(lambda: ' stepping' in rig.log('plant'), STARTUP_S)
+        rig.spin(3.0)
+        rig.signal('reference', signal.SIGSTOP)
+        rig.spin(2.0)
+        rig.signal('reference', signal.SIGCONT)
+        assert rig.wait_done(STARTUP_S + 3 * duration), rig.log('plant')[-2000:]
+        codes = rig.stop()
+    assert _clean(codes), codes
+    rec = recorded(out)
+    refs = np.array(sorted(rec['/reference']), dtype=np.int64)
+    gap = int(np.argmax(np.diff(refs)))
+    stall_start, stall_end = int(refs[gap]), int(refs[gap + 1])
+    assert (stall_end - stall_start) / 1e9 > 1.5, 'the reference did not stall'
+    timeout_ns = int(0.5e9)  # reference_timeout_s default
+    held = [named(rec['/controller/state'][s]) for s in sorted(rec['/controller/state'])
+            if stall_start + timeout_ns + PERIOD_NS < s < stall_end]
+    assert len(held) > 50
+    y_held = rec['/reference'][stall_start].points[0].positions[0]
+    assert all(row['y'] == pytest.approx(y_held, abs=1e-12) for row in held)
+    assert log_lines(rig.log('controller'), r'holding y = .*zero velocity and acceleration')
+    assert log_lines(rig.log('controller'), r'reference resumed')
+    # At the return, tau2 = m (y'' - g1 (x2 - y') - g2 (x1 - y)) + alpha x1 - psi_hat can
+    # change by at most m (g2 |dy| + g1 |dy'| + |dy''|) from the reference plus what one
+    # sample's motion and estimate change (< 1 N here).
+    ref_now = rec['/reference'][stall_end].points[0]
+    dy = abs(ref_now.positions[0] - y_held)
+    bound = 1.0 * (1.0 * dy + 2.0 * abs(ref_now.velocities[0])
+                   + abs(ref_now.accelerations[0])) + 1.0
+    cmds = sorted(rec['/force_command'])
+    steps = [abs(rec['/force_command'][b].effort[0] - rec['/force_command'][a].effort[0])
+             for a, b in zip(cmds, cmds[1:]) if stall_end - 5 * PERIOD_NS <= b
+             <= stall_end + 30 * PERIOD_NS]
+    assert steps and max(steps) <= bound, (max(steps), bound)
+    assert _truth_finite(rec)
+
+
+# -- malformed messages ------------------------------------------------------------------------
+def _inject(tmp_path: Path, domain_id: int, commands: list, samples: list,
+            rounds: int = 5) -> tuple[Rig, dict[str, int], dict]:
+    """A realtime run into which ``commands`` and encoder ``samples`` are published
+    ``rounds`` times while the loop runs."""
+    from sensor_msgs.msg import JointState
+
+    from friction_control.nodes.common import QOS
+
+    duration = 8.0
+    out = tmp_path / 'run.mcap'
+    rig = Rig(SCENARIO, mode='realtime', duration=duration, domain_id=domain_id,
+              log_dir=tmp_path, collect=True)
+    rig.standard(record=out)
+    with rig:
+        cmd_pub = rig.collector.create_publisher(JointState, '/force_command', QOS)
+        enc_pub = rig.collector.create_publisher(JointState, '/encoder', QOS)
+        rig.start()
+        assert rig.spin_until(lambda: ' stepping' in rig.log('plant'), STARTUP_S)
+        # Inject only once DDS has matched the injectors with the plant (commands), the
+        # controller (samples), the recorder and the collector itself: a volatile topic drops
+        # what is sent before.
+        assert rig.spin_until(lambda: cmd_pub.get_subscription_count() >= 3
+                              and enc_pub.get_subscription_count() >= 3, STARTUP_S)
+        for _ in range(rounds):
+            for _, make in commands:
+                cmd_pub.publish(make())
+                rig.spin(0.02)
+            for _, make in samples:
+                enc_pub.publish(make())
+                rig.spin(0.02)
+        assert rig.wait_done(STARTUP_S + 3 * duration), rig.log('plant')[-2000:]
+        codes = rig.stop()
+    return rig, codes, recorded(out)
+
+
+def test_malformed_commands_and_samples_are_dropped(tmp_path: Path, domain_id: int) -> None:
+    """NaN, +-inf and wrongly shaped force commands, and encoder samples with the wrong joint,
+    no joint, empty arrays or non-finite values, injected while the loop runs: the plant and
+    controller drop every one (and say so), nothing crashes, nothing becomes NaN."""
+    commands = [c for c in bad_commands() if c[0] != 'huge']
+    samples = bad_encoder_samples()
+    rig, codes, rec = _inject(tmp_path, domain_id, commands, samples)
+    assert _clean(codes), codes
+    plant_log, controller_log = rig.log('plant'), rig.log('controller')
+    done = log_lines(plant_log, r' done: ')
+    assert done and f'{5 * len(commands)} malformed commands dropped' in done[0], done
+    assert log_lines(plant_log, r'dropped command .*not finite')
+    assert len(log_lines(controller_log, r'dropped encoder sample')) >= 1
+    assert 'Traceback' not in plant_log + controller_log
+    assert _truth_finite(rec)
+    stamps, truth = _series(rec, '/plant/ground_truth')
+    assert _contiguous(stamps)
+    assert max(abs(row['x']) for row in truth) < 10.0
+    states = [named(m) for m in rec['/controller/state'].values()]
+    assert states and all(math.isfinite(row['psi_hat']) for row in states)
+
+
+def test_huge_command_is_not_integrated(tmp_path: Path, domain_id: int) -> None:
+    """A finite but absurd command (1e300 N) is dropped or clamped, not integrated."""
+    commands = [c for c in bad_commands() if c[0] == 'huge']
+    rig, codes, rec = _inject(tmp_path, domain_id, commands, [], rounds=1)
+    assert _clean(codes), codes
+    _, truth = _series(rec, '/plant/ground_truth')
+    assert _truth_finite(rec)
+    assert max(abs(row['applied_force']) for row in truth) < 1e3
+    assert max(abs(row['x']) for row in truth) < 10.0
+
+
+# -- malformed parameter files -----------------------------------------------------------------
+BAD_FILES = {
+    'wrong_type': ('/**:\n  ros__parameters:\n    mass_kg: heavy\n', 'mass_kg'),
+    'unknown_key': ('controller:\n  ros__parameters:\n    gain_g1: 2.0\n', 'gain_g1'),
+    'negative_mass': ('/**:\n  ros__parameters:\n    mass_kg: -1.0\n', 'mass_kg'),
+    'unstable_gains': ('controller:\n  ros__parameters:\n    g1: -2.0\n    g2: 1.0\n', 'g1'),
+}
+
+
+@pytest.mark.parametrize('case', sorted(BAD_FILES))
+def test_bad_parameter_file_is_refused_with_reason(case: str, tmp_path: Path,
+                                                   node_env: dict[str, str]) -> None:
+    """``run`` and ``simulate`` refuse a bad scenario with exit code 2 and a message naming
+    the key, before any node starts; a node given the file directly refuses it too (exit 2
+    and the key), except an unknown key, which ROS itself ignores for undeclared
+    parameters (run and simulate are where it is caught)."""
+    text, key = BAD_FILES[case]
+    path = tmp_path / f'{case}.yaml'
+    path.write_text(text)
+    for command in (['run', str(path), '--duration', '1'], ['simulate', str(path)]):
+        result = subprocess.run([sys.executable, '-m', 'friction_control', *command],
+                                env=node_env, capture_output=True, text=True, timeout=120)
+        assert result.returncode == 2, (command, result.stdout, result.stderr)
+        assert key in result.stderr and 'Traceback' not in result.stderr, result.stderr
+    if case == 'unknown_key':
+        return
+    node = 'plant' if case in ('wrong_type', 'negative_mass') else 'controller'
+    result = subprocess.run(
+        [sys.executable, '-m', f'friction_control.nodes.{node}_node', '--ros-args',
+         '--params-file', str(path)], env=node_env, capture_output=True, text=True,
+        timeout=120)
+    assert result.returncode == 2, (result.stdout, result.stderr)
+    assert key in result.stderr and 'Traceback' not in result.stderr, result.stderr

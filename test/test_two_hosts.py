@@ -1,0 +1,121 @@
+"""Two hosts over a lossy link: plant and recorder in one network namespace, controller and
+reference in another, joined by a veth pair, 5 % of the UDP packets entering the plant's
+namespace dropped at random (nftables ``numgen random mod 100 < 5 drop``).
+
+DDS must really cross the veth (Fast DDS restricted to UDPv4, so no shared-memory shortcut;
+the drop rule's counters prove the traffic and the loss), reliable topics must repair every
+loss (a short heartbeat period, :func:`friction_control.faults.write_fastdds_profile`), and a
+lockstep run must then be what the offline simulation is, sample for sample. Needs root,
+``ip`` and ``nft``; elsewhere it skips and says why. Namespaces are removed in ``finally``.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from friction_control import faults
+from friction_control.faults import Rig, log_lines, named, recorded
+
+REPO = Path(__file__).resolve().parents[1]
+SCENARIO = REPO / 'config' / 'paper_fig3_full_state.yaml'
+PERIOD_NS = 10_000_000
+DURATION_S = 6.0
+DROP_PERCENT = 5
+
+pytestmark = pytest.mark.timeout(500)
+
+
+@pytest.fixture
+def net() -> faults.TwoHosts:
+    reason = faults.namespaces_unavailable()
+    if reason is not None:
+        pytest.skip(f'two-host test needs network namespaces: {reason}')
+    with faults.two_hosts(subnet=200 + os.getpid() % 50) as hosts:
+        yield hosts
+
+
+def _env(host: faults.Host, domain_id: int, log_dir: Path, profile: Path) -> dict[str, str]:
+    env = host.ros_env(domain_id, profile=profile)
+    env['ROS_LOG_DIR'] = str(log_dir)
+    env['PYTHONPATH'] = os.pathsep.join(p for p in (str(REPO), env.get('PYTHONPATH')) if p)
+    return env
+
+
+def test_pingpong_crosses_the_lossy_veth(net: faults.TwoHosts, tmp_path: Path,
+                                         domain_id: int) -> None:
+    """The bare ping-pong completes across the namespaces with 5 % UDP loss, and the drop
+    rule saw (and dropped) its packets."""
+    from friction_control.pingpong import run_ring
+    profile = faults.write_fastdds_profile(tmp_path / 'fastdds.xml')
+    net.add_udp_drop(net.a, DROP_PERCENT, 'input')
+    result = run_ring(hops=2, count=300, warmup=20, prefixes=[net.a.prefix, net.b.prefix],
+                      envs=[_env(net.a, domain_id, tmp_path, profile),
+                            _env(net.b, domain_id, tmp_path, profile)], timeout_s=120)
+    assert result.ok, (result.figures, result.exit_codes)
+    counters = net.udp_counters(net.a)
+    assert counters['accepted'] > 300 and counters['dropped'] > 0, counters
+
+
+def test_lockstep_run_across_lossy_link(net: faults.TwoHosts, tmp_path: Path,
+                                        domain_id: int) -> None:
+    """Plant + recorder on host a, controller + reference on host b, 5 % UDP loss into a:
+    the run completes, every sample that reached a is recorded once, with no stamp missing
+    on any topic, no lockstep timeout, and the trajectory is the offline one."""
+    from friction_control.scenario import Scenario
+    from friction_control.simulation import simulate
+
+    profile = faults.write_fastdds_profile(tmp_path / 'fastdds.xml')
+    net.add_udp_drop(net.a, DROP_PERCENT, 'input')
+    out = tmp_path / 'run.mcap'
+    rig = Rig(SCENARIO, mode='lockstep', duration=DURATION_S, domain_id=domain_id,
+              log_dir=tmp_path, collect=False)
+    hosts = {'recorder': net.a, 'plant': net.a, 'controller': net.b, 'reference': net.b}
+    for name, host in hosts.items():
+        kwargs = {'prefix': host.prefix, 'env': _env(host, domain_id, tmp_path, profile)}
+        if name == 'recorder':
+            kwargs['overrides'] = {'output': str(out)}
+        rig.node(name, **kwargs)
+    with rig:
+        rig.start()
+        assert rig.wait_done(400.0), rig.log('plant')[-3000:]
+        codes = rig.stop()
+    assert all(code in (0, -2, 130) for code in codes.values()), codes
+    counters = net.udp_counters(net.a)
+    assert counters['accepted'] > 1000 and counters['dropped'] > 20, counters
+    plant_log = rig.log('plant')
+    done = log_lines(plant_log, r' done: ')
+    assert done and '0 lockstep timeouts' in done[0], done
+
+    rec = recorded(out)
+    n = rig.samples
+    expected = [k * PERIOD_NS for k in range(n + 1)]
+    for topic in ('/encoder', '/plant/ground_truth', '/clock', '/force_command',
+                  '/controller/state', '/reference'):
+        stamps = sorted(rec[topic])
+        # Everything from the first recorded sample on (the recorder may match the plant a
+        # little late; that is start-up, not loss) is there, once.
+        assert stamps, topic
+        assert stamps == expected[expected.index(stamps[0]):], f'{topic}: samples lost'
+        assert rec['#count'][topic] == len(stamps), f'{topic}: duplicates recorded'
+    assert len(rec['/force_command']) > n // 2, 'too little of the run recorded'
+    assert 'missing in' in rig.log('recorder')
+    assert not log_lines(rig.log('recorder'), r'[1-9]\d* missing in'), rig.log('recorder')
+
+    # Lockstep over a lossy link is still the offline loop, sample for sample.
+    sim = simulate(Scenario.from_file(SCENARIO), duration=DURATION_S)
+    sim_x = dict(zip(np.rint(sim['t'] * 1e9).astype(np.int64).tolist(), sim['x']))
+    sim_tau2 = dict(zip(np.rint(sim['t'] * 1e9).astype(np.int64).tolist(), sim['tau2']))
+    dx = max(abs(named(m)['x'] - sim_x[s]) for s, m in rec['/plant/ground_truth'].items())
+    dtau = max(abs(m.effort[0] - sim_tau2[s]) for s, m in rec['/force_command'].items())
+    assert dx < 1e-9 and dtau < 1e-9, (dx, dtau)
+    # So it tracks as the offline loop does: the same error, which after the start-up
+    # transient (y starts at sin(0) with y' = 1 while the stage rests) stays below 0.2 m and
+    # keeps falling.
+    errors = [abs(named(rec['/controller/state'][s])['tracking_error'])
+              for s in sorted(rec['/controller/state']) if s >= 3_000_000_000]
+    offline = np.abs(sim['x'] - sim['y'])[sim['t'] >= 3.0]
+    assert errors and abs(max(errors) - float(np.max(offline))) < 1e-6
+    assert max(errors) < 0.2 and max(errors[-100:]) < max(errors[:100])
