@@ -9,6 +9,10 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from .scenario import Scenario
 
 COMMANDS = {
     'simulate': ('friction_control.simulate_cmd', 'run a scenario offline, without ROS'),
@@ -19,6 +23,31 @@ COMMANDS = {
     'bench': ('friction_control.bench', 'benchmarks: lockstep throughput, realtime timing, '
               'offline speed'),
 }
+
+
+def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
+    """The arguments every scenario command shares: the file, duration, metric window, JSON."""
+    parser.add_argument('scenario', help='scenario file (ROS 2 parameter YAML), e.g. '
+                        'config/paper_fig3_full_state.yaml')
+    parser.add_argument('--duration', type=float, default=None,
+                        help="simulated time (s); default the scenario's duration_s")
+    parser.add_argument('--window-start', type=float, default=None,
+                        help='start of the metric window (s); default 20 s')
+    parser.add_argument('--json', action='store_true', help='print metrics as JSON')
+
+
+def load_scenario(args: argparse.Namespace) -> 'Scenario | None':
+    """The scenario named by ``args``, checked with ``--duration``; None after printing why."""
+    from .scenario import Scenario, ScenarioError
+    try:
+        scenario = Scenario.from_file(args.scenario)
+    except ScenarioError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return None
+    if args.duration is not None and not args.duration > 0.0:
+        print(f'error: --duration must be > 0 s, got {args.duration}', file=sys.stderr)
+        return None
+    return scenario
 
 
 def build_parser() -> tuple[argparse.ArgumentParser, dict[str, object]]:

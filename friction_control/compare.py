@@ -29,7 +29,8 @@ from .estimators import ESTIMATORS, build_estimator, model_from_values
 from .friction import FrictionModel
 from .identification import IdentificationResult, identify, true_parameters
 from .metrics import compute_metrics
-from .scenario import Scenario, ScenarioError
+from .cli import add_scenario_arguments, load_scenario
+from .scenario import Scenario
 from .simulation import simulate
 
 BASELINES = ('ideal', 'pd')
@@ -215,28 +216,18 @@ def write_figure(comparison: Comparison, path: str) -> None:
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument('scenario', help='scenario file (ROS 2 parameter YAML)')
+    add_scenario_arguments(parser)
     parser.add_argument('--estimators', nargs='+', default=list(RUNS), metavar='RUN',
                         help=f'what to run, from {", ".join(RUNS)} (default: all)')
-    parser.add_argument('--duration', type=float, default=None,
-                        help="simulated time (s); default the scenario's duration_s")
-    parser.add_argument('--window-start', type=float, default=None,
-                        help='start of the metric window (s); default 20 s')
     parser.add_argument('--model', choices=('identified', 'scenario'), default='identified',
                         help='friction model of model_residual: identified from a calibration '
                         "run (default) or the scenario's model.* parameters")
-    parser.add_argument('--json', action='store_true', help='print the metrics as JSON')
     parser.add_argument('--figure', metavar='FILE.png', help='write the error traces here')
 
 
 def execute(args: argparse.Namespace) -> int:
-    try:
-        scenario = Scenario.from_file(args.scenario)
-    except ScenarioError as exc:
-        print(f'error: {exc}', file=sys.stderr)
-        return 2
-    if args.duration is not None and not args.duration > 0.0:
-        print(f'error: --duration must be > 0 s, got {args.duration}', file=sys.stderr)
+    scenario = load_scenario(args)
+    if scenario is None:
         return 2
     try:
         result = compare(scenario, args.estimators, duration=args.duration,

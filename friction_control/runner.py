@@ -33,7 +33,8 @@ import numpy as np
 
 from .metrics import COLUMNS, compute_metrics, format_metrics
 from .reference import ReferenceSample
-from .scenario import Scenario, ScenarioError
+from .cli import add_scenario_arguments, load_scenario
+from .scenario import Scenario
 from .simulation import s_to_ns, write_trajectory_csv
 
 NODES = ('reference', 'controller', 'plant')
@@ -270,16 +271,11 @@ def plant_stepping_since(plant: NodeProcess, now: float) -> float:
 
 # -- command ---------------------------------------------------------------------------------
 def configure_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument('scenario', help='scenario file (ROS 2 parameter YAML)')
+    add_scenario_arguments(parser)
     parser.add_argument('--mode', choices=('lockstep', 'realtime'), default=None,
                         help="timing mode; default the scenario's timing_mode")
-    parser.add_argument('--duration', type=float, default=None,
-                        help="simulated time (s); default the scenario's duration_s")
     parser.add_argument('--out', metavar='FILE.mcap', default=None,
                         help='record the run with the recorder node into this file')
-    parser.add_argument('--window-start', type=float, default=None,
-                        help='start of the metric window (s); default 20 s')
-    parser.add_argument('--json', action='store_true', help='print metrics as JSON')
     parser.add_argument('--trajectory', metavar='FILE.csv',
                         help='write one row per sample, as simulate --trajectory does')
     parser.add_argument('--log-dir', default=None,
@@ -296,15 +292,10 @@ def recorder_available() -> bool:
 
 
 def execute(args: argparse.Namespace) -> int:
-    try:
-        scenario = Scenario.from_file(args.scenario)
-    except ScenarioError as exc:
-        print(f'error: {exc}', file=sys.stderr)
+    scenario = load_scenario(args)
+    if scenario is None:
         return 2
     duration = scenario.duration if args.duration is None else args.duration
-    if not duration > 0.0:
-        print(f'error: --duration must be > 0 s, got {duration}', file=sys.stderr)
-        return 2
     if args.out and not recorder_available():
         print('error: --out needs the recorder node (friction_control.nodes.recorder_node), '
               'which is not installed', file=sys.stderr)

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from friction_control.metrics import COLUMNS, compute_metrics
-from friction_control.runner import recorder_available
 from friction_control.scenario import Scenario
 from friction_control.simulation import simulate
 
@@ -72,7 +71,6 @@ def test_a_bad_scenario_is_rejected_before_starting(tmp_path: Path,
     assert 'unknown parameter controller.ros__parameters.gain_one' in proc.stderr
 
 
-@pytest.mark.skipif(not recorder_available(), reason='recorder node not in this build')
 def test_out_starts_the_recorder(tmp_path: Path, node_env: dict[str, str]) -> None:
     out = tmp_path / 'runs' / 'short.mcap'
     proc = run([str(scenario_path('paper_fig3_full_state')), '--duration', '1', '--json',
