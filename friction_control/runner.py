@@ -35,7 +35,7 @@ from .metrics import COLUMNS, compute_metrics, format_metrics
 from .reference import ReferenceSample
 from .cli import add_scenario_arguments, load_scenario
 from .scenario import Scenario
-from .simulation import s_to_ns, write_trajectory_csv
+from .simulation import last_sample_index, s_to_ns, write_trajectory_csv
 
 NODES = ('reference', 'controller', 'plant')
 """Started in this order; the plant waits for the others anyway."""
@@ -172,7 +172,7 @@ def make_collector(context: Any, recording: Recording | None = None) -> Any:
 def sample_count(scenario: Scenario, duration: float) -> int:
     """Index n of the last sample of a run of ``duration`` seconds (as ``simulate``)."""
     period_ns = s_to_ns(scenario.sample_period)
-    return int(math.floor(s_to_ns(duration) / period_ns + 1e-9))
+    return last_sample_index(duration, period_ns)
 
 
 # -- processes -------------------------------------------------------------------------------

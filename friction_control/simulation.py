@@ -109,6 +109,11 @@ class SampledPlant:
         return meas, truth
 
 
+def last_sample_index(duration_s: float, period_ns: int) -> int:
+    """Index n of the last sample of a run: samples 0..n at k Delta up to ``duration_s``."""
+    return s_to_ns(duration_s) // period_ns
+
+
 def sample_time_ns(k: int, period_ns: int) -> int:
     """Time of sample ``k`` (ns)."""
     return k * period_ns
@@ -125,7 +130,7 @@ def simulate(scenario: Scenario, duration: float | None = None,
     """
     duration = scenario.duration if duration is None else duration
     period_ns = s_to_ns(scenario.sample_period)
-    n = int(math.floor(s_to_ns(duration) / period_ns + 1e-9))
+    n = last_sample_index(duration, period_ns)
     plant = SampledPlant.from_scenario(scenario)
     ref = reference if reference is not None else scenario.reference()
     ctrl = controller if controller is not None else scenario.controller()

@@ -347,17 +347,24 @@ def test_reference_frequency_change_keeps_the_sine_continuous(ros_context: Any) 
             ticker.get_publishers_info_by_topic(common.REFERENCE_TOPIC)) > 0)
         spin_until(executor, lambda: False, 0.3)
         clock.publish(ClockMsg(clock=common.ns_to_stamp(500 * ms)))
-        assert spin_until(executor, lambda: 500 * ms in got)
+        # First tick: y(t_k) and, one sample ahead, y(t_k + Delta).
+        assert spin_until(executor, lambda: 510 * ms in got)
         assert got[500 * ms].y == pytest.approx(2.0 * math.sin(0.5), abs=1e-15)
+        assert got[510 * ms].y == pytest.approx(2.0 * math.sin(0.51), abs=1e-15)
         assert node.set_parameters([Parameter('frequency_rad_s', value=3.0)])[0].successful
         clock.publish(ClockMsg(clock=common.ns_to_stamp(500 * ms)))  # repeated tick: ignored
-        clock.publish(ClockMsg(clock=common.ns_to_stamp(600 * ms)))
-        assert spin_until(executor, lambda: 600 * ms in got)
-        # Argument continuous at t = 0.5: 0.5 + 3 (t - 0.5).
-        arg = 0.5 + 3.0 * 0.1
+        clock.publish(ClockMsg(clock=common.ns_to_stamp(510 * ms)))  # the look-ahead: 520 ms
+        assert spin_until(executor, lambda: 520 * ms in got)
+        # Argument continuous at the last published t = 0.51: 0.51 + 3 (t - 0.51).
+        arg = 0.51 + 3.0 * 0.01
+        assert got[520 * ms].y == pytest.approx(2.0 * math.sin(arg), abs=1e-12)
+        assert got[520 * ms].yd == pytest.approx(6.0 * math.cos(arg), abs=1e-12)
+        clock.publish(ClockMsg(clock=common.ns_to_stamp(600 * ms)))  # ticks missed: both
+        assert spin_until(executor, lambda: 610 * ms in got)
+        arg = 0.51 + 3.0 * 0.09
         assert got[600 * ms].y == pytest.approx(2.0 * math.sin(arg), abs=1e-12)
         assert got[600 * ms].yd == pytest.approx(6.0 * math.cos(arg), abs=1e-12)
-        assert node.published == 2
+        assert node.published == 5
         bad = node.set_parameters([Parameter('frequency_rad_s', value=-1.0)])[0]
         assert not bad.successful and 'frequency_rad_s' in bad.reason
     finally:

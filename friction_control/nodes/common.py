@@ -21,6 +21,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                               ParameterException)
 from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -340,8 +341,22 @@ def check_combination(build: Callable[[], Any]) -> str | None:
 
 
 # -- main --------------------------------------------------------------------------------------
+SPIN_TIMEOUT_S = 1.0
+"""Longest single wait of a node's executor (timers and messages wake it earlier)."""
+
+
 def main_for(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Jazzy-style ``main``: init, spin until Ctrl-C or shutdown, destroy, try_shutdown.
+
+    The node is spun by rclpy's ``EventsExecutor`` (C++, Jazzy's experimental one), which
+    costs a fraction of the ``SingleThreadedExecutor``'s Python work per callback; that
+    overhead, besides DDS, bounds the lockstep rate (``bench``). Two limits of it in rclpy 7.1
+    shape this: its ``spin()`` (an infinite wait) busy-loops and never fires timers, so it is
+    spun with a finite timeout (:data:`SPIN_TIMEOUT_S`); and timers on a sim-time clock fire
+    late and irregularly under it. No node has one: the plant's timers are steady, the
+    realtime reference's is on the node clock without sim time, and in lockstep (the only mode
+    with ``use_sim_time``) the reference is driven by ``/clock`` messages and the controller
+    by its inputs, not by timers.
 
     A node that cannot be configured (a parameter of the wrong type, out of range or
     inconsistent with the others) prints why and returns 2 instead of a traceback.
@@ -352,16 +367,22 @@ def main_for(factory: Callable[[], Node], args: list[str] | None = None) -> int:
         print(f'error: cannot initialise ROS 2: {exc}', file=sys.stderr)
         return 2
     node = None
+    executor = None
     code = 0
     try:
         node = factory()
-        rclpy.spin(node)
+        executor = EventsExecutor()
+        executor.add_node(node)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ConfigurationError as exc:
         print(f'error: {exc}', file=sys.stderr)
         code = 2
     finally:
+        if executor is not None:
+            executor.shutdown()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

@@ -2,8 +2,10 @@
 
 It runs :class:`~friction_control.simulation.SampledPlant` and only wires it to ROS:
 
-* publishes ``/encoder`` every sample period, ``/plant/ground_truth`` right after it, and in
-  lockstep ``/clock`` right before it;
+* publishes ``/encoder`` every sample period, first (it is on the lockstep critical path),
+  then in lockstep ``/clock``, then ``/plant/ground_truth``, all stamped t_k. No reader
+  depends on that order: the controller matches encoder and reference by stamp, the
+  reference uses ``/clock`` only to publish the next sample's reference ahead;
 * takes ``/force_command`` (zero-order hold from the moment it is applied); a command that is
   not finite or not shaped ``name: [stage], effort: [tau2]`` is dropped and counted, never
   integrated; no valid command for ``command_timeout_s`` (sim seconds) drops the force to zero;
@@ -22,7 +24,6 @@ reference (publishing ``/reference``, in lockstep subscribed to ``/clock``) are 
 """
 from __future__ import annotations
 
-import math
 import sys
 from typing import Any
 
@@ -34,7 +35,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
 from ..scenario import ScenarioError
-from ..simulation import SampledPlant, s_to_ns
+from ..simulation import SampledPlant, last_sample_index, s_to_ns
 from .common import (CLOCK_TOPIC, COMMAND_TOPIC, ENCODER_TOPIC, GROUND_TRUTH_TOPIC, QOS,
                      SUBSCRIPTION_QOS,
                      REFERENCE_TOPIC, ConfigurationError, NodeParameters, check_combination,
@@ -82,7 +83,7 @@ class PlantNode(Node):
             raise ConfigurationError(reason)
         self.sim = self._build()
         self.period_ns = s_to_ns(values['sample_period_s'])
-        self.samples = int(math.floor(s_to_ns(values['duration_s']) / self.period_ns + 1e-9))
+        self.samples = last_sample_index(values['duration_s'], self.period_ns)
         """Index n of the last sample: samples 0..n are published, as in ``simulate``."""
         self.lockstep = values['timing_mode'] == 'lockstep'
         if self.lockstep and self.get_parameter('use_sim_time').value:
@@ -205,12 +206,12 @@ class PlantNode(Node):
         return t_ns if self.lockstep else self._start_ns + t_ns
 
     def _publish_sample(self) -> None:
-        """Sample k: clock (lockstep), then encoder, then ground truth, all stamped t_k."""
+        """Sample k: encoder (critical), then clock (lockstep), then ground truth, stamped t_k."""
         meas, truth = self.sim.sample()
         stamp = self._stamp(self.sim.t_ns)
+        self._encoder_pub.publish(encoder_msg(stamp, meas))
         if self._clock_pub is not None:
             self._clock_pub.publish(ClockMsg(clock=ns_to_stamp(stamp)))
-        self._encoder_pub.publish(encoder_msg(stamp, meas))
         self._truth_pub.publish(ground_truth_msg(stamp, truth))
         if self._lockstep_timer is not None:
             self._lockstep_timer.reset()

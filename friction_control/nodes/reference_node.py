@@ -1,15 +1,22 @@
 """Node ``reference``: publishes y, y', y'' of the scenario's reference on ``/reference``.
 
-* **lockstep**: one reference per ``/clock`` tick, stamped with and evaluated at the tick's
-  time, so the controller finds the reference for every sample (no sim-time timer, whose
-  firing times would depend on how ``/clock`` is delivered);
+* **lockstep**: the reference looks one sample ahead. On the ``/clock`` tick t_k it publishes
+  y(t_{k+1}), t_{k+1} = t_k + Delta in integer nanoseconds (the plant steps exactly
+  k Delta), and on the first tick (or after ticks were missed) also y(t_k) itself, each
+  stamped with and evaluated at its own time. The controller so already holds the reference
+  when encoder sample k arrives, and the lockstep critical path is
+  plant -> /encoder -> controller -> /force_command -> plant (2 hops, not 3 through the
+  reference). No sim-time timer is used, whose firing times would depend on how ``/clock`` is
+  delivered;
 * **realtime**: a wall-clock timer at ``publish_rate_hz``, stamped with the node clock. Time 0
   is the stamp of the first ``/encoder`` sample, i.e. the plant's start, so that y(0) meets
   x(0) as in ``simulate``; until the plant starts, y(0) is published (stamped now).
 
 ``amplitude_m``, ``frequency_rad_s`` and ``offset_m`` may be changed while running and apply
-from the next sample; a new frequency keeps the sine's argument continuous (the phase is
-adjusted at the time of the last published sample), so y does not jump because of it.
+from the next sample not yet published; a new frequency keeps the sine's argument continuous
+(the phase is adjusted at the time of the last published sample), so y does not jump because
+of it. In lockstep that sample is one later than in realtime: after tick t_k, y(t_{k+1}) is
+already out, so a change made then takes effect at t_{k+2}.
 """
 from __future__ import annotations
 
@@ -26,7 +33,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from ..reference import Reference, SineReference
 from ..scenario import ScenarioError, build_reference
-from ..simulation import ns_to_s
+from ..simulation import last_sample_index, ns_to_s, s_to_ns
 from .common import (CLOCK_TOPIC, ENCODER_TOPIC, QOS, REFERENCE_TOPIC, SUBSCRIPTION_QOS,
                      ConfigurationError,
                      NodeParameters, check_combination, main_for, reference_msg, stamp_to_ns)
@@ -62,6 +69,10 @@ class ReferenceNode(Node):
             raise ConfigurationError(reason)
         self.reference: Reference = self._build(values)
         self.lockstep = values['timing_mode'] == 'lockstep'
+        self.period_ns = s_to_ns(values['sample_period_s'])
+        """Look-ahead step in lockstep (sample_period_s is read-only)."""
+        self.end_ns = last_sample_index(values['duration_s'], self.period_ns) * self.period_ns
+        """Time of the plant's last sample: nothing is published ahead of it."""
         self.published = 0
         self.last_ns: int | None = None
         """Stamp of the last published reference."""
@@ -110,10 +121,14 @@ class ReferenceNode(Node):
         self.published += 1
 
     def _on_clock(self, msg: ClockMsg) -> None:
+        """Lockstep: y(t_k) unless already published (first tick, missed ticks), then
+        y(t_{k+1}); a repeated or older tick publishes nothing."""
         stamp = stamp_to_ns(msg.clock)
-        if self.last_ns is not None and stamp <= self.last_ns:
-            return  # a repeated or older tick: already answered
-        self._publish(stamp, ns_to_s(stamp))
+        if self.last_ns is None or stamp > self.last_ns:
+            self._publish(stamp, ns_to_s(stamp))
+        ahead = stamp + self.period_ns
+        if ahead <= self.end_ns and (self.last_ns is None or ahead > self.last_ns):
+            self._publish(ahead, ns_to_s(ahead))
 
     def _on_first_encoder(self, msg: JointState) -> None:
         """Realtime: the plant's first sample fixes time 0; then stop listening."""
