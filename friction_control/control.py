@@ -47,7 +47,7 @@ class TrackingGains:
         for name, value in (('g1', self.g1), ('g2', self.g2)):
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(
-                    f'gain {name} must be finite and > 0 (the error matrix M = [[0, 1], '
+                    f'{name} must be finite and > 0 (the error matrix M = [[0, 1], '
                     f'[-g2, -g1]] is Hurwitz only for g1 > 0 and g2 > 0), got {value}')
 
 

@@ -27,7 +27,7 @@ PAPER = CONFIG / 'paper_fig3_full_state.yaml'
 ])
 def test_non_positive_gains_rejected(g1, g2, name):
     """g1 <= 0 or g2 <= 0 leaves M = [[0, 1], [-g2, -g1]] unstable: rejected, naming the gain."""
-    with pytest.raises(ValueError, match=rf'gain {name} must be finite and > 0.*Hurwitz'):
+    with pytest.raises(ValueError, match=rf'{name} must be finite and > 0.*Hurwitz'):
         TrackingGains(g1, g2)
 
 
