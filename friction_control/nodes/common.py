@@ -18,6 +18,7 @@ import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
+from rclpy.context import Context
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                               ParameterException)
 from rclpy.executors import ExternalShutdownException
@@ -85,6 +86,37 @@ publishers stored for late joiners, so a reader matched after the first samples 
 
 class ConfigurationError(RuntimeError):
     """A node cannot start with the parameters it was given; the message says which and why."""
+
+
+class ConfiguredNode(Node):
+    """A node that configures itself from the parameter table, or is destroyed cleanly.
+
+    Subclasses implement :meth:`_configure` (declare parameters, build core objects, create
+    topics) and raise :class:`ConfigurationError` for parameters that cannot work.
+
+    :param context: rclpy context (None: the default one).
+    :param cli_args: node arguments, e.g. ``['--ros-args', '--params-file', 'x.yaml']``.
+    :param parameter_overrides: parameter values overriding the defaults.
+    :param node_name: node name (default the class's); a scenario file's section for the
+        node is its default name.
+    :raises ConfigurationError: for parameters of a wrong type, out of range or inconsistent.
+    """
+
+    default_name = ''
+
+    def __init__(self, *, context: Context | None = None, cli_args: list[str] | None = None,
+                 parameter_overrides: list[Parameter] | None = None,
+                 node_name: str | None = None) -> None:
+        super().__init__(node_name or self.default_name, context=context, cli_args=cli_args,
+                         parameter_overrides=parameter_overrides)
+        try:
+            self._configure()
+        except ConfigurationError:
+            self.destroy_node()
+            raise
+
+    def _configure(self) -> None:
+        raise NotImplementedError
 
 
 # -- time --------------------------------------------------------------------------------------

@@ -22,9 +22,6 @@ import math
 import sys
 from typing import Any
 
-from rclpy.context import Context
-from rclpy.node import Node
-from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
@@ -35,7 +32,8 @@ from ..scenario import ScenarioError, build_controller
 from ..simulation import ns_to_s, s_to_ns
 from .common import (COMMAND_TOPIC, CONTROLLER_STATE_NAMES, CONTROLLER_STATE_TOPIC,
                      ENCODER_TOPIC, GROUND_TRUTH_TOPIC, QOS, REFERENCE_TOPIC, SUBSCRIPTION_QOS,
-                     ConfigurationError, NodeParameters, check_combination, command_msg,
+                     ConfigurationError, ConfiguredNode, NodeParameters, check_combination,
+                     command_msg,
                      main_for, named_values_msg, parse_encoder, parse_named_values,
                      parse_reference)
 
@@ -43,26 +41,14 @@ MAX_BUFFERED = 10_000
 """Most samples, references or ground truths held while waiting for their partners."""
 
 
-class ControllerNode(Node):
+class ControllerNode(ConfiguredNode):
     """The estimator and tracking law as a ROS 2 node.
 
-    :param context: rclpy context (None: the default one).
-    :param cli_args: node arguments, e.g. ``['--ros-args', '--params-file', 'x.yaml']``.
-    :param parameter_overrides: parameter values overriding the defaults.
-    :param node_name: node name; a scenario file's section for it is ``controller``.
-    :raises ConfigurationError: for parameters of a wrong type, out of range or inconsistent.
+    Constructor arguments as :class:`~friction_control.nodes.common.ConfiguredNode`; the
+    scenario file's section for it is ``controller``.
     """
 
-    def __init__(self, *, context: Context | None = None, cli_args: list[str] | None = None,
-                 parameter_overrides: list[Parameter] | None = None,
-                 node_name: str = 'controller') -> None:
-        super().__init__(node_name, context=context, cli_args=cli_args,
-                         parameter_overrides=parameter_overrides)
-        try:
-            self._configure()
-        except ConfigurationError:
-            self.destroy_node()
-            raise
+    default_name = 'controller'
 
     def _configure(self) -> None:
         self.params = NodeParameters(self, ('shared', 'controller'), check=self._check,

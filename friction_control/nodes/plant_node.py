@@ -28,18 +28,15 @@ import sys
 from typing import Any
 
 from rclpy.clock import Clock, ClockType
-from rclpy.context import Context
-from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
 from ..scenario import ScenarioError
 from ..simulation import SampledPlant, last_sample_index, s_to_ns
 from .common import (CLOCK_TOPIC, COMMAND_TOPIC, ENCODER_TOPIC, GROUND_TRUTH_TOPIC, QOS,
-                     SUBSCRIPTION_QOS,
-                     REFERENCE_TOPIC, ConfigurationError, NodeParameters, check_combination,
-                     encoder_msg, ground_truth_msg, main_for, ns_to_stamp, parse_command)
+                     REFERENCE_TOPIC, SUBSCRIPTION_QOS, ConfigurationError, ConfiguredNode,
+                     NodeParameters, check_combination, encoder_msg, ground_truth_msg,
+                     main_for, ns_to_stamp, parse_command)
 
 STARTUP_POLL_S = 0.05
 """How often the graph is checked for peers before the start (steady time, s)."""
@@ -53,26 +50,14 @@ DONE_MESSAGE = 'done: '
 """Starts the line logged once after the last sample."""
 
 
-class PlantNode(Node):
+class PlantNode(ConfiguredNode):
     """The simulated stage as a ROS 2 node.
 
-    :param context: rclpy context (None: the default one).
-    :param cli_args: node arguments, e.g. ``['--ros-args', '--params-file', 'x.yaml']``.
-    :param parameter_overrides: parameter values overriding the defaults.
-    :param node_name: node name; a scenario file's section for it is ``plant``.
-    :raises ConfigurationError: for parameters of a wrong type, out of range or inconsistent.
+    Constructor arguments as :class:`~friction_control.nodes.common.ConfiguredNode`; the
+    scenario file's section for it is ``plant``.
     """
 
-    def __init__(self, *, context: Context | None = None, cli_args: list[str] | None = None,
-                 parameter_overrides: list[Parameter] | None = None,
-                 node_name: str = 'plant') -> None:
-        super().__init__(node_name, context=context, cli_args=cli_args,
-                         parameter_overrides=parameter_overrides)
-        try:
-            self._configure()
-        except ConfigurationError:
-            self.destroy_node()
-            raise
+    default_name = 'plant'
 
     def _configure(self) -> None:
         self.params = NodeParameters(self, ('shared', 'plant'), check=self._check,

@@ -24,9 +24,6 @@ import math
 import sys
 from typing import Any
 
-from rclpy.context import Context
-from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
@@ -35,30 +32,18 @@ from ..reference import Reference, SineReference
 from ..scenario import ScenarioError, build_reference
 from ..simulation import last_sample_index, ns_to_s, s_to_ns
 from .common import (CLOCK_TOPIC, ENCODER_TOPIC, QOS, REFERENCE_TOPIC, SUBSCRIPTION_QOS,
-                     ConfigurationError,
-                     NodeParameters, check_combination, main_for, reference_msg, stamp_to_ns)
+                     ConfigurationError, ConfiguredNode, NodeParameters, check_combination,
+                     main_for, reference_msg, stamp_to_ns)
 
 
-class ReferenceNode(Node):
+class ReferenceNode(ConfiguredNode):
     """The reference generator as a ROS 2 node.
 
-    :param context: rclpy context (None: the default one).
-    :param cli_args: node arguments, e.g. ``['--ros-args', '--params-file', 'x.yaml']``.
-    :param parameter_overrides: parameter values overriding the defaults.
-    :param node_name: node name; a scenario file's section for it is ``reference``.
-    :raises ConfigurationError: for parameters of a wrong type, out of range or inconsistent.
+    Constructor arguments as :class:`~friction_control.nodes.common.ConfiguredNode`; the
+    scenario file's section for it is ``reference``.
     """
 
-    def __init__(self, *, context: Context | None = None, cli_args: list[str] | None = None,
-                 parameter_overrides: list[Parameter] | None = None,
-                 node_name: str = 'reference') -> None:
-        super().__init__(node_name, context=context, cli_args=cli_args,
-                         parameter_overrides=parameter_overrides)
-        try:
-            self._configure()
-        except ConfigurationError:
-            self.destroy_node()
-            raise
+    default_name = 'reference'
 
     def _configure(self) -> None:
         self.params = NodeParameters(self, ('shared', 'reference'), check=self._check,
