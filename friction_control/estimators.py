@@ -373,7 +373,30 @@ GUARDS = ('impulse', 'reset', 'none')
 """What :class:`PredictiveEstimator` does with a balance window spanning a reversal or rest."""
 
 
-class PredictiveEstimator:
+class _TrackedBalance:
+    """Shared by the estimators that track the balance's window means with a trend tracker."""
+
+    def __init__(self, mass: float, stiffness: float, variant: str, slow_speed: float,
+                 pole: float) -> None:
+        self._windows = _BalanceWindows(mass, stiffness, variant, slow_speed)
+        self._tracker = _TrendTracker(pole)
+        self.reset()
+
+    @property
+    def psi_hat(self) -> float:
+        return self._psi_hat
+
+    def reset(self) -> None:
+        self._windows.reset()
+        self._tracker.reset()
+        self._psi_hat = math.nan
+        self._reset_state()
+
+    def _reset_state(self) -> None:
+        """Forget the subclass's own history."""
+
+
+class PredictiveEstimator(_TrackedBalance):
     """Force balance extrapolated across the hold interval, guarded at velocity reversals.
 
     The exact balance gives the mean of ``psi`` over the window just closed; a critically
@@ -409,18 +432,9 @@ class PredictiveEstimator:
         if guard not in GUARDS:
             raise ValueError(f'guard must be one of {GUARDS}, got {guard!r}')
         self.guard = guard
-        self._windows = _BalanceWindows(mass, stiffness, variant, guard_speed)
-        self._tracker = _TrendTracker(pole)
-        self.reset()
+        super().__init__(mass, stiffness, variant, guard_speed, pole)
 
-    @property
-    def psi_hat(self) -> float:
-        return self._psi_hat
-
-    def reset(self) -> None:
-        self._windows.reset()
-        self._tracker.reset()
-        self._psi_hat = math.nan
+    def _reset_state(self) -> None:
         self._prediction = math.nan
         self._repaying = 0
         self._t = math.nan
@@ -461,7 +475,7 @@ class PredictiveEstimator:
 
 
 # -- model plus residual -------------------------------------------------------------------
-class ModelResidualEstimator:
+class ModelResidualEstimator(_TrackedBalance):
     """A friction model for the part of ``psi`` that jumps, a predictor for the rest.
 
     ``psi = tau1 - F = r - F_model`` with the residual ``r = tau1 - (F - F_model)``. Over each
@@ -490,23 +504,12 @@ class ModelResidualEstimator:
                  variant: str = 'full_state', pole: float = 0.0,
                  rest_speed: float = 0.0) -> None:
         self.model = model
-        self._windows = _BalanceWindows(mass, stiffness, variant, rest_speed)
-        self._tracker = _TrendTracker(pole)
         self.rest_speed = float(rest_speed)
-        self._psi_hat = math.nan
+        super().__init__(mass, stiffness, variant, rest_speed, pole)
+
+    def _reset_state(self) -> None:
         self._direction = 0.0
         self._last: tuple[float, float] | None = None  # t, velocity of the previous sample
-
-    @property
-    def psi_hat(self) -> float:
-        return self._psi_hat
-
-    def reset(self) -> None:
-        self._windows.reset()
-        self._tracker.reset()
-        self._psi_hat = math.nan
-        self._direction = 0.0
-        self._last = None
 
     def _friction(self, x: float, v: float) -> float:
         return self.model.sliding_force(x, v, _sign(v))
