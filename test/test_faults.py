@@ -82,16 +82,23 @@ def _run_realtime(tmp_path: Path, domain_id: int, duration: float, name: str,
 
 
 # -- a killed controller -----------------------------------------------------------------------
+def _recorded_rig(tmp_path: Path, domain_id: int, duration: float,
+                  collect: bool = False) -> tuple[Rig, Path]:
+    """A realtime rig of the standard nodes plus a recorder writing ``tmp_path/run.mcap``."""
+    out = tmp_path / 'run.mcap'
+    rig = Rig(SCENARIO, mode='realtime', duration=duration, domain_id=domain_id,
+              log_dir=tmp_path, collect=collect)
+    rig.standard(record=out)
+    return rig, out
+
+
 def test_controller_killed_and_restarted(tmp_path: Path, domain_id: int) -> None:
     """Kill -9 the controller mid-run: the plant zeroes the force within its command timeout
     and keeps publishing, the recorder keeps recording; a restarted controller starts from
     fresh samples (estimate right from its first differences, no force spike) and tracking
     recovers."""
     duration = 20.0
-    out = tmp_path / 'run.mcap'
-    rig = Rig(SCENARIO, mode='realtime', duration=duration, domain_id=domain_id,
-              log_dir=tmp_path, collect=False)
-    rig.standard(record=out)
+    rig, out = _recorded_rig(tmp_path, domain_id, duration)
     with rig:
         rig.start()
         assert rig.spin_until(lambda: ' stepping' in rig.log('plant'), STARTUP_S)
@@ -198,10 +205,7 @@ def test_reference_stall_holds_then_resumes_without_jump(
     y with zero y', y'' (and logs it); when the reference returns it resumes, the command
     changing by no more than the reference's own step can explain."""
     duration = 12.0
-    out = tmp_path / 'run.mcap'
-    rig = Rig(SCENARIO, mode='realtime', duration=duration, domain_id=domain_id,
-              log_dir=tmp_path, collect=False)
-    rig.standard(record=out)
+    rig, out = _recorded_rig(tmp_path, domain_id, duration)
     with rig:
         rig.start()
         assert rig.spin_until(lambda: ' stepping' in rig.log('plant'), STARTUP_S)
@@ -250,10 +254,7 @@ def _inject(tmp_path: Path, domain_id: int, commands: list, samples: list,
     from friction_control.nodes.common import QOS
 
     duration = 8.0
-    out = tmp_path / 'run.mcap'
-    rig = Rig(SCENARIO, mode='realtime', duration=duration, domain_id=domain_id,
-              log_dir=tmp_path, collect=True)
-    rig.standard(record=out)
+    rig, out = _recorded_rig(tmp_path, domain_id, duration, collect=True)
     with rig:
         cmd_pub = rig.collector.create_publisher(JointState, '/force_command', QOS)
         enc_pub = rig.collector.create_publisher(JointState, '/encoder', QOS)
