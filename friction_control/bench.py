@@ -4,12 +4,16 @@ Every machine-dependent figure is reported next to a baseline measured in the sa
 ratio, because absolute numbers on a shared 2-core machine mean little:
 
 * **lockstep**: samples/s of the full pipeline (plant, controller, reference and recorder as
-  separate processes, the runner's command lines) on the paper scenario, against a bare rclpy
-  ping-pong between two processes with the same message type and QoS
-  (:mod:`friction_control.pingpong`). The lockstep critical path
-  plant -> /clock -> reference -> /reference -> controller -> /force_command -> plant has three
-  hops to the ping-pong's two, so a 3-process ring is measured too: it is the ceiling of the
-  present design, the ping-pong that of a reference published one tick ahead.
+  separate processes, the runner's command lines, no other reader) on the paper scenario,
+  against a bare rclpy ping-pong between two processes with the same message type and QoS
+  (:mod:`friction_control.pingpong`), under rclpy's default ``SingleThreadedExecutor`` and
+  under the ``EventsExecutor`` the nodes use. The rate is the plant's own (its ``done`` line:
+  steps over steady time). The lockstep critical path plant -> /encoder -> controller ->
+  /force_command -> plant is the ping-pong's (the reference publishes one tick ahead), but a
+  sample also carries ``/clock``, ``/reference``, ground truth and controller state, and the
+  recorder takes all six: so the CPU time every process spends per sample (from /proc, while
+  stepping) is set against the ping-pong's CPU per round trip, and ``nproc`` over the
+  pipeline's CPU per sample is the rate the machine's cores allow at all.
 * **realtime**: encoder wake-ups against the absolute schedule t0 + k Delta (from the DDS
   source timestamps the recorder stores), command latency (encoder stamp to the command's
   arrival, which is when the plant applies it), samples lost, CPU and RSS per node from /proc.
@@ -28,6 +32,7 @@ import os
 import platform
 import pstats
 import random
+import re
 import sys
 import tempfile
 import time
@@ -84,13 +89,12 @@ def bench_offline(scenario_path: str, *, quick: bool) -> dict[str, Any]:
 
 # -- lockstep ----------------------------------------------------------------------------------
 def bench_ceiling(*, quick: bool, domain_id: int) -> dict[str, Any]:
-    """Round trips/s of the 2- and 3-process rings (and the 2-ring under EventsExecutor)."""
+    """Round trips/s and CPU per round trip of the ping-pong, under both executors."""
     from .pingpong import run_ring
     count = 1000 if quick else 4000
     out: dict[str, Any] = {}
-    for key, hops, executor in (('pingpong', 2, 'single'), ('ring3', 3, 'single'),
-                                ('pingpong_events_executor', 2, 'events')):
-        result = run_ring(hops=hops, count=count, warmup=200, domain_id=domain_id,
+    for key, executor in (('pingpong', 'single'), ('pingpong_events_executor', 'events')):
+        result = run_ring(hops=2, count=count, warmup=200, domain_id=domain_id,
                           executor=executor)
         if not result.ok:
             raise RuntimeError(f'{key}: {result.figures} exit codes {result.exit_codes}')
@@ -98,33 +102,50 @@ def bench_ceiling(*, quick: bool, domain_id: int) -> dict[str, Any]:
     return out
 
 
+def plant_rate(log: str) -> tuple[int, float, float]:
+    """(samples, steady wall s, samples/s) from the plant's ``done`` line."""
+    from .nodes.plant_node import DONE_MESSAGE, RATE_UNIT
+    pattern = (re.escape(DONE_MESSAGE) + r'(\d+) samples .* in ([\d.]+) s wall \(([\d.]+) '
+               + re.escape(RATE_UNIT) + r'\)')
+    match = re.search(pattern, log)
+    if match is None:
+        raise RuntimeError('the plant logged no stepping rate')
+    return int(match.group(1)), float(match.group(2)), float(match.group(3))
+
+
 def bench_lockstep(scenario_path: str, *, duration: float, domain_id: int, log_dir: Path,
                    profile_dir: Path | None = None) -> dict[str, Any]:
-    """Samples/s of the full lockstep pipeline, measured between the 10th and 90th percentile
-    of the ground-truth arrivals (start-up and the stop are not throughput)."""
-    from .faults import Rig, proc_stats
+    """Samples/s of the full lockstep pipeline (the plant's steady-clock rate from sample 0 to
+    the last) and every process's CPU time per sample while stepping."""
+    from .faults import Rig, proc_stats, recorded
+    bag = log_dir / 'lockstep.mcap'
+    if bag.exists():
+        bag.unlink()
     rig = Rig(scenario_path, mode='lockstep', duration=duration, domain_id=domain_id,
-              log_dir=log_dir, collect=True)
-    rig.standard(record=log_dir / 'lockstep.mcap')
+              log_dir=log_dir, collect=False)
+    rig.standard(record=bag)
     if profile_dir is not None:
         profile_dir.mkdir(parents=True, exist_ok=True)
-        for name in ('plant', 'controller', 'reference'):
+        for name in NODES:
             rig.specs[name].profile = str(profile_dir / f'{name}.prof')
     with rig:
         rig.start()
+        if not rig.spin_until(lambda: ' stepping' in rig.log('plant'), 120.0):
+            raise RuntimeError(f'lockstep plant never started; logs in {log_dir}')
+        before = {n: proc_stats(rig.pid(n)) for n in NODES}
         if not rig.wait_done(120.0 + 10.0 * duration):
             raise RuntimeError(f'lockstep run did not finish; logs in {log_dir}')
-        cpu = {n: proc_stats(rig.pid(n)) for n in NODES if rig.alive(n)}
-        rig.stop()
-    arrivals = sorted(rig.arrivals)
-    times = np.array([a[0] for a in arrivals])
-    lo, hi = int(0.1 * len(times)), int(0.9 * len(times))
-    rate = (hi - lo) / (times[hi] - times[lo]) if hi > lo else float('nan')
-    wall = times[-1] - times[0] if len(times) > 1 else float('nan')
-    return {'duration_s': duration, 'samples': rig.samples + 1,
-            'samples_collected': len(rig.recording.truth), 'samples_per_s': rate,
-            'stepping_wall_s': wall, 'cpu_s': {n: c['cpu_s'] for n, c in cpu.items()},
-            'rss_mb': {n: c['rss_mb'] for n, c in cpu.items()}}
+        after = {n: proc_stats(rig.pid(n)) for n in NODES if rig.alive(n)}
+        codes = rig.stop()
+    samples, wall, rate = plant_rate(rig.log('plant'))
+    steps = max(1, samples - 1)
+    cpu_us = {n: 1e6 * (after[n]['cpu_s'] - before[n]['cpu_s']) / steps for n in after}
+    counts = recorded(bag)['#count']
+    return {'duration_s': duration, 'samples': samples, 'stepping_wall_s': wall,
+            'samples_per_s': rate, 'exit_codes': codes,
+            'recorded_per_topic': dict(sorted(counts.items())),
+            'cpu_us_per_sample': cpu_us, 'cpu_us_per_sample_total': sum(cpu_us.values()),
+            'rss_mb': {n: c['rss_mb'] for n, c in after.items()}}
 
 
 def profile_summary(profile_dir: Path, top: int = 12) -> dict[str, list[dict[str, Any]]]:
@@ -256,15 +277,19 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         pipeline = bench_lockstep(args.scenario, duration=duration, domain_id=domain,
                                   log_dir=log_dir / 'lockstep')
         rate = pipeline['samples_per_s']
+        single = ceiling['pingpong']
+        events = ceiling['pingpong_events_executor']
+        cpu_total = pipeline['cpu_us_per_sample_total']
+        cpu_bound = (os.cpu_count() or 1) * 1e6 / cpu_total
         result['lockstep'] = {
             'pipeline': pipeline, 'ceiling': ceiling,
-            'ratio_to_pingpong': rate / ceiling['pingpong']['round_trips_per_s'],
-            'ratio_to_ring3': rate / ceiling['ring3']['round_trips_per_s'],
-            'ring3_over_pingpong': (ceiling['ring3']['round_trips_per_s']
-                                    / ceiling['pingpong']['round_trips_per_s']),
-            'events_executor_over_single': (
-                ceiling['pingpong_events_executor']['round_trips_per_s']
-                / ceiling['pingpong']['round_trips_per_s'])}
+            'ratio_to_pingpong': rate / single['round_trips_per_s'],
+            'ratio_to_pingpong_events_executor': rate / events['round_trips_per_s'],
+            'cpu_per_sample_over_pingpong_cpu_per_round_trip': (
+                cpu_total / events['cpu_us_per_round_trip']),
+            'cpu_bound_samples_per_s': cpu_bound,
+            'cpu_bound_ratio_to_pingpong': cpu_bound / single['round_trips_per_s'],
+            'core_utilisation': rate / cpu_bound}
         if args.profile:
             profile_dir = Path(args.profile)
             bench_lockstep(args.scenario, duration=duration, domain_id=domain,
@@ -297,18 +322,26 @@ def table(result: dict[str, Any]) -> str:
     ls = result.get('lockstep')
     if ls:
         c = ls['ceiling']
-        lines.append(f'| lockstep samples/s (4 processes + recorder) | '
-                     f'{_f(ls["pipeline"]["samples_per_s"], ".0f")} | ping-pong '
+        pl = ls['pipeline']
+        lines.append(f'| lockstep samples/s (4 processes incl. recorder) | '
+                     f'{_f(pl["samples_per_s"], ".0f")} | ping-pong '
                      f'{_f(c["pingpong"]["round_trips_per_s"], ".0f")} RT/s | '
                      f'{_f(ls["ratio_to_pingpong"], ".2f")} |')
-        lines.append(f'| lockstep vs 3-process ring (the 3-hop path) | '
-                     f'{_f(ls["pipeline"]["samples_per_s"], ".0f")} | ring '
-                     f'{_f(c["ring3"]["round_trips_per_s"], ".0f")} RT/s | '
-                     f'{_f(ls["ratio_to_ring3"], ".2f")} |')
-        lines.append(f'| ping-pong, EventsExecutor | '
+        lines.append(f'| same, against the ping-pong under the EventsExecutor | '
+                     f'{_f(pl["samples_per_s"], ".0f")} | '
                      f'{_f(c["pingpong_events_executor"]["round_trips_per_s"], ".0f")} RT/s | '
-                     f'SingleThreadedExecutor | '
-                     f'{_f(ls["events_executor_over_single"], ".2f")} |')
+                     f'{_f(ls["ratio_to_pingpong_events_executor"], ".2f")} |')
+        per = ', '.join(f'{n} {_f(v, ".0f")}' for n, v in pl['cpu_us_per_sample'].items())
+        lines.append(f'| CPU per lockstep sample (us): {per} | '
+                     f'{_f(pl["cpu_us_per_sample_total"], ".0f")} | ping-pong '
+                     f'{_f(c["pingpong_events_executor"]["cpu_us_per_round_trip"], ".0f")} '
+                     f'us/RT (EventsExecutor), '
+                     f'{_f(c["pingpong"]["cpu_us_per_round_trip"], ".0f")} (single) | '
+                     f'{_f(ls["cpu_per_sample_over_pingpong_cpu_per_round_trip"], ".2f")} |')
+        lines.append(f'| rate the cores allow (nproc / CPU per sample) | '
+                     f'{_f(ls["cpu_bound_samples_per_s"], ".0f")} samples/s | ping-pong | '
+                     f'{_f(ls["cpu_bound_ratio_to_pingpong"], ".2f")}; cores '
+                     f'{_f(100 * ls["core_utilisation"], ".0f")} % busy |')
     rt = result.get('realtime')
     if rt:
         w = rt['wakeup_lateness_frac']

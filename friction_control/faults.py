@@ -266,19 +266,19 @@ def relay_main(argv: list[str] | None = None) -> int:
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
-    from .pingpong import ring_qos
+    from .nodes.common import QOS, SUBSCRIPTION_QOS
 
     rclpy.init(args=ros_args)
     node = Node('encoder_relay')
     mangler = Mangler(drop=args.drop, duplicate=args.duplicate, reorder=args.reorder,
                       seed=args.seed)
-    pub = node.create_publisher(JointState, args.output, ring_qos())
+    pub = node.create_publisher(JointState, args.output, QOS)
 
     def on_msg(msg: JointState) -> None:
         for out in mangler.feed(msg):
             pub.publish(out)
 
-    node.create_subscription(JointState, args.input, on_msg, ring_qos())
+    node.create_subscription(JointState, args.input, on_msg, SUBSCRIPTION_QOS)
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -425,11 +425,9 @@ class Rig:
     def node(self, name: str, **kwargs: Any) -> NodeSpec:
         """Declare node ``name`` (plant, controller, reference, recorder) with the run's
         overrides (timing mode, duration, sim time) plus ``kwargs`` for :class:`NodeSpec`."""
-        sim_time = 'true' if self.mode == 'lockstep' else 'false'
-        overrides = {'timing_mode': self.mode, 'duration_s': repr(float(self.duration)),
-                     'use_sim_time': 'false' if name == 'plant' else sim_time}
-        if name == 'recorder':
-            overrides = {'use_sim_time': sim_time}
+        from .runner import cli_value, run_overrides
+        overrides = {k: cli_value(v) for k, v in run_overrides(
+            name, self.mode, self.duration).items()}
         overrides.update(kwargs.pop('overrides', {}))
         spec = NodeSpec(module=kwargs.pop('module', f'friction_control.nodes.{name}_node'),
                         overrides=overrides, **kwargs)

@@ -1,14 +1,17 @@
 """Bare rclpy ping-pong: the DDS ceiling the lockstep pipeline is measured against.
 
 Two (or more) OS processes pass one ``sensor_msgs/JointState`` around a ring of topics with the
-QoS the nodes use (reliable, keep_last 100, volatile): member 0 publishes on ``/ring_0``, member
+nodes' QoS (publishers reliable, keep_last 1000, transient local; subscriptions the same but
+volatile, :mod:`friction_control.nodes.common`): member 0 publishes on ``/ring_0``, member
 ``i`` echoes ``/ring_{i-1}`` to ``/ring_i`` and member 0 answers ``/ring_{n-1}`` by sending the
 next message. With ``hops=2`` that is a ping-pong, the least a lockstep sample can cost (the
-plant's sample out, the command back); ``hops=3`` is the lockstep critical path
-plant -> reference -> controller -> plant without any node work.
+plant's sample out, the command back: the pipeline's critical path).
 
 No numerics and no node logic: only ``rclpy`` callbacks, so the ratio
-``pipeline samples/s / round trips/s`` says how much of the ceiling the package keeps.
+``pipeline samples/s / round trips/s`` says how much of the ceiling the package keeps. Every
+member also reports the CPU time it used during the measured round trips, so the CPU cost of
+one round trip (a take and a publish per member) can be set against the pipeline's CPU per
+sample.
 
 Run ``python -m friction_control.pingpong --hops 2 --count 2000`` for the figure as JSON.
 """
@@ -24,16 +27,14 @@ import time
 from dataclasses import dataclass
 from typing import Sequence
 
-QOS_DEPTH = 100
 EXECUTORS = ('single', 'events')
 
 
 def ring_qos():  # noqa: ANN201 - rclpy is imported lazily
-    """Reliable, keep_last 100, volatile: the QoS of the package's command and sample topics."""
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=QOS_DEPTH,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
+    """(publisher, subscription) QoS: the nodes' own (:data:`~friction_control.nodes.common.QOS`
+    and :data:`~friction_control.nodes.common.SUBSCRIPTION_QOS`)."""
+    from .nodes.common import QOS, SUBSCRIPTION_QOS
+    return QOS, SUBSCRIPTION_QOS
 
 
 def ros_env(domain_id: int, *, discovery_range: str = 'LOCALHOST',
@@ -70,12 +71,19 @@ def member(index: int, hops: int, count: int, warmup: int, executor_kind: str,
     context = rclpy.Context()
     rclpy.init(context=context)
     node = Node(f'ring_{index}', context=context)
-    qos = ring_qos()
-    pub = node.create_publisher(JointState, f'/ring_{index}', qos)
+    pub_qos, sub_qos = ring_qos()
+    pub = node.create_publisher(JointState, f'/ring_{index}', pub_qos)
     executor = _make_executor(executor_kind, context)
     executor.add_node(node)
     state = {'done': False, 'rtt': [], 'sent_at': 0.0, 'next': 0, 'started': 0.0,
-             'elapsed': 0.0}
+             'elapsed': 0.0, 'cpu_start': None, 'cpu_s': None}
+
+    def cpu_window(seq: int) -> None:
+        """CPU time (user + system) of this process from round trip ``warmup`` to the last."""
+        if seq == warmup and state['cpu_start'] is None:
+            state['cpu_start'] = _cpu_s()
+        elif seq == warmup + count and state['cpu_start'] is not None:
+            state['cpu_s'] = _cpu_s() - state['cpu_start']
 
     def stamp(msg: JointState, seq: int) -> None:
         msg.header.stamp.sec = seq // 1_000_000
@@ -100,6 +108,7 @@ def member(index: int, hops: int, count: int, warmup: int, executor_kind: str,
             if msg.header.frame_id == 'stop' or seq != state['next']:
                 return  # a stale warm-up probe, or the stop marker coming round
             now = time.perf_counter()
+            cpu_window(seq)
             if seq == warmup:
                 state['started'] = now
             elif seq > warmup:
@@ -112,11 +121,12 @@ def member(index: int, hops: int, count: int, warmup: int, executor_kind: str,
             send(seq + 1)
     else:
         def on_return(msg: JointState) -> None:
+            cpu_window(seq_of(msg))
             pub.publish(msg)
             if msg.header.frame_id == 'stop':
                 state['done'] = True
 
-    node.create_subscription(JointState, f'/ring_{(index - 1) % hops}', on_return, qos)
+    node.create_subscription(JointState, f'/ring_{(index - 1) % hops}', on_return, sub_qos)
     code = 0
     try:
         deadline = time.monotonic() + timeout_s
@@ -140,7 +150,6 @@ def member(index: int, hops: int, count: int, warmup: int, executor_kind: str,
                 code = 1
             else:
                 rtt = sorted(state['rtt'])
-                cpu = os.times()
                 print(json.dumps({
                     'hops': hops, 'round_trips': count, 'executor': executor_kind,
                     'elapsed_s': state['elapsed'],
@@ -148,10 +157,12 @@ def member(index: int, hops: int, count: int, warmup: int, executor_kind: str,
                     'rtt_p50_us': 1e6 * rtt[len(rtt) // 2],
                     'rtt_p99_us': 1e6 * rtt[min(len(rtt) - 1, int(0.99 * len(rtt)))],
                     'rtt_mean_us': 1e6 * statistics.fmean(rtt),
-                    'cpu_s': cpu.user + cpu.system}), flush=True)
-            time.sleep(0.2)  # let the stop marker leave before the participant goes
+                    'cpu_s': state['cpu_s']}), flush=True)
         elif not state['done']:
             code = 1
+        else:
+            print(json.dumps({'member': index, 'cpu_s': state['cpu_s']}), flush=True)
+        time.sleep(0.2)  # let the stop marker leave before the participant goes
     except KeyboardInterrupt:
         code = 130
     finally:
@@ -159,6 +170,11 @@ def member(index: int, hops: int, count: int, warmup: int, executor_kind: str,
         node.destroy_node()
         rclpy.try_shutdown(context=context)
     return code
+
+
+def _cpu_s() -> float:
+    t = os.times()
+    return t.user + t.system
 
 
 @dataclass
@@ -196,15 +212,23 @@ def run_ring(*, hops: int = 2, count: int = 2000, warmup: int = 200, domain_id: 
         procs.reverse()
         out, err = procs[0].communicate(timeout=timeout_s + 30)
         codes = [procs[0].returncode]
+        member_cpu = []
         for p in procs[1:]:
             try:
-                p.wait(timeout=10)
+                p_out, _ = p.communicate(timeout=10)
             except subprocess.TimeoutExpired:
                 p.terminate()
-                p.wait(timeout=10)
+                p_out, _ = p.communicate(timeout=10)
             codes.append(p.returncode)
+            found = [json.loads(line) for line in p_out.splitlines() if line.startswith('{')]
+            member_cpu.append(found[-1].get('cpu_s') if found else None)
         lines = [line for line in out.splitlines() if line.startswith('{')]
         figures = json.loads(lines[-1]) if lines else {'error': f'no figures; stderr: {err}'}
+        if 'error' not in figures:
+            cpu = [figures.get('cpu_s')] + member_cpu
+            figures['cpu_s_per_member'] = cpu
+            if all(c is not None for c in cpu):
+                figures['cpu_us_per_round_trip'] = 1e6 * sum(cpu) / count
         return RingResult(figures, codes)
     finally:
         for p in procs:

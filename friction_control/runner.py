@@ -194,6 +194,29 @@ class NodeProcess:
         return '\n'.join(text.splitlines()[-lines:])
 
 
+def run_overrides(name: str, mode: str, duration: float) -> dict[str, Any]:
+    """The parameters a run sets on node ``name`` besides its scenario file.
+
+    Timing mode and duration for the loop's nodes; ``use_sim_time`` only for the recorder in
+    lockstep, so the bag's log times are simulation time. The plant owns time in lockstep,
+    and the controller and reference act on message stamps, never on their clocks: on wall
+    time they save a ``/clock`` subscription each (two deliveries per sample).
+    """
+    sim_time = mode == 'lockstep'
+    if name == 'recorder':
+        return {'use_sim_time': sim_time}
+    return {'timing_mode': mode, 'duration_s': float(duration), 'use_sim_time': False}
+
+
+def cli_value(value: Any) -> str:
+    """A parameter value as ``-p name:=value`` spells it (YAML: ``true``, ``0.5``)."""
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
 def node_command(module: str, scenario: str, overrides: dict[str, str]) -> list[str]:
     """What ``ros2 run`` executes for a node: its module, the scenario and ``-p`` overrides."""
     cmd = [sys.executable, '-m', module, '--ros-args', '--params-file', scenario]
@@ -402,16 +425,14 @@ def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: fl
         executor = EventsExecutor(context=context)
         executor.add_node(collector)
         env = child_environment(domain_id, log_dir)
-        sim_time = 'true' if mode == 'lockstep' else 'false'
         names = list(NODES)
         if out:
             names.insert(0, 'recorder')
 
         def start(name: str) -> None:
-            overrides = {'timing_mode': mode, 'duration_s': repr(float(duration)),
-                         'use_sim_time': 'false' if name == 'plant' else sim_time}
+            overrides = {k: cli_value(v) for k, v in run_overrides(name, mode, duration).items()}
             if name == 'recorder':
-                overrides = {'output': out, 'use_sim_time': sim_time}
+                overrides['output'] = out
             log_path = log_dir / f'{name}.log'
             log = open(log_path, 'wb')
             cmd = node_command(f'friction_control.nodes.{name}_node', scenario_path,

@@ -20,7 +20,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 import yaml
 
-from .runner import Recording, make_collector, sample_count
+from .runner import Recording, make_collector, run_overrides, sample_count
 from .scenario import Scenario, flatten
 
 NODE_CLASSES = ('reference', 'controller', 'plant')
@@ -99,8 +99,7 @@ class Harness:
             self.collector = make_collector(self.context)
             self.executor.add_node(self.collector)
             for name in self.node_names:
-                extra = {'timing_mode': self.mode, 'duration_s': float(self.duration),
-                         'use_sim_time': name != 'plant' and self.mode == 'lockstep'}
+                extra = run_overrides(name, self.mode, self.duration)
                 extra.update(self.overrides.get(name, {}))
                 node = classes[name](context=self.context, parameter_overrides=(
                     scenario_overrides(self.scenario_path, name, extra)))

@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any, Callable
 
@@ -414,3 +415,37 @@ def test_realtime_converges_close_to_lockstep(domain_id: int) -> None:
     live = compute_metrics(got, 5.0)
     assert live['rms_tracking_error_m'] <= 3.0 * offline['rms_tracking_error_m'], live
     assert live['rms_estimation_error_n'] <= 3.0 * offline['rms_estimation_error_n'], live
+
+
+@pytest.mark.parametrize('executor_kind', ['events', 'single'])
+def test_message_info_callbacks_work_under_both_executors(ros_context: Any,
+                                                          executor_kind: str) -> None:
+    """rclpy 7.1.6's EventsExecutor hands a two-parameter callback one (msg, info) tuple; the
+    recorder's adapter takes both forms and gets the raw bytes and the publisher's stamp."""
+    from rclpy.experimental import EventsExecutor
+    from rclpy.serialization import deserialize_message
+
+    from friction_control.nodes.common import QOS, SUBSCRIPTION_QOS, WithMessageInfo
+
+    node = Node('info_probe', context=ros_context)
+    got: list[tuple[bytes, dict]] = []
+    node.create_subscription(JointState, '/probe', WithMessageInfo(
+        lambda data, info: got.append((data, info))), SUBSCRIPTION_QOS, raw=True)
+    pub = node.create_publisher(JointState, '/probe', QOS)
+    executor = (EventsExecutor(context=ros_context) if executor_kind == 'events'
+                else SingleThreadedExecutor(context=ros_context))
+    executor.add_node(node)
+    try:
+        for k in range(3):
+            pub.publish(command([float(k)]))
+        deadline = time.monotonic() + 10.0
+        while len(got) < 3 and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+    assert len(got) == 3
+    for k, (data, info) in enumerate(got):
+        assert isinstance(data, bytes)
+        assert list(deserialize_message(data, JointState).effort) == [float(k)]
+        assert info['source_timestamp'] > 0 and info['publication_sequence_number'] == k + 1

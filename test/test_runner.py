@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from friction_control.bench import plant_rate
 from friction_control.metrics import COLUMNS, compute_metrics
 from friction_control.scenario import Scenario
 from friction_control.simulation import simulate
@@ -45,7 +46,9 @@ def test_run_as_processes_equals_simulate(tmp_path: Path, node_env: dict[str, st
         np.testing.assert_allclose(data[name], want[name], rtol=0, atol=1e-9,
                                    equal_nan=True, err_msg=name)
     logs = tmp_path / 'logs'
-    assert 'done: ' in (logs / 'plant.log').read_text()
+    # The plant's done line carries the stepping rate the bench reads.
+    samples, wall, rate = plant_rate((logs / 'plant.log').read_text())
+    assert samples == n and wall > 0 and rate == pytest.approx((n - 1) / wall, rel=0.01)
     assert {'plant.log', 'controller.log', 'reference.log'} <= {p.name for p in logs.iterdir()}
     assert 'Traceback' not in proc.stderr
 

@@ -10,6 +10,7 @@ The nodes hold no numerics: they convert messages to and from the core's types
 from __future__ import annotations
 
 import array
+import inspect
 import math
 import sys
 from typing import Any, Callable, Iterable, Mapping, Sequence
@@ -377,6 +378,43 @@ SPIN_TIMEOUT_S = 1.0
 """Longest single wait of a node's executor (timers and messages wake it earlier)."""
 
 
+def spin_until_shutdown(node: Node) -> None:
+    """Spin ``node`` with an ``EventsExecutor`` until the context shuts down (Ctrl-C, SIGTERM).
+
+    rclpy 7.1's ``EventsExecutor.spin()`` busy-loops and never fires timers, so it is spun
+    with a finite timeout (:data:`SPIN_TIMEOUT_S`) instead. The executor handles SIGINT and
+    SIGTERM itself: either stops the spin and shuts the context down.
+    """
+    executor = EventsExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        while node.context.ok():
+            executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+    finally:
+        executor.shutdown()
+
+
+class WithMessageInfo:
+    """A subscription callback receiving ``(message, message_info)`` under every executor.
+
+    rclpy gives a callback of two parameters the message info too; its Python executors call
+    it with two arguments, but rclpy 7.1.6's ``EventsExecutor`` passes the pair as one tuple
+    (and a plain two-parameter function then fails with ``SystemError: null argument to
+    internal routine``). This adapter declares two parameters and accepts both calls.
+    """
+
+    __signature__ = inspect.Signature([
+        inspect.Parameter('msg', inspect.Parameter.POSITIONAL_ONLY),
+        inspect.Parameter('info', inspect.Parameter.POSITIONAL_ONLY)])
+
+    def __init__(self, callback: Callable[[Any, dict[str, Any]], None]) -> None:
+        self._callback = callback
+
+    def __call__(self, *args: Any) -> None:
+        msg, info = args if len(args) == 2 else args[0]
+        self._callback(msg, info)
+
+
 def main_for(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Jazzy-style ``main``: init, spin until Ctrl-C or shutdown, destroy, try_shutdown.
 
@@ -386,9 +424,8 @@ def main_for(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     shape this: its ``spin()`` (an infinite wait) busy-loops and never fires timers, so it is
     spun with a finite timeout (:data:`SPIN_TIMEOUT_S`); and timers on a sim-time clock fire
     late and irregularly under it. No node has one: the plant's timers are steady, the
-    realtime reference's is on the node clock without sim time, and in lockstep (the only mode
-    with ``use_sim_time``) the reference is driven by ``/clock`` messages and the controller
-    by its inputs, not by timers.
+    realtime reference's is on the node clock without sim time, and in lockstep the reference
+    is driven by ``/clock`` messages and the controller by its inputs, not by timers.
 
     A node that cannot be configured (a parameter of the wrong type, out of range or
     inconsistent with the others) prints why and returns 2 instead of a traceback.
@@ -399,22 +436,16 @@ def main_for(factory: Callable[[], Node], args: list[str] | None = None) -> int:
         print(f'error: cannot initialise ROS 2: {exc}', file=sys.stderr)
         return 2
     node = None
-    executor = None
     code = 0
     try:
         node = factory()
-        executor = EventsExecutor()
-        executor.add_node(node)
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+        spin_until_shutdown(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ConfigurationError as exc:
         print(f'error: {exc}', file=sys.stderr)
         code = 2
     finally:
-        if executor is not None:
-            executor.shutdown()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

@@ -24,6 +24,7 @@ reference (publishing ``/reference``, in lockstep subscribed to ``/clock``) are 
 """
 from __future__ import annotations
 
+import math
 import sys
 from typing import Any
 
@@ -48,6 +49,9 @@ STEPPING_MESSAGE = 'peers matched: stepping'
 """Logged once at the first sample (the run command watches for it)."""
 DONE_MESSAGE = 'done: '
 """Starts the line logged once after the last sample."""
+RATE_UNIT = 'samples/s'
+"""Unit of the stepping rate in the ``done`` line (steps after sample 0 over the steady time
+from sample 0 to the last): the lockstep throughput, read by ``bench``."""
 
 
 class PlantNode(ConfiguredNode):
@@ -85,6 +89,7 @@ class PlantNode(ConfiguredNode):
         self.done = False
         self._command_timed_out = False
         self._start_ns = 0
+        self._stepping_began: Any = None
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._encoder_pub = self.create_publisher(JointState, ENCODER_TOPIC, QOS)
         self._truth_pub = self.create_publisher(JointState, GROUND_TRUTH_TOPIC, QOS)
@@ -171,6 +176,7 @@ class PlantNode(ConfiguredNode):
 
     def _start(self) -> None:
         self.started = True
+        self._stepping_began = self._steady.now()
         if self.lockstep:
             self._lockstep_timer = self._create_lockstep_timer()
         else:
@@ -227,10 +233,12 @@ class PlantNode(ConfiguredNode):
         for timer in (self._lockstep_timer, self._sample_timer):
             if timer is not None:
                 timer.cancel()
+        wall = (self._steady.now() - self._stepping_began).nanoseconds / 1e9
+        rate = self.k / wall if wall > 0.0 else math.inf
         self.get_logger().info(
-            f'{DONE_MESSAGE}{self.k + 1} samples to t = {self.sim.t_ns / 1e9:g} s; '
-            f'{self.dropped_commands} malformed commands dropped, '
-            f'{self.lockstep_timeouts} lockstep timeouts')
+            f'{DONE_MESSAGE}{self.k + 1} samples to t = {self.sim.t_ns / 1e9:g} s in '
+            f'{wall:.3f} s wall ({rate:.1f} {RATE_UNIT}); {self.dropped_commands} malformed '
+            f'commands dropped, {self.lockstep_timeouts} lockstep timeouts')
 
     def _take(self, tau2: float, t_ns: int) -> None:
         self.command = tau2

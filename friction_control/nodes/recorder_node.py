@@ -29,7 +29,8 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 
 from friction_control.bag import BagWriter, COMPRESSIONS, OfferedQos, TopicStats
-from friction_control.nodes.common import declared_default, descriptor
+from friction_control.nodes.common import (WithMessageInfo, declared_default, descriptor,
+                                           spin_until_shutdown)
 from friction_control.parameters import spec
 
 #: Topics recorded by default and their types (``/rosout`` is left out on purpose).
@@ -234,7 +235,7 @@ class RecorderNode(Node):
                       if info.topic_type == type_name]
         self._types[topic] = type_name
         self._subscriptions_by_topic[topic] = self.create_subscription(
-            msg_type, topic, functools.partial(self._on_message, topic),
+            msg_type, topic, WithMessageInfo(functools.partial(self._on_message, topic)),
             subscription_qos(publishers), raw=True)
 
     def _on_message(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
@@ -327,9 +328,11 @@ class RecorderNode(Node):
 def main(args: list[str] | None = None) -> None:
     """Run the recorder until SIGINT or SIGTERM, then finish the bag.
 
-    rclpy's signal handlers are installed for both signals (``SignalHandlerOptions.ALL``): each
-    shuts the context down, which ends ``spin`` with ``ExternalShutdownException`` so that the
-    ``finally`` block closes the file properly instead of the process dying mid-chunk.
+    Both signals shut the context down (rclpy's handlers, ``SignalHandlerOptions.ALL``, and
+    the ``EventsExecutor``'s own), which ends the spin so that the ``finally`` block closes the
+    file properly instead of the process dying mid-chunk. The ``EventsExecutor`` costs a
+    fraction of the ``SingleThreadedExecutor``'s Python work per message; the recorder takes
+    six messages per lockstep sample, so this bounds the whole pipeline's rate.
 
     :param args: Command-line arguments (``--ros-args ...``); ``None`` uses ``sys.argv``.
     """
@@ -337,7 +340,7 @@ def main(args: list[str] | None = None) -> None:
     node = None
     try:
         node = RecorderNode()
-        rclpy.spin(node)
+        spin_until_shutdown(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
