@@ -93,6 +93,16 @@ def main(argv: list[str] | None = None) -> int:
         'unanswered_samples': unanswered, 'mcap_complete': mcap_complete(out),
         'exit_codes': codes, 'log_dir': str(log_dir), 'nodes': {}}
     ok = gaps == 0 and unanswered == 0 and bool(figures['mcap_complete'])
+    from friction_control.bench import realtime_figures
+    from friction_control.nodes.plant_node import WAKEUP_MESSAGE
+    from friction_control.timing import parse_summary
+    timing = realtime_figures(out, period, rig.samples + 1)
+    plant_log = rig.log('plant')
+    figures['timing'] = {
+        'wakeup_lateness_frac': parse_summary(plant_log[plant_log.find(WAKEUP_MESSAGE):]),
+        'departure_lateness_frac': timing['departure_lateness_frac'],
+        'command_latency_ms': timing['command_latency_ms'],
+        'misses_over_half_period': timing['misses_over_half_period']}
     for n, rows in series.items():
         warm = [r for r in rows if r[0] >= 0.2 * rows[-1][0]] or rows
         growth = max(r[1] for r in warm) - warm[0][1]
@@ -114,6 +124,15 @@ def main(argv: list[str] | None = None) -> int:
             print(f'| {n} | {f["rss_start_mb"]:.1f} | {f["rss_after_warmup_mb"]:.1f} | '
                   f'{f["rss_end_mb"]:.1f} | {f["rss_growth_after_warmup_mb"]:.2f} | '
                   f'{f["cpu_percent_of_one_core"]:.0f} |')
+        t = figures['timing']
+        w, d, lat = (t['wakeup_lateness_frac'], t['departure_lateness_frac'],  # type: ignore
+                     t['command_latency_ms'])  # type: ignore[index]
+        if w:
+            print(f'sampler wake-up lateness (fraction of Delta): mean {w["mean"]:.4f}, p99 '
+                  f'{w["p99"]:.4f}, max {w["max"]:.3f}, {w["misses"]} misses')
+        print(f'sample departure lateness: mean {d["mean"]:.4f}, p99 {d["p99"]:.4f}, max '
+              f'{d["max"]:.3f}; command latency p50 {lat["p50"]:.2f} ms, p99 {lat["p99"]:.2f} '
+              f'ms, max {lat["max"]:.1f} ms')
         print('PASS' if ok else 'FAIL')
     return 0 if ok else 1
 

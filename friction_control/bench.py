@@ -14,15 +14,16 @@ ratio, because absolute numbers on a shared 2-core machine mean little:
   recorder takes all six: so the CPU time every process spends per sample (from /proc, while
   stepping) is set against the ping-pong's CPU per round trip, and ``nproc`` over the
   pipeline's CPU per sample is the rate the machine's cores allow at all.
-* **realtime**: encoder wake-ups against the absolute schedule t0 + k Delta (from the DDS
-  source timestamps the recorder stores), command latency (encoder stamp to the command's
-  arrival, which is when the plant applies it), samples lost, CPU and RSS per node from /proc.
-  Jitter is given as a fraction of the period, like ros2/demos pendulum_control (bar: mean
-  < 3 %).
+* **realtime**: the plant's sampler wake-ups against the absolute schedule t0 + k Delta (as
+  rttest measures them; from the plant's ``done`` line), the samples' departure against the
+  same schedule (the DDS source timestamps the recorder stores), command latency (encoder
+  stamp to the command's arrival, which is when the plant applies it), samples lost, CPU and
+  RSS per node from /proc. Jitter is given as a fraction of the period, like ros2/demos
+  pendulum_control (bar: mean < 3 %).
 * **offline**: simulation steps/s at 1x and 10x the scenario's duration (cost growth).
 
-``--profile DIR`` also runs the lockstep pipeline with cProfile in the plant and controller and
-prints where their time goes. Prints a table, or JSON with ``--json``.
+``--profile DIR`` also runs the lockstep pipeline with cProfile in every node and prints where
+their time goes. Prints a table, or JSON with ``--json``.
 """
 from __future__ import annotations
 
@@ -200,7 +201,7 @@ def realtime_figures(mcap: Path, period_ns: int, expected: int) -> dict[str, Any
         'samples_missing_in_recording': int(slots[-1] + 1 - len(np.unique(slots))),
         'recording_started_late_by_samples': int(expected - (slots[-1] + 1)),
         'unanswered_samples': int(sum(1 for s in stamps.tolist() if s not in answered)),
-        'wakeup_lateness_frac': _stats(lateness, 1.0 / period_ns),
+        'departure_lateness_frac': _stats(lateness, 1.0 / period_ns),
         'period_frac': _stats(periods, 1.0 / period_ns),
         'period_error_frac': _stats(np.abs(periods - period_ns), 1.0 / period_ns),
         'misses_over_half_period': int(np.sum(lateness > period_ns // 2)),
@@ -233,6 +234,10 @@ def bench_realtime(scenario_path: str, *, duration: float, domain_id: int,
         codes = rig.stop()
     period_ns = int(round(rig.scenario.sample_period * 1e9))
     figures = realtime_figures(out, period_ns, rig.samples + 1)
+    from .nodes.plant_node import WAKEUP_MESSAGE
+    from .timing import parse_summary
+    log = rig.log('plant')
+    figures['wakeup_lateness_frac'] = parse_summary(log[log.find(WAKEUP_MESSAGE):])
     figures['duration_s'] = duration
     figures['cpu_percent_of_one_core'] = {
         n: 100.0 * (after[n]['cpu_s'] - before[n]['cpu_s']) / wall for n in NODES}
@@ -345,15 +350,21 @@ def table(result: dict[str, Any]) -> str:
     rt = result.get('realtime')
     if rt:
         w = rt['wakeup_lateness_frac']
+        d = rt['departure_lateness_frac']
         p = rt['period_error_frac']
         lat = rt['command_latency_ms']
-        lines.append(f'| realtime wake-up lateness (fraction of Delta) | mean {_f(w["mean"])}, '
-                     f'p99 {_f(w["p99"])}, max {_f(w["max"])}, std {_f(w["std"])} | '
-                     f'pendulum_control bar: mean < 0.03 | min {_f(w["min"])} |')
+        if w:
+            lines.append(f'| realtime sampler wake-up lateness vs t0 + k Delta (fraction of '
+                         f'Delta, as rttest) | mean {_f(w["mean"])}, p99 {_f(w["p99"])}, max '
+                         f'{_f(w["max"])}, std {_f(w["std"])} | pendulum_control bar: mean '
+                         f'< 0.03 | min {_f(w["min"])}; {w["misses"]} misses (> Delta/2) |')
+        lines.append(f'| sample departure lateness (DDS source timestamp vs t0 + k Delta) | '
+                     f'mean {_f(d["mean"])}, p99 {_f(d["p99"])}, max {_f(d["max"])}, std '
+                     f'{_f(d["std"])} | wake-up + integration + serialisation | min '
+                     f'{_f(d["min"])}; {rt["misses_over_half_period"]} misses |')
         lines.append(f'| realtime period error (fraction of Delta) | mean {_f(p["mean"])}, '
-                     f'p99 {_f(p["p99"])}, max {_f(p["max"])} | | |')
-        lines.append(f'| realtime misses (> Delta/2 late) | {rt["misses_over_half_period"]} | '
-                     f'{rt["samples_expected"]} samples | |')
+                     f'p99 {_f(p["p99"])}, max {_f(p["max"])} | {rt["samples_expected"]} '
+                     f'samples | |')
         lines.append(f'| command latency, stamp to plant (ms) | p50 {_f(lat.get("p50"))}, '
                      f'p99 {_f(lat.get("p99"))}, max {_f(lat.get("max"))} | Delta = 10 ms | '
                      f'{_f(lat.get("p50", 0) / 10.0, ".2f")} |')

@@ -8,7 +8,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 CORE = ('friction', 'forces', 'plant', 'encoder', 'reference', 'control', 'parameters',
-        'scenario', 'simulation', 'metrics', 'simulate_cmd', 'cli')
+        'scenario', 'simulation', 'metrics', 'simulate_cmd', 'cli', 'timing', 'estimators',
+        'identification')
 
 # A meta-path finder that makes any import of rclpy (or its submodules) fail loudly.
 BLOCKER = textwrap.dedent("""

@@ -13,7 +13,7 @@ from typing import Any, Callable
 
 import numpy as np
 import pytest
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -449,3 +449,27 @@ def test_message_info_callbacks_work_under_both_executors(ros_context: Any,
         assert isinstance(data, bytes)
         assert list(deserialize_message(data, JointState).effort) == [float(k)]
         assert info['source_timestamp'] > 0 and info['publication_sequence_number'] == k + 1
+
+
+def test_an_executor_error_is_logged_and_spinning_goes_on(ros_context: Any) -> None:
+    """One failing event (here a timer callback raising RuntimeError, as rclpy 7.1.6's events
+    executor does on a failed dispatch) does not end the node's spin; the next event runs."""
+    from rclpy.clock import Clock, ClockType
+
+    node = Node('flaky', context=ros_context)
+    calls: list[int] = []
+
+    def tick() -> None:
+        calls.append(len(calls))
+        if len(calls) == 1:
+            raise RuntimeError('Unable to convert call argument (test)')
+        ros_context.try_shutdown()  # the second call ends the spin
+
+    node.create_timer(0.05, tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
+    try:
+        common.spin_until_shutdown(node)
+    except ExternalShutdownException:
+        pass  # how a spin ends on shutdown; main_for catches it the same way
+    finally:
+        node.destroy_node()
+    assert calls == [0, 1]

@@ -378,18 +378,39 @@ SPIN_TIMEOUT_S = 1.0
 """Longest single wait of a node's executor (timers and messages wake it earlier)."""
 
 
+MAX_EXECUTOR_ERRORS_IN_A_ROW = 50
+"""Executor errors tolerated back to back before :func:`spin_until_shutdown` gives up."""
+
+
 def spin_until_shutdown(node: Node) -> None:
     """Spin ``node`` with an ``EventsExecutor`` until the context shuts down (Ctrl-C, SIGTERM).
 
     rclpy 7.1's ``EventsExecutor.spin()`` busy-loops and never fires timers, so it is spun
     with a finite timeout (:data:`SPIN_TIMEOUT_S`) instead. The executor handles SIGINT and
     SIGTERM itself: either stops the spin and shuts the context down.
+
+    A ``RuntimeError`` out of one event (rclpy 7.1.6's executor has been seen to fail a
+    dispatch with "Unable to convert call argument '0' to Python object", once in many runs)
+    is logged and that event skipped, rather than killing the node: the loop's stamp logic
+    already copes with a lost message. Only :data:`MAX_EXECUTOR_ERRORS_IN_A_ROW` failures back
+    to back end the spin with the error.
     """
     executor = EventsExecutor(context=node.context)
     executor.add_node(node)
+    failures = 0
     try:
         while node.context.ok():
-            executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+            try:
+                executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+                failures = 0
+            except RuntimeError as exc:
+                if not node.context.ok():
+                    break
+                failures += 1
+                node.get_logger().error(f'executor error, event skipped ({failures} in a row): '
+                                        f'{exc}')
+                if failures >= MAX_EXECUTOR_ERRORS_IN_A_ROW:
+                    raise
     finally:
         executor.shutdown()
 

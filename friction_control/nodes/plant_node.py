@@ -13,9 +13,13 @@ It runs :class:`~friction_control.simulation.SampledPlant` and only wires it to 
   then waits for the command stamped t_k before integrating to t_{k+1}; a steady-clock
   ``lockstep_timeout_s`` continues with the last command, so a dead controller cannot hang it.
   The sequence is :func:`~friction_control.simulation.simulate`'s, sample for sample;
-* **realtime**: a wall-clock timer samples at t_k = k Delta after the start; a command is
-  applied when it arrives (the plant integrates to the arrival time with the old one first),
-  and the encoder's effort reports the mean force actually applied, so the balance stays exact.
+* **realtime**: a sampling thread sleeps to each t_k = t0 + k Delta on the absolute schedule
+  (as rttest and pendulum_control's loop do, rather than on an executor timer, whose wake-up
+  passes through two more threads) and samples; a command is applied when it arrives (the
+  plant integrates to the arrival time with the old one first, under the same lock), and the
+  encoder's effort reports the mean force actually applied, so the balance stays exact. The
+  wake-up lateness against the schedule is kept (:class:`~friction_control.timing.LatenessStats`)
+  and logged in the ``done`` line.
 
 Before stepping, in both modes, the plant waits (at most ``startup_timeout_s``) until a
 controller (a node publishing ``/force_command`` and subscribed to ``/encoder``) and a
@@ -26,6 +30,8 @@ from __future__ import annotations
 
 import math
 import sys
+import threading
+import time
 from typing import Any
 
 from rclpy.clock import Clock, ClockType
@@ -34,6 +40,7 @@ from sensor_msgs.msg import JointState
 
 from ..scenario import ScenarioError
 from ..simulation import SampledPlant, last_sample_index, s_to_ns
+from ..timing import LatenessStats, tighten_timer_slack
 from .common import (CLOCK_TOPIC, COMMAND_TOPIC, ENCODER_TOPIC, GROUND_TRUTH_TOPIC, QOS,
                      REFERENCE_TOPIC, SUBSCRIPTION_QOS, ConfigurationError, ConfiguredNode,
                      NodeParameters, check_combination, encoder_msg, ground_truth_msg,
@@ -41,6 +48,8 @@ from .common import (CLOCK_TOPIC, COMMAND_TOPIC, ENCODER_TOPIC, GROUND_TRUTH_TOP
 
 STARTUP_POLL_S = 0.05
 """How often the graph is checked for peers before the start (steady time, s)."""
+SAMPLER_POLL_S = 0.1
+"""Longest single sleep of the realtime sampler (s): how soon it sees a stop request."""
 STARTUP_GRACE_S = 1.0
 """Steady wait after the peers are seen, so that the discovery of other readers (recorder,
 run collector) completes before sample 0."""
@@ -50,6 +59,8 @@ STEPPING_MESSAGE = 'peers matched: stepping'
 DONE_MESSAGE = 'done: '
 """Starts the line logged once after the last sample."""
 RATE_UNIT = 'samples/s'
+WAKEUP_MESSAGE = 'wake-up lateness against t0 + k Delta (fraction of Delta): '
+"""Precedes the realtime sampler's :meth:`~friction_control.timing.LatenessStats.format`."""
 """Unit of the stepping rate in the ``done`` line (steps after sample 0 over the steady time
 from sample 0 to the last): the lockstep throughput, read by ``bench``."""
 
@@ -98,7 +109,12 @@ class PlantNode(ConfiguredNode):
         self._command_sub = self.create_subscription(JointState, COMMAND_TOPIC,
                                                      self._on_command, SUBSCRIPTION_QOS)
         self._lockstep_timer = None
-        self._sample_timer = None
+        self._lock = threading.Lock()
+        """Serialises stepping between the executor (commands, lockstep) and the sampler."""
+        self._stop = threading.Event()
+        self._sampler: threading.Thread | None = None
+        self.wakeups = LatenessStats(self.period_ns)
+        """Realtime: how late the sampler woke against t0 + k Delta."""
         self._startup_began = self._steady.now()
         self._ready_since = None
         self._startup_timer = self.create_timer(STARTUP_POLL_S, self._on_startup_poll,
@@ -181,11 +197,15 @@ class PlantNode(ConfiguredNode):
             self._lockstep_timer = self._create_lockstep_timer()
         else:
             self._start_ns = self.get_clock().now().nanoseconds
-            self._sample_timer = self.create_timer(self.period_ns / 1e9, self._on_sample_timer)
         self.get_logger().info(STEPPING_MESSAGE)
-        self._publish_sample()
-        if self.k >= self.samples:
-            self._finish()
+        with self._lock:
+            self._publish_sample()
+            if self.k >= self.samples:
+                self._finish()
+        if not self.lockstep and not self.done:
+            self._sampler = threading.Thread(target=self._sample_loop, name='plant_sampler',
+                                             daemon=True)
+            self._sampler.start()
 
     def _create_lockstep_timer(self) -> Any:
         return self.create_timer(self.params.values['lockstep_timeout_s'],
@@ -230,15 +250,15 @@ class PlantNode(ConfiguredNode):
 
     def _finish(self) -> None:
         self.done = True
-        for timer in (self._lockstep_timer, self._sample_timer):
-            if timer is not None:
-                timer.cancel()
+        if self._lockstep_timer is not None:
+            self._lockstep_timer.cancel()
         wall = (self._steady.now() - self._stepping_began).nanoseconds / 1e9
         rate = self.k / wall if wall > 0.0 else math.inf
         self.get_logger().info(
             f'{DONE_MESSAGE}{self.k + 1} samples to t = {self.sim.t_ns / 1e9:g} s in '
             f'{wall:.3f} s wall ({rate:.1f} {RATE_UNIT}); {self.dropped_commands} malformed '
-            f'commands dropped, {self.lockstep_timeouts} lockstep timeouts')
+            f'commands dropped, {self.lockstep_timeouts} lockstep timeouts'
+            + ('' if self.lockstep else f'; {WAKEUP_MESSAGE}{self.wakeups.format()}'))
 
     def _take(self, tau2: float, t_ns: int) -> None:
         self.command = tau2
@@ -248,6 +268,10 @@ class PlantNode(ConfiguredNode):
             self.get_logger().info(f'commands resumed at t = {t_ns / 1e9:.3f} s')
 
     def _on_command(self, msg: JointState) -> None:
+        with self._lock:
+            self._command(msg)
+
+    def _command(self, msg: JointState) -> None:
         try:
             stamp, tau2 = parse_command(msg, self.params.values['max_command_n'])
         except ValueError as exc:
@@ -272,6 +296,10 @@ class PlantNode(ConfiguredNode):
             self._take(tau2, self.sim.t_ns)
 
     def _on_lockstep_timeout(self) -> None:
+        with self._lock:
+            self._lockstep_timeout()
+
+    def _lockstep_timeout(self) -> None:
         if not self.started or self.done:
             return
         self.lockstep_timeouts += 1
@@ -289,9 +317,39 @@ class PlantNode(ConfiguredNode):
         while not self.done and (self.k + 1) * self.period_ns <= now_ns:
             self._next_sample()
 
-    def _on_sample_timer(self) -> None:
-        if not self.done:
-            self._catch_up(self._now())
+    def _sample_loop(self) -> None:
+        """Sleep to each t0 + k Delta, note how late the wake-up was, take the sample.
+
+        A plain sleep with 1 ns timer slack wakes closest to the deadline on Linux (an
+        ``Event.wait`` adds a lock hand-over); sleeps last at most ``SAMPLER_POLL_S``, so a
+        stop request is seen within that.
+        """
+        tighten_timer_slack()
+        while not self._stop.is_set():
+            with self._lock:
+                if self.done:
+                    return
+                due = (self.k + 1) * self.period_ns
+            remaining = due - self._now()
+            if remaining > 0:
+                time.sleep(min(remaining / 1e9, SAMPLER_POLL_S))
+                if self._now() < due:
+                    continue
+            now = self._now()
+            with self._lock:
+                if self.done:
+                    return
+                self.wakeups.add(now - due)
+                self._catch_up(now)
+
+    def destroy_node(self) -> None:
+        """Stop the sampler thread, then destroy the node."""
+        stop = getattr(self, '_stop', None)
+        if stop is not None:
+            stop.set()
+            if self._sampler is not None and self._sampler is not threading.current_thread():
+                self._sampler.join(timeout=5.0)
+        super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> int:
