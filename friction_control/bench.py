@@ -149,6 +149,33 @@ def bench_lockstep(scenario_path: str, *, duration: float, domain_id: int, log_d
             'rss_mb': {n: c['rss_mb'] for n, c in after.items()}}
 
 
+LOCKSTEP_ROUNDS = 3
+"""Full bench: ceiling and pipeline are measured this many times, interleaved; the round with
+the median ratio is reported (the machine's speed drifts by a factor of two within minutes)."""
+
+
+def lockstep_round(scenario_path: str, *, quick: bool, duration: float, domain_id: int,
+                   log_dir: Path) -> dict[str, Any]:
+    """One ceiling measurement and, right after it, one pipeline run; their ratios."""
+    ceiling = bench_ceiling(quick=quick, domain_id=domain_id)
+    pipeline = bench_lockstep(scenario_path, duration=duration, domain_id=domain_id,
+                              log_dir=log_dir)
+    rate = pipeline['samples_per_s']
+    single = ceiling['pingpong']
+    events = ceiling['pingpong_events_executor']
+    cpu_total = pipeline['cpu_us_per_sample_total']
+    cpu_bound = (os.cpu_count() or 1) * 1e6 / cpu_total
+    return {
+        'pipeline': pipeline, 'ceiling': ceiling,
+        'ratio_to_pingpong': rate / single['round_trips_per_s'],
+        'ratio_to_pingpong_events_executor': rate / events['round_trips_per_s'],
+        'cpu_per_sample_over_pingpong_cpu_per_round_trip': (
+            cpu_total / events['cpu_us_per_round_trip']),
+        'cpu_bound_samples_per_s': cpu_bound,
+        'cpu_bound_ratio_to_pingpong': cpu_bound / single['round_trips_per_s'],
+        'core_utilisation': rate / cpu_bound}
+
+
 def profile_summary(profile_dir: Path, top: int = 12) -> dict[str, list[dict[str, Any]]]:
     """The functions with most own time (and cumulative share) per profiled node."""
     out: dict[str, list[dict[str, Any]]] = {}
@@ -278,23 +305,19 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if 'offline' in parts:
         result['offline'] = bench_offline(args.scenario, quick=args.quick)
     if 'lockstep' in parts:
-        ceiling = bench_ceiling(quick=args.quick, domain_id=domain)
-        pipeline = bench_lockstep(args.scenario, duration=duration, domain_id=domain,
-                                  log_dir=log_dir / 'lockstep')
-        rate = pipeline['samples_per_s']
-        single = ceiling['pingpong']
-        events = ceiling['pingpong_events_executor']
-        cpu_total = pipeline['cpu_us_per_sample_total']
-        cpu_bound = (os.cpu_count() or 1) * 1e6 / cpu_total
-        result['lockstep'] = {
-            'pipeline': pipeline, 'ceiling': ceiling,
-            'ratio_to_pingpong': rate / single['round_trips_per_s'],
-            'ratio_to_pingpong_events_executor': rate / events['round_trips_per_s'],
-            'cpu_per_sample_over_pingpong_cpu_per_round_trip': (
-                cpu_total / events['cpu_us_per_round_trip']),
-            'cpu_bound_samples_per_s': cpu_bound,
-            'cpu_bound_ratio_to_pingpong': cpu_bound / single['round_trips_per_s'],
-            'core_utilisation': rate / cpu_bound}
+        rounds = [lockstep_round(args.scenario, quick=args.quick, duration=duration,
+                                 domain_id=domain, log_dir=log_dir / f'lockstep_{i}')
+                  for i in range(1 if args.quick else LOCKSTEP_ROUNDS)]
+        by_ratio = sorted(rounds, key=lambda r: r['ratio_to_pingpong'])
+        result['lockstep'] = dict(by_ratio[len(by_ratio) // 2])
+        result['lockstep']['rounds'] = [
+            {k: r[k] for k in ('ratio_to_pingpong', 'ratio_to_pingpong_events_executor',
+                               'cpu_bound_ratio_to_pingpong', 'core_utilisation')}
+            | {'samples_per_s': r['pipeline']['samples_per_s'],
+               'pingpong_round_trips_per_s': r['ceiling']['pingpong']['round_trips_per_s'],
+               'pingpong_events_round_trips_per_s': (
+                   r['ceiling']['pingpong_events_executor']['round_trips_per_s'])}
+            for r in rounds]
         if args.profile:
             profile_dir = Path(args.profile)
             bench_lockstep(args.scenario, duration=duration, domain_id=domain,
@@ -347,6 +370,12 @@ def table(result: dict[str, Any]) -> str:
                      f'{_f(ls["cpu_bound_samples_per_s"], ".0f")} samples/s | ping-pong | '
                      f'{_f(ls["cpu_bound_ratio_to_pingpong"], ".2f")}; cores '
                      f'{_f(100 * ls["core_utilisation"], ".0f")} % busy |')
+        if len(ls.get('rounds', ())) > 1:
+            lines.append('| ratio to ping-pong in each interleaved round (median shown above) | '
+                         + ', '.join(_f(r['ratio_to_pingpong'], '.2f') for r in ls['rounds'])
+                         + ' | EventsExecutor ping-pong: ' + ', '.join(
+                             _f(r['ratio_to_pingpong_events_executor'], '.2f')
+                             for r in ls['rounds']) + ' | |')
     rt = result.get('realtime')
     if rt:
         w = rt['wakeup_lateness_frac']
