@@ -222,8 +222,10 @@ def test_reference_stall_holds_then_resumes_without_jump(
     stall_start, stall_end = int(refs[gap]), int(refs[gap + 1])
     assert (stall_end - stall_start) / 1e9 > 1.5, 'the reference did not stall'
     timeout_ns = int(0.5e9)  # reference_timeout_s default
+    # Held: from one period after the timeout to a margin before the reference's return (a
+    # sample stamped just before the return may be answered after it, with the new one).
     held = [named(rec['/controller/state'][s]) for s in sorted(rec['/controller/state'])
-            if stall_start + timeout_ns + PERIOD_NS < s < stall_end]
+            if stall_start + timeout_ns + PERIOD_NS < s < stall_end - 5 * PERIOD_NS]
     assert len(held) > 50
     y_held = rec['/reference'][stall_start].points[0].positions[0]
     assert all(row['y'] == pytest.approx(y_held, abs=1e-12) for row in held)
