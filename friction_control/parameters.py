@@ -237,7 +237,7 @@ SPECS: dict[str, tuple[ParameterSpec, ...]] = {
            'path a bag directory with <name>_0.mcap and metadata.yaml; empty: '
            'friction_control_<date-time> in the working directory'),
         _p('topics', ['/clock', '/encoder', '/force_command', '/reference',
-                      '/plant/ground_truth', '/controller/state'],
+                      '/plant/ground_truth', '/controller/state', '/diagnostics'],
            'Topics to record; one whose type is not known yet is recorded once a publisher '
            'shows its type', choices=_STRING_LIST),
         _p('compression', 'none', 'MCAP chunk compression', choices=('none', 'zstd')),

@@ -16,6 +16,7 @@ import pytest
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
@@ -214,6 +215,11 @@ def test_malformed_commands_never_reach_the_physics(ros_context: Any) -> None:
         applied = [fake.truth[k]['applied_force'] for k in range(1, 31)]
         assert applied == [0.3] * 30, 'only the valid command was applied'
         assert all(math.isfinite(v) for t in fake.truth.values() for v in t.values())
+        level, message, values = plant.health()
+        assert level == DiagnosticStatus.WARN and '210 dropped commands so far' in message
+        assert values['dropped_commands'] == 210
+        level, message, _ = plant.health(values)  # nothing new since that report
+        assert level == DiagnosticStatus.OK and message == 'done'
     finally:
         executor.shutdown()
         fake.destroy_node()
@@ -234,6 +240,11 @@ def test_command_timeout_zeroes_the_force(ros_context: Any) -> None:
         assert applied[26:] == [0.0] * 15
         assert plant.lockstep_timeouts == 20
         assert plant._command_timed_out
+        # /diagnostics says so: WARN with the reason and the counts.
+        level, message, values = plant.health()
+        assert level == DiagnosticStatus.WARN
+        assert 'force set to zero' in message and '20 lockstep timeouts so far' in message
+        assert values['samples_published'] == 41 and values['command_timed_out']
     finally:
         executor.shutdown()
         fake.destroy_node()
@@ -323,6 +334,9 @@ def test_realtime_controller_extrapolates_then_holds_the_reference(ros_context: 
         assert state['y'] == 1.0
         # PD at x = v = 0 with y' = y'' = 0: v_des = g2 y = 1.
         assert state['desired_acceleration'] == pytest.approx(1.0, abs=1e-12)
+        level, message, values = controller.health()
+        assert level == DiagnosticStatus.WARN and 'holding the last one' in message
+        assert values['holding_reference'] and values['answered_samples'] == 2
     finally:
         executor.shutdown()
         feeder.destroy_node()
@@ -473,3 +487,33 @@ def test_an_executor_error_is_logged_and_spinning_goes_on(ros_context: Any) -> N
     finally:
         node.destroy_node()
     assert calls == [0, 1]
+
+
+def test_plant_and_controller_publish_diagnostics(ros_context: Any) -> None:
+    """Both nodes report their health on /diagnostics every DIAGNOSTICS_PERIOD_S."""
+    plant = PlantNode(context=ros_context, parameter_overrides=[
+        Parameter('timing_mode', value='lockstep')])
+    controller = ControllerNode(context=ros_context, parameter_overrides=[
+        Parameter('timing_mode', value='lockstep')])
+    probe = Node('diagnostics_probe', context=ros_context)
+    seen: dict[str, DiagnosticArray] = {}
+    probe.create_subscription(DiagnosticArray, common.DIAGNOSTICS_TOPIC,
+                              lambda m: seen.setdefault(m.status[0].name, m),
+                              common.SUBSCRIPTION_QOS)
+    executor = SingleThreadedExecutor(context=ros_context)
+    for node in (plant, controller, probe):
+        executor.add_node(node)
+    try:
+        assert spin_until(executor, lambda: len(seen) == 2, 10.0), seen
+        plant_status = seen['plant: stage simulator'].status[0]
+        assert plant_status.level == DiagnosticStatus.OK
+        assert plant_status.message == 'waiting for controller and reference' or \
+            plant_status.message.startswith('stepping')
+        keys = {kv.key for kv in plant_status.values}
+        assert {'samples_published', 'dropped_commands', 'lockstep_timeouts'} <= keys
+        ctrl_status = seen['controller: friction compensation'].status[0]
+        assert {kv.key: kv.value for kv in ctrl_status.values}['law'] == 'force_balance'
+    finally:
+        executor.shutdown()
+        for node in (probe, controller, plant):
+            node.destroy_node()

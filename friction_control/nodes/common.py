@@ -17,6 +17,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.context import Context
@@ -45,6 +46,12 @@ REFERENCE_TOPIC = '/reference'
 GROUND_TRUTH_TOPIC = '/plant/ground_truth'
 CONTROLLER_STATE_TOPIC = '/controller/state'
 CLOCK_TOPIC = '/clock'
+DIAGNOSTICS_TOPIC = '/diagnostics'
+
+DIAGNOSTICS_PERIOD_S = 1.0
+"""How often the plant and the controller publish their health on ``/diagnostics`` (steady
+time, s): diagnostic_updater's default period, so ``rqt_robot_monitor`` and the diagnostic
+aggregator show them like any driver's."""
 
 GROUND_TRUTH_NAMES = ('x', 'v', 'friction', 'tau1', 'psi', 'applied_force', 'psi_mean',
                       'stuck_time')
@@ -233,6 +240,34 @@ def parse_reference(msg: JointTrajectory) -> tuple[int, ReferenceSample]:
     if not all(math.isfinite(v) for v in (ref.y, ref.yd, ref.ydd)):
         raise ValueError('reference is not finite')
     return stamp_to_ns(msg.header.stamp), ref
+
+
+def grown_counts(counts: Mapping[str, int], since: Mapping[str, int] | None) -> list[str]:
+    """``'3 dropped commands since the last report'`` for each count above its value in
+    ``since`` (the last report's counts; None: since the start, ``'... so far'``)."""
+    when = 'so far' if since is None else 'since the last report'
+    base = since or {}
+    return [f'{n - base.get(k, 0)} {k.replace("_", " ")} {when}' for k, n in counts.items()
+            if n > base.get(k, 0)]
+
+
+def diagnostics_msg(stamp_ns: int, name: str, level: bytes, message: str,
+                    values: Mapping[str, Any]) -> DiagnosticArray:
+    """``/diagnostics``: one status of this node (``DiagnosticStatus.OK``, ``WARN`` or
+    ``ERROR``), its key figures as strings (floats with 6 significant digits)."""
+    def text(value: Any) -> str:
+        if isinstance(value, bool):
+            return 'true' if value else 'false'
+        if isinstance(value, float):
+            return f'{value:.6g}'
+        return str(value)
+
+    status = DiagnosticStatus(level=level, name=name, message=message,
+                              hardware_id='friction_control simulated stage',
+                              values=[KeyValue(key=k, value=text(v)) for k, v in values.items()])
+    msg = DiagnosticArray(status=[status])
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    return msg
 
 
 # -- parameters --------------------------------------------------------------------------------

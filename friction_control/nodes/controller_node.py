@@ -22,6 +22,8 @@ import math
 import sys
 from typing import Any
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.clock import Clock, ClockType
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
@@ -31,11 +33,11 @@ from ..reference import ReferenceSample
 from ..scenario import ScenarioError, build_controller
 from ..simulation import ns_to_s, s_to_ns
 from .common import (COMMAND_TOPIC, CONTROLLER_STATE_NAMES, CONTROLLER_STATE_TOPIC,
-                     ENCODER_TOPIC, GROUND_TRUTH_TOPIC, QOS, REFERENCE_TOPIC, SUBSCRIPTION_QOS,
+                     DIAGNOSTICS_PERIOD_S, DIAGNOSTICS_TOPIC, ENCODER_TOPIC,
+                     GROUND_TRUTH_TOPIC, QOS, REFERENCE_TOPIC, SUBSCRIPTION_QOS,
                      ConfigurationError, ConfiguredNode, NodeParameters, check_combination,
-                     command_msg,
-                     main_for, named_values_msg, parse_encoder, parse_named_values,
-                     parse_reference)
+                     command_msg, diagnostics_msg, grown_counts, main_for, named_values_msg,
+                     parse_encoder, parse_named_values, parse_reference)
 
 MAX_BUFFERED = 10_000
 """Most samples, references or ground truths held while waiting for their partners."""
@@ -65,6 +67,8 @@ class ControllerNode(ConfiguredNode):
         """Stamp of the last answered sample."""
         self.origin_ns: int | None = 0 if self.lockstep else None
         self.answered = 0
+        self.resets = 0
+        """Estimator re-initialisations after a gap in the samples."""
         self.ignored = 0
         self.dropped = 0
         self._samples: dict[int, tuple[float, float | None, float]] = {}
@@ -74,6 +78,10 @@ class ControllerNode(ConfiguredNode):
         self._holding = False
         self._command_pub = self.create_publisher(JointState, COMMAND_TOPIC, QOS)
         self._state_pub = self.create_publisher(JointState, CONTROLLER_STATE_TOPIC, QOS)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, QOS)
+        self._reported: dict[str, int] = {}
+        self.create_timer(DIAGNOSTICS_PERIOD_S, self._on_diagnostics,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.create_subscription(JointState, ENCODER_TOPIC, self._on_encoder,
                                  SUBSCRIPTION_QOS)
         self.create_subscription(JointTrajectory, REFERENCE_TOPIC, self._on_reference,
@@ -183,6 +191,34 @@ class ControllerNode(ConfiguredNode):
             self.get_logger().info('reference resumed')
         return ref.extrapolate(age)
 
+    # -- health ----------------------------------------------------------------------------
+    def health(self, since: dict[str, int] | None = None) -> tuple[bytes, str, dict[str, Any]]:
+        """(level, message, figures) for ``/diagnostics``.
+
+        WARN while the reference is held for want of updates, or when samples were dropped as
+        malformed or the estimator re-initialised since ``since`` (the last report's counts;
+        None: since the start); else OK.
+        """
+        counts = {'dropped_samples': self.dropped, 'estimator_resets': self.resets}
+        values: dict[str, Any] = {'law': self.law, 'answered_samples': self.answered,
+                                  'ignored_samples': self.ignored, **counts,
+                                  'holding_reference': self._holding,
+                                  'last_sample_stamp_s': ns_to_s(self.last_ns or 0)}
+        problems = grown_counts(counts, since)
+        if self._holding:
+            problems.insert(0, 'no fresh reference: holding the last one')
+        state = 'answering' if self.answered else 'waiting for samples'
+        level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
+        return level, '; '.join([state] + problems), values
+
+    def _on_diagnostics(self) -> None:
+        level, message, values = self.health(self._reported)
+        self._reported = {k: v for k, v in values.items() if isinstance(v, int)
+                          and not isinstance(v, bool)}
+        self._diagnostics_pub.publish(diagnostics_msg(
+            self.get_clock().now().nanoseconds, f'{self.get_name()}: friction compensation',
+            level, message, values))
+
     # -- answering -------------------------------------------------------------------------
     def _process(self) -> None:
         for stamp in sorted(self._samples):
@@ -204,6 +240,7 @@ class ControllerNode(ConfiguredNode):
         gap_ns = max(s_to_ns(self.params.values['max_sample_gap_s']),
                      3 * self.period_ns // 2)
         if self.last_ns is not None and stamp - self.last_ns > gap_ns:
+            self.resets += 1
             if self.controller is not None:
                 self.controller.reset()
             self.get_logger().warning(f'{(stamp - self.last_ns) / 1e9:.3f} s since the last '

@@ -35,16 +35,18 @@ import time
 from typing import Any
 
 from rclpy.clock import Clock, ClockType
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
 from ..scenario import ScenarioError
 from ..simulation import SampledPlant, last_sample_index, s_to_ns
 from ..timing import LatenessStats, tighten_timer_slack
-from .common import (CLOCK_TOPIC, COMMAND_TOPIC, ENCODER_TOPIC, GROUND_TRUTH_TOPIC, QOS,
-                     REFERENCE_TOPIC, SUBSCRIPTION_QOS, ConfigurationError, ConfiguredNode,
-                     NodeParameters, check_combination, encoder_msg, ground_truth_msg,
-                     main_for, ns_to_stamp, parse_command)
+from .common import (CLOCK_TOPIC, COMMAND_TOPIC, DIAGNOSTICS_PERIOD_S, DIAGNOSTICS_TOPIC,
+                     ENCODER_TOPIC, GROUND_TRUTH_TOPIC, QOS, REFERENCE_TOPIC,
+                     SUBSCRIPTION_QOS, ConfigurationError, ConfiguredNode, NodeParameters,
+                     check_combination, diagnostics_msg, encoder_msg, ground_truth_msg,
+                     grown_counts, main_for, ns_to_stamp, parse_command)
 
 STARTUP_POLL_S = 0.05
 """How often the graph is checked for peers before the start (steady time, s)."""
@@ -115,6 +117,9 @@ class PlantNode(ConfiguredNode):
         self._sampler: threading.Thread | None = None
         self.wakeups = LatenessStats(self.period_ns)
         """Realtime: how late the sampler woke against t0 + k Delta."""
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, QOS)
+        self._reported: dict[str, int] = {}
+        self.create_timer(DIAGNOSTICS_PERIOD_S, self._on_diagnostics, clock=self._steady)
         self._startup_began = self._steady.now()
         self._ready_since = None
         self._startup_timer = self.create_timer(STARTUP_POLL_S, self._on_startup_poll,
@@ -308,6 +313,45 @@ class PlantNode(ConfiguredNode):
             f'{self.params.values["lockstep_timeout_s"]} s (wall): continuing with the last '
             f'({self.lockstep_timeouts} timeouts so far)', throttle_duration_sec=1.0)
         self._next_sample()
+
+    # -- health ----------------------------------------------------------------------------
+    def health(self, since: dict[str, int] | None = None) -> tuple[bytes, str, dict[str, Any]]:
+        """(level, message, figures) for ``/diagnostics``.
+
+        WARN while the force is zeroed for want of commands, or when commands were dropped,
+        lockstep waits timed out or realtime wake-ups missed (> Delta/2) since ``since`` (the
+        last report's counts; None: since the start); else OK with the state.
+        """
+        with self._lock:
+            counts = {'dropped_commands': self.dropped_commands,
+                      'stale_commands': self.stale_commands,
+                      'lockstep_timeouts': self.lockstep_timeouts,
+                      'wakeup_misses': self.wakeups.misses}
+            values: dict[str, Any] = {
+                'timing_mode': 'lockstep' if self.lockstep else 'realtime',
+                'samples_published': self.k + 1 if self.started else 0,
+                'sim_time_s': self.sim.t_ns / 1e9, **counts,
+                'command_timed_out': self._command_timed_out}
+            wake = self.wakeups.summary()
+        if wake['count']:
+            values.update({f'wakeup_lateness_{k}_of_period': wake[k]
+                           for k in ('mean', 'p99', 'max')})
+        problems = grown_counts({k: counts[k] for k in ('dropped_commands', 'lockstep_timeouts',
+                                                        'wakeup_misses')}, since)
+        if values['command_timed_out']:
+            problems.insert(0, 'no valid command: force set to zero')
+        state = ('done' if self.done else 'stepping' if self.started
+                 else 'waiting for controller and reference')
+        level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
+        return level, '; '.join([state] + problems), values
+
+    def _on_diagnostics(self) -> None:
+        level, message, values = self.health(self._reported)
+        self._reported = {k: v for k, v in values.items() if isinstance(v, int)
+                          and not isinstance(v, bool)}
+        self._diagnostics_pub.publish(diagnostics_msg(
+            self.get_clock().now().nanoseconds, f'{self.get_name()}: stage simulator', level,
+            message, values))
 
     # -- realtime --------------------------------------------------------------------------
     def _now(self) -> int:

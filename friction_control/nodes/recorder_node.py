@@ -41,6 +41,7 @@ DEFAULT_TOPIC_TYPES: dict[str, str] = {
     '/reference': 'trajectory_msgs/msg/JointTrajectory',
     '/plant/ground_truth': 'sensor_msgs/msg/JointState',
     '/controller/state': 'sensor_msgs/msg/JointState',
+    '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
 }
 DEFAULT_TOPICS: list[str] = list(DEFAULT_TOPIC_TYPES)
 
