@@ -345,3 +345,19 @@ def test_bad_parameter_file_is_refused_with_reason(case: str, tmp_path: Path,
         timeout=120)
     assert result.returncode == 2, (result.stdout, result.stderr)
     assert key in result.stderr and 'Traceback' not in result.stderr, result.stderr
+
+
+def test_sigint_mid_realtime_run_ends_every_node_cleanly(tmp_path: Path, domain_id: int) -> None:
+    """Ctrl-C in the middle of a realtime run (the plant's sampler thread publishing): every
+    node exits 0 without a traceback and the recording is finished."""
+    rig, out = _recorded_rig(tmp_path, domain_id, 30.0)
+    with rig:
+        rig.start()
+        assert rig.spin_until(lambda: ' stepping' in rig.log('plant'), STARTUP_S)
+        rig.spin(2.0)
+        codes = rig.stop()
+    assert _clean(codes), codes
+    for name in codes:
+        assert 'Traceback' not in rig.log(name), (name, rig.log(name)[-2000:])
+    assert recorded(out)['#count']['/encoder'] > 100
+    assert 'wrote ' in rig.log('recorder')  # the recorder finished the file

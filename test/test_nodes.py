@@ -517,3 +517,28 @@ def test_plant_and_controller_publish_diagnostics(ros_context: Any) -> None:
         executor.shutdown()
         for node in (probe, controller, plant):
             node.destroy_node()
+
+
+def test_a_failing_realtime_sampler_reports_and_ends_the_node(ros_context: Any) -> None:
+    """An error inside the realtime sampler thread is logged, kept in ``failure`` (main then
+    exits 1) and shuts the context down: the plant never runs on headless, silently."""
+    plant = PlantNode(context=ros_context, parameter_overrides=[
+        Parameter('timing_mode', value='realtime'), Parameter('startup_timeout_s', value=0.0)])
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(plant)
+
+    def broken() -> None:
+        raise ValueError('injected')
+
+    try:
+        assert spin_until(executor, lambda: plant.started, 10.0)
+        plant._next_sample = broken  # type: ignore[method-assign]
+        try:
+            spin_until(executor, lambda: not ros_context.ok(), 10.0)
+        except ExternalShutdownException:
+            pass  # the executor's way of saying the context was shut down
+        assert not ros_context.ok()
+        assert plant.failure is not None and 'injected' in plant.failure
+    finally:
+        executor.shutdown()
+        plant.destroy_node()

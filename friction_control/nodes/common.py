@@ -484,7 +484,8 @@ def main_for(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     is driven by ``/clock`` messages and the controller by its inputs, not by timers.
 
     A node that cannot be configured (a parameter of the wrong type, out of range or
-    inconsistent with the others) prints why and returns 2 instead of a traceback.
+    inconsistent with the others) prints why and returns 2 instead of a traceback; a node
+    whose own thread failed (its ``failure`` says why; it shut the context down) returns 1.
     """
     try:
         rclpy.init(args=args)
@@ -503,6 +504,9 @@ def main_for(factory: Callable[[], Node], args: list[str] | None = None) -> int:
         code = 2
     finally:
         if node is not None:
+            if getattr(node, 'failure', None):  # a node thread failed and shut the context
+                print(f'error: {node.failure}', file=sys.stderr)
+                code = 1
             node.destroy_node()
         rclpy.try_shutdown()
     return code

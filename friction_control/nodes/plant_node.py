@@ -115,6 +115,8 @@ class PlantNode(ConfiguredNode):
         """Serialises stepping between the executor (commands, lockstep) and the sampler."""
         self._stop = threading.Event()
         self._sampler: threading.Thread | None = None
+        self.failure: str | None = None
+        """Why the realtime sampler stopped, if it failed (the process then exits 1)."""
         self.wakeups = LatenessStats(self.period_ns)
         """Realtime: how late the sampler woke against t0 + k Delta."""
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, QOS)
@@ -384,7 +386,15 @@ class PlantNode(ConfiguredNode):
                 if self.done:
                     return
                 self.wakeups.add(now - due)
-                self._catch_up(now)
+                try:
+                    self._catch_up(now)
+                except Exception as exc:  # noqa: B902 - reported, then the process ends
+                    if not self.context.ok():
+                        return  # Ctrl-C or SIGTERM shut the context down mid-publish
+                    self.failure = f'sampler stopped at t = {self.sim.t_ns / 1e9:.3f} s: {exc!r}'
+                    self.get_logger().error(self.failure)
+                    self.context.try_shutdown()
+                    return
 
     def destroy_node(self) -> None:
         """Stop the sampler thread, then destroy the node."""
