@@ -542,3 +542,13 @@ def test_a_failing_realtime_sampler_reports_and_ends_the_node(ros_context: Any) 
     finally:
         executor.shutdown()
         plant.destroy_node()
+
+
+def test_the_shutdown_watchdog_ends_a_hung_teardown() -> None:
+    """A teardown stuck past SHUTDOWN_WATCHDOG_S dumps every stack and exits 1."""
+    code = ('import time; from friction_control.nodes import common; '
+            'common.SHUTDOWN_WATCHDOG_S = 0.3; common.arm_shutdown_watchdog(); time.sleep(30)')
+    proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                          timeout=60, cwd=Path(__file__).resolve().parents[1])
+    assert proc.returncode == 1
+    assert common.WATCHDOG_MARKER in proc.stderr and 'most recent call first' in proc.stderr

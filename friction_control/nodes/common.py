@@ -10,6 +10,7 @@ The nodes hold no numerics: they convert messages to and from the core's types
 from __future__ import annotations
 
 import array
+import faulthandler
 import inspect
 import math
 import sys
@@ -413,6 +414,12 @@ SPIN_TIMEOUT_S = 1.0
 """Longest single wait of a node's executor (timers and messages wake it earlier)."""
 
 
+SHUTDOWN_WATCHDOG_S = 8.0
+"""Longest teardown (executor shutdown, node destruction, rclpy shutdown) before the process
+dumps every thread's stack to stderr and exits 1 (:mod:`faulthandler`, which needs no GIL)."""
+WATCHDOG_MARKER = 'Timeout ('
+"""How :mod:`faulthandler` starts its dump in the node's log."""
+
 MAX_EXECUTOR_ERRORS_IN_A_ROW = 50
 """Executor errors tolerated back to back before :func:`spin_until_shutdown` gives up."""
 
@@ -447,7 +454,22 @@ def spin_until_shutdown(node: Node) -> None:
                 if failures >= MAX_EXECUTOR_ERRORS_IN_A_ROW:
                     raise
     finally:
-        executor.shutdown()
+        arm_shutdown_watchdog()
+        try:
+            executor.shutdown()
+        finally:
+            faulthandler.cancel_dump_traceback_later()
+
+
+def arm_shutdown_watchdog() -> None:
+    """Bound the teardown: after :data:`SHUTDOWN_WATCHDOG_S` dump all stacks and exit 1.
+
+    A teardown that hangs in native code (seen once in many runs, a plant that ignored
+    SIGINT and SIGTERM after its run on a lossy two-host link) then says where it hung and
+    ends, instead of waiting for SIGKILL. Disarm with
+    ``faulthandler.cancel_dump_traceback_later()`` once the teardown is done.
+    """
+    faulthandler.dump_traceback_later(SHUTDOWN_WATCHDOG_S, exit=True)
 
 
 class WithMessageInfo:
@@ -503,12 +525,16 @@ def main_for(factory: Callable[[], Node], args: list[str] | None = None) -> int:
         print(f'error: {exc}', file=sys.stderr)
         code = 2
     finally:
-        if node is not None:
-            if getattr(node, 'failure', None):  # a node thread failed and shut the context
-                print(f'error: {node.failure}', file=sys.stderr)
-                code = 1
-            node.destroy_node()
-        rclpy.try_shutdown()
+        arm_shutdown_watchdog()
+        try:
+            if node is not None:
+                if getattr(node, 'failure', None):  # a node thread failed, shut the context
+                    print(f'error: {node.failure}', file=sys.stderr)
+                    code = 1
+                node.destroy_node()
+            rclpy.try_shutdown()
+        finally:
+            faulthandler.cancel_dump_traceback_later()
     return code
 
 

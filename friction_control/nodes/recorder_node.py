@@ -9,6 +9,7 @@ file with a summary on SIGINT or SIGTERM. The file format lives in :mod:`frictio
 
 from __future__ import annotations
 
+import faulthandler
 import functools
 import importlib
 import time
@@ -29,7 +30,8 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 
 from friction_control.bag import BagWriter, COMPRESSIONS, OfferedQos, TopicStats
-from friction_control.nodes.common import (WithMessageInfo, declared_default, descriptor,
+from friction_control.nodes.common import (WithMessageInfo, arm_shutdown_watchdog,
+                                           declared_default, descriptor,
                                            spin_until_shutdown)
 from friction_control.parameters import spec
 
@@ -48,6 +50,8 @@ DEFAULT_TOPICS: list[str] = list(DEFAULT_TOPIC_TYPES)
 #: Subscription queue depth. Publishers keep 100; a deeper reader queue absorbs bursts while the
 #: executor is busy writing a chunk, so reliable delivery does not turn into overwritten samples.
 SUBSCRIPTION_DEPTH = 1000
+#: Starts the line logged when a topic is subscribed (rosbag2 logs "Subscribed to topic").
+SUBSCRIBED_MESSAGE = 'subscribed to '
 #: How often topics whose type is not known yet are looked up in the graph (steady time, s).
 DISCOVERY_PERIOD_S = 0.25
 #: Longest time a topic's first messages wait for its publishers to show in the graph (s).
@@ -235,9 +239,12 @@ class RecorderNode(Node):
         publishers = [info for info in self.get_publishers_info_by_topic(topic)
                       if info.topic_type == type_name]
         self._types[topic] = type_name
+        qos = subscription_qos(publishers)
         self._subscriptions_by_topic[topic] = self.create_subscription(
             msg_type, topic, WithMessageInfo(functools.partial(self._on_message, topic)),
-            subscription_qos(publishers), raw=True)
+            qos, raw=True)
+        self.get_logger().info(f'{SUBSCRIBED_MESSAGE}{topic} ({type_name}, '
+                               f'{_rmw_name(qos.reliability)}, {_rmw_name(qos.durability)})')
 
     def _on_message(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
         """Write one raw message; the first ones on a topic wait for its channel."""
@@ -345,9 +352,13 @@ def main(args: list[str] | None = None) -> None:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+        arm_shutdown_watchdog()
+        try:
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
+        finally:
+            faulthandler.cancel_dump_traceback_later()
 
 
 if __name__ == '__main__':
