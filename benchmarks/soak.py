@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     series: dict[str, list[tuple[float, float, float]]] = {n: [] for n in NODES}
     with rig:
         rig.start()
-        if not rig.spin_until(lambda: ' stepping' in rig.log('plant'), 120.0):
+        if not rig.wait_stepping(120.0):
             print(f'error: the plant never started; logs in {log_dir}', file=sys.stderr)
             return 1
         started = time.monotonic()
@@ -93,13 +93,10 @@ def main(argv: list[str] | None = None) -> int:
         'unanswered_samples': unanswered, 'mcap_complete': mcap_complete(out),
         'exit_codes': codes, 'log_dir': str(log_dir), 'nodes': {}}
     ok = gaps == 0 and unanswered == 0 and bool(figures['mcap_complete'])
-    from friction_control.bench import realtime_figures
-    from friction_control.nodes.plant_node import WAKEUP_MESSAGE
-    from friction_control.timing import parse_summary
+    from friction_control.bench import plant_wakeups, realtime_figures
     timing = realtime_figures(out, period, rig.samples + 1)
-    plant_log = rig.log('plant')
     figures['timing'] = {
-        'wakeup_lateness_frac': parse_summary(plant_log[plant_log.find(WAKEUP_MESSAGE):]),
+        'wakeup_lateness_frac': plant_wakeups(rig.log('plant')),
         'departure_lateness_frac': timing['departure_lateness_frac'],
         'command_latency_ms': timing['command_latency_ms'],
         'misses_over_half_period': timing['misses_over_half_period']}

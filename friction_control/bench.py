@@ -114,6 +114,14 @@ def plant_rate(log: str) -> tuple[int, float, float]:
     return int(match.group(1)), float(match.group(2)), float(match.group(3))
 
 
+def plant_wakeups(log: str) -> dict[str, float]:
+    """The realtime sampler's wake-up figures from the plant's ``done`` line (empty if none)."""
+    from .nodes.plant_node import WAKEUP_MESSAGE
+    from .timing import parse_summary
+    start = log.find(WAKEUP_MESSAGE)
+    return parse_summary(log[start:]) if start >= 0 else {}
+
+
 def bench_lockstep(scenario_path: str, *, duration: float, domain_id: int, log_dir: Path,
                    profile_dir: Path | None = None) -> dict[str, Any]:
     """Samples/s of the full lockstep pipeline (the plant's steady-clock rate from sample 0 to
@@ -131,7 +139,7 @@ def bench_lockstep(scenario_path: str, *, duration: float, domain_id: int, log_d
             rig.specs[name].profile = str(profile_dir / f'{name}.prof')
     with rig:
         rig.start()
-        if not rig.spin_until(lambda: ' stepping' in rig.log('plant'), 120.0):
+        if not rig.wait_stepping(120.0):
             raise RuntimeError(f'lockstep plant never started; logs in {log_dir}')
         before = {n: proc_stats(rig.pid(n)) for n in NODES}
         if not rig.wait_done(120.0 + 10.0 * duration):
@@ -250,7 +258,7 @@ def bench_realtime(scenario_path: str, *, duration: float, domain_id: int,
     rig.standard(record=out)
     with rig:
         rig.start()
-        if not rig.spin_until(lambda: ' stepping' in rig.log('plant'), 120.0):
+        if not rig.wait_stepping(120.0):
             raise RuntimeError(f'realtime plant never started; logs in {log_dir}')
         started = time.monotonic()
         before = {n: proc_stats(rig.pid(n)) for n in NODES}
@@ -261,10 +269,7 @@ def bench_realtime(scenario_path: str, *, duration: float, domain_id: int,
         codes = rig.stop()
     period_ns = int(round(rig.scenario.sample_period * 1e9))
     figures = realtime_figures(out, period_ns, rig.samples + 1)
-    from .nodes.plant_node import WAKEUP_MESSAGE
-    from .timing import parse_summary
-    log = rig.log('plant')
-    figures['wakeup_lateness_frac'] = parse_summary(log[log.find(WAKEUP_MESSAGE):])
+    figures['wakeup_lateness_frac'] = plant_wakeups(rig.log('plant'))
     figures['duration_s'] = duration
     figures['cpu_percent_of_one_core'] = {
         n: 100.0 * (after[n]['cpu_s'] - before[n]['cpu_s']) / wall for n in NODES}

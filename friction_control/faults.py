@@ -360,7 +360,7 @@ class NodeSpec:
     """
 
     module: str
-    overrides: dict[str, str] = field(default_factory=dict)
+    overrides: dict[str, Any] = field(default_factory=dict)
     ros_args: list[str] = field(default_factory=list)
     args: list[str] = field(default_factory=list)
     prefix: list[str] = field(default_factory=list)
@@ -425,9 +425,8 @@ class Rig:
     def node(self, name: str, **kwargs: Any) -> NodeSpec:
         """Declare node ``name`` (plant, controller, reference, recorder) with the run's
         overrides (timing mode, duration, sim time) plus ``kwargs`` for :class:`NodeSpec`."""
-        from .runner import cli_value, run_overrides
-        overrides = {k: cli_value(v) for k, v in run_overrides(
-            name, self.mode, self.duration).items()}
+        from .runner import run_overrides
+        overrides = run_overrides(name, self.mode, self.duration)
         overrides.update(kwargs.pop('overrides', {}))
         spec = NodeSpec(module=kwargs.pop('module', f'friction_control.nodes.{name}_node'),
                         overrides=overrides, **kwargs)
@@ -455,9 +454,8 @@ class Rig:
         cmd += spec.args + ['--ros-args']
         if spec.params_file:
             cmd += ['--params-file', self.scenario_path]
-        for key, value in spec.overrides.items():
-            cmd += ['-p', f'{key}:={value}']
-        return spec.prefix + cmd + spec.ros_args
+        from .runner import parameter_args
+        return spec.prefix + cmd + parameter_args(spec.overrides) + spec.ros_args
 
     def __enter__(self) -> 'Rig':
         if self._collect:
@@ -602,6 +600,10 @@ class Rig:
     def plant_done(self) -> bool:
         """Whether the plant logged ``done``."""
         return 'plant' in self.procs and ' done: ' in self.procs['plant'].text()
+
+    def wait_stepping(self, timeout: float) -> bool:
+        """Spin until the plant logs that it started stepping (its peers matched)."""
+        return self.spin_until(lambda: ' stepping' in self.log('plant'), timeout)
 
     def wait_done(self, timeout: float) -> bool:
         """Wait for the plant's ``done`` and (with a collector) the answer to its last

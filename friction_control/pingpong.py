@@ -30,13 +30,6 @@ from typing import Sequence
 EXECUTORS = ('single', 'events')
 
 
-def ring_qos():  # noqa: ANN201 - rclpy is imported lazily
-    """(publisher, subscription) QoS: the nodes' own (:data:`~friction_control.nodes.common.QOS`
-    and :data:`~friction_control.nodes.common.SUBSCRIPTION_QOS`)."""
-    from .nodes.common import QOS, SUBSCRIPTION_QOS
-    return QOS, SUBSCRIPTION_QOS
-
-
 def ros_env(domain_id: int, *, discovery_range: str = 'LOCALHOST',
             static_peers: str | None = None, base: dict[str, str] | None = None
             ) -> dict[str, str]:
@@ -68,11 +61,12 @@ def member(index: int, hops: int, count: int, warmup: int, executor_kind: str,
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
+    from .nodes.common import QOS, SUBSCRIPTION_QOS
+
     context = rclpy.Context()
     rclpy.init(context=context)
     node = Node(f'ring_{index}', context=context)
-    pub_qos, sub_qos = ring_qos()
-    pub = node.create_publisher(JointState, f'/ring_{index}', pub_qos)
+    pub = node.create_publisher(JointState, f'/ring_{index}', QOS)
     executor = _make_executor(executor_kind, context)
     executor.add_node(node)
     state = {'done': False, 'rtt': [], 'sent_at': 0.0, 'next': 0, 'started': 0.0,
@@ -126,7 +120,8 @@ def member(index: int, hops: int, count: int, warmup: int, executor_kind: str,
             if msg.header.frame_id == 'stop':
                 state['done'] = True
 
-    node.create_subscription(JointState, f'/ring_{(index - 1) % hops}', on_return, sub_qos)
+    node.create_subscription(JointState, f'/ring_{(index - 1) % hops}', on_return,
+                             SUBSCRIPTION_QOS)
     code = 0
     try:
         deadline = time.monotonic() + timeout_s

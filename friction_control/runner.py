@@ -27,7 +27,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Mapping
 
 import numpy as np
 
@@ -217,12 +217,18 @@ def cli_value(value: Any) -> str:
     return str(value)
 
 
-def node_command(module: str, scenario: str, overrides: dict[str, str]) -> list[str]:
-    """What ``ros2 run`` executes for a node: its module, the scenario and ``-p`` overrides."""
-    cmd = [sys.executable, '-m', module, '--ros-args', '--params-file', scenario]
+def parameter_args(overrides: Mapping[str, Any]) -> list[str]:
+    """``-p name:=value`` for each override (values as :func:`cli_value` spells them)."""
+    args: list[str] = []
     for name, value in overrides.items():
-        cmd += ['-p', f'{name}:={value}']
-    return cmd
+        args += ['-p', f'{name}:={cli_value(value)}']
+    return args
+
+
+def node_command(module: str, scenario: str, overrides: Mapping[str, Any]) -> list[str]:
+    """What ``ros2 run`` executes for a node: its module, the scenario and ``-p`` overrides."""
+    return ([sys.executable, '-m', module, '--ros-args', '--params-file', scenario]
+            + parameter_args(overrides))
 
 
 def child_environment(domain_id: int, log_dir: Path) -> dict[str, str]:
@@ -430,7 +436,7 @@ def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: fl
             names.insert(0, 'recorder')
 
         def start(name: str) -> None:
-            overrides = {k: cli_value(v) for k, v in run_overrides(name, mode, duration).items()}
+            overrides = run_overrides(name, mode, duration)
             if name == 'recorder':
                 overrides['output'] = out
             log_path = log_dir / f'{name}.log'

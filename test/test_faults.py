@@ -101,7 +101,7 @@ def test_controller_killed_and_restarted(tmp_path: Path, domain_id: int) -> None
     rig, out = _recorded_rig(tmp_path, domain_id, duration)
     with rig:
         rig.start()
-        assert rig.spin_until(lambda: ' stepping' in rig.log('plant'), STARTUP_S)
+        assert rig.wait_stepping(STARTUP_S)
         rig.spin(3.0)
         assert rig.kill('controller') == -signal.SIGKILL
         rig.spin(2.0)  # > command_timeout_s: the plant must have zeroed the force
@@ -208,7 +208,7 @@ def test_reference_stall_holds_then_resumes_without_jump(
     rig, out = _recorded_rig(tmp_path, domain_id, duration)
     with rig:
         rig.start()
-        assert rig.spin_until(lambda: ' stepping' in rig.log('plant'), STARTUP_S)
+        assert rig.wait_stepping(STARTUP_S)
         rig.spin(3.0)
         rig.signal('reference', signal.SIGSTOP)
         rig.spin(2.0)
@@ -261,7 +261,7 @@ def _inject(tmp_path: Path, domain_id: int, commands: list, samples: list,
         cmd_pub = rig.collector.create_publisher(JointState, '/force_command', QOS)
         enc_pub = rig.collector.create_publisher(JointState, '/encoder', QOS)
         rig.start()
-        assert rig.spin_until(lambda: ' stepping' in rig.log('plant'), STARTUP_S)
+        assert rig.wait_stepping(STARTUP_S)
         # Inject only once DDS has matched the injectors with the plant (commands), the
         # controller (samples), the recorder and the collector itself: a volatile topic drops
         # what is sent before.
@@ -353,7 +353,7 @@ def test_sigint_mid_realtime_run_ends_every_node_cleanly(tmp_path: Path, domain_
     rig, out = _recorded_rig(tmp_path, domain_id, 30.0)
     with rig:
         rig.start()
-        assert rig.spin_until(lambda: ' stepping' in rig.log('plant'), STARTUP_S)
+        assert rig.wait_stepping(STARTUP_S)
         rig.spin(2.0)
         codes = rig.stop()
     assert _clean(codes), codes

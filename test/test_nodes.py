@@ -547,7 +547,7 @@ def test_a_failing_realtime_sampler_reports_and_ends_the_node(ros_context: Any) 
 def test_the_shutdown_watchdog_ends_a_hung_teardown() -> None:
     """A teardown stuck past SHUTDOWN_WATCHDOG_S dumps every stack and exits 1."""
     code = ('import time; from friction_control.nodes import common; '
-            'common.SHUTDOWN_WATCHDOG_S = 0.3; common.arm_shutdown_watchdog(); time.sleep(30)')
+            'common.SHUTDOWN_WATCHDOG_S = 0.3\nwith common.shutdown_watchdog(): time.sleep(30)')
     proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                           timeout=60, cwd=Path(__file__).resolve().parents[1])
     assert proc.returncode == 1

@@ -10,17 +10,19 @@ The nodes hold no numerics: they convert messages to and from the core's types
 from __future__ import annotations
 
 import array
+import contextlib
 import faulthandler
 import inspect
 import math
 import sys
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence, TypeVar
 
 import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
+from rclpy.clock import Clock, ClockType
 from rclpy.context import Context
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                               ParameterException)
@@ -37,6 +39,8 @@ from ..parameters import SPECS, ParameterSpec, defaults
 from ..reference import ReferenceSample
 from ..scenario import Scenario, ScenarioError
 from ..simulation import GroundTruth
+
+T = TypeVar('T')
 
 JOINT = 'stage'
 """The one joint of the stage, in every JointState and JointTrajectory."""
@@ -100,8 +104,11 @@ class ConfigurationError(RuntimeError):
 class ConfiguredNode(Node):
     """A node that configures itself from the parameter table, or is destroyed cleanly.
 
-    Subclasses implement :meth:`_configure` (declare parameters, build core objects, create
-    topics) and raise :class:`ConfigurationError` for parameters that cannot work.
+    The parameters of the ``shared`` section and the node's own (its default name) are
+    declared first, as :attr:`params`, validated by :meth:`_check` and applied by
+    :meth:`_apply`; subclasses then implement :meth:`_configure` (build core objects, create
+    topics) and raise :class:`ConfigurationError` for parameters that cannot work
+    (:func:`build_or_raise`).
 
     :param context: rclpy context (None: the default one).
     :param cli_args: node arguments, e.g. ``['--ros-args', '--params-file', 'x.yaml']``.
@@ -119,6 +126,8 @@ class ConfiguredNode(Node):
         super().__init__(node_name or self.default_name, context=context, cli_args=cli_args,
                          parameter_overrides=parameter_overrides)
         try:
+            self.params = NodeParameters(self, ('shared', self.default_name),
+                                         check=self._check, apply=self._apply)
             self._configure()
         except ConfigurationError:
             self.destroy_node()
@@ -126,6 +135,35 @@ class ConfiguredNode(Node):
 
     def _configure(self) -> None:
         raise NotImplementedError
+
+    def _check(self, candidate: dict[str, Any]) -> str | None:
+        """A reason to reject these candidate values (after a change), or None."""
+        return None
+
+    def _apply(self, changed: set[str]) -> None:
+        """React to the parameters ``changed`` (already stored in :attr:`params`)."""
+
+    def health(self, since: Mapping[str, Any] | None = None
+               ) -> tuple[bytes, str, dict[str, Any]]:
+        """(level, message, figures) of this node; counts that grew since ``since`` (the
+        last report's figures; None: since the start) are news. For :meth:`report_health`."""
+        raise NotImplementedError
+
+    def report_health(self, title: str) -> None:
+        """Publish :meth:`health` on ``/diagnostics`` as ``<node name>: <title>`` every
+        :data:`DIAGNOSTICS_PERIOD_S` of steady time, each report relative to the last."""
+        publisher = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, QOS)
+        last: dict[str, Any] = {}
+
+        def report() -> None:
+            nonlocal last
+            level, message, last = self.health(last)
+            publisher.publish(diagnostics_msg(self.get_clock().now().nanoseconds,
+                                              f'{self.get_name()}: {title}', level, message,
+                                              last))
+
+        self.create_timer(DIAGNOSTICS_PERIOD_S, report,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
 
 
 # -- time --------------------------------------------------------------------------------------
@@ -243,9 +281,9 @@ def parse_reference(msg: JointTrajectory) -> tuple[int, ReferenceSample]:
     return stamp_to_ns(msg.header.stamp), ref
 
 
-def grown_counts(counts: Mapping[str, int], since: Mapping[str, int] | None) -> list[str]:
+def grown_counts(counts: Mapping[str, int], since: Mapping[str, Any] | None) -> list[str]:
     """``'3 dropped commands since the last report'`` for each count above its value in
-    ``since`` (the last report's counts; None: since the start, ``'... so far'``)."""
+    ``since`` (the last report's figures; None: since the start, ``'... so far'``)."""
     when = 'so far' if since is None else 'since the last report'
     base = since or {}
     return [f'{n - base.get(k, 0)} {k.replace("_", " ")} {when}' for k, n in counts.items()
@@ -397,16 +435,30 @@ class NodeParameters:
             self._apply(changed)
 
 
+def _reason(exc: Exception) -> str:
+    """A builder's error as a reason (a scenario error without its ``node <name>:`` prefix)."""
+    text = str(exc)
+    if isinstance(exc, ScenarioError) and text.startswith('node ') and ': ' in text:
+        return text.split(': ', 1)[1]
+    return text
+
+
 def check_combination(build: Callable[[], Any]) -> str | None:
     """Run a builder of core objects; its error message, or None when it succeeds."""
     try:
         build()
-    except ScenarioError as exc:
-        text = str(exc)
-        return text.split(': ', 1)[1] if text.startswith('node ') and ': ' in text else text
-    except (ValueError, TypeError) as exc:
-        return str(exc)
+    except (ScenarioError, ConfigurationError, ValueError, TypeError) as exc:
+        return _reason(exc)
     return None
+
+
+def build_or_raise(build: Callable[[], T]) -> T:
+    """Run a builder of core objects once: its result, or :class:`ConfigurationError` with
+    the reason :func:`check_combination` would give."""
+    try:
+        return build()
+    except (ScenarioError, ValueError, TypeError) as exc:
+        raise ConfigurationError(_reason(exc)) from None
 
 
 # -- main --------------------------------------------------------------------------------------
@@ -454,22 +506,24 @@ def spin_until_shutdown(node: Node) -> None:
                 if failures >= MAX_EXECUTOR_ERRORS_IN_A_ROW:
                     raise
     finally:
-        arm_shutdown_watchdog()
-        try:
+        with shutdown_watchdog():
             executor.shutdown()
-        finally:
-            faulthandler.cancel_dump_traceback_later()
 
 
-def arm_shutdown_watchdog() -> None:
-    """Bound the teardown: after :data:`SHUTDOWN_WATCHDOG_S` dump all stacks and exit 1.
+@contextlib.contextmanager
+def shutdown_watchdog() -> Iterator[None]:
+    """Bound a teardown: if the block takes :data:`SHUTDOWN_WATCHDOG_S`, dump all stacks and
+    exit 1.
 
     A teardown that hangs in native code (seen once in many runs, a plant that ignored
     SIGINT and SIGTERM after its run on a lossy two-host link) then says where it hung and
-    ends, instead of waiting for SIGKILL. Disarm with
-    ``faulthandler.cancel_dump_traceback_later()`` once the teardown is done.
+    ends, instead of waiting for SIGKILL.
     """
     faulthandler.dump_traceback_later(SHUTDOWN_WATCHDOG_S, exit=True)
+    try:
+        yield
+    finally:
+        faulthandler.cancel_dump_traceback_later()
 
 
 class WithMessageInfo:
@@ -525,16 +579,13 @@ def main_for(factory: Callable[[], Node], args: list[str] | None = None) -> int:
         print(f'error: {exc}', file=sys.stderr)
         code = 2
     finally:
-        arm_shutdown_watchdog()
-        try:
+        with shutdown_watchdog():
             if node is not None:
                 if getattr(node, 'failure', None):  # a node thread failed, shut the context
                     print(f'error: {node.failure}', file=sys.stderr)
                     code = 1
                 node.destroy_node()
             rclpy.try_shutdown()
-        finally:
-            faulthandler.cancel_dump_traceback_later()
     return code
 
 

@@ -20,10 +20,9 @@ from __future__ import annotations
 
 import math
 import sys
-from typing import Any
+from typing import Any, Mapping
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rclpy.clock import Clock, ClockType
+from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
@@ -33,11 +32,10 @@ from ..reference import ReferenceSample
 from ..scenario import ScenarioError, build_controller
 from ..simulation import ns_to_s, s_to_ns
 from .common import (COMMAND_TOPIC, CONTROLLER_STATE_NAMES, CONTROLLER_STATE_TOPIC,
-                     DIAGNOSTICS_PERIOD_S, DIAGNOSTICS_TOPIC, ENCODER_TOPIC,
-                     GROUND_TRUTH_TOPIC, QOS, REFERENCE_TOPIC, SUBSCRIPTION_QOS,
-                     ConfigurationError, ConfiguredNode, NodeParameters, check_combination,
-                     command_msg, diagnostics_msg, grown_counts, main_for, named_values_msg,
-                     parse_encoder, parse_named_values, parse_reference)
+                     ENCODER_TOPIC, GROUND_TRUTH_TOPIC, QOS, REFERENCE_TOPIC, SUBSCRIPTION_QOS,
+                     ConfigurationError, ConfiguredNode, build_or_raise, command_msg,
+                     grown_counts, main_for, named_values_msg, parse_encoder,
+                     parse_named_values, parse_reference)
 
 MAX_BUFFERED = 10_000
 """Most samples, references or ground truths held while waiting for their partners."""
@@ -53,13 +51,8 @@ class ControllerNode(ConfiguredNode):
     default_name = 'controller'
 
     def _configure(self) -> None:
-        self.params = NodeParameters(self, ('shared', 'controller'), check=self._check,
-                                     apply=self._apply)
         values = self.params.values
-        reason = check_combination(lambda: self._build(values))
-        if reason is not None:
-            raise ConfigurationError(reason)
-        self.controller = self._build(values)
+        self.controller = build_or_raise(lambda: self._build(values))
         self.law = values['law']
         self.lockstep = values['timing_mode'] == 'lockstep'
         self.period_ns = s_to_ns(values['sample_period_s'])
@@ -78,10 +71,7 @@ class ControllerNode(ConfiguredNode):
         self._holding = False
         self._command_pub = self.create_publisher(JointState, COMMAND_TOPIC, QOS)
         self._state_pub = self.create_publisher(JointState, CONTROLLER_STATE_TOPIC, QOS)
-        self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, QOS)
-        self._reported: dict[str, int] = {}
-        self.create_timer(DIAGNOSTICS_PERIOD_S, self._on_diagnostics,
-                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.report_health('friction compensation')
         self.create_subscription(JointState, ENCODER_TOPIC, self._on_encoder,
                                  SUBSCRIPTION_QOS)
         self.create_subscription(JointTrajectory, REFERENCE_TOPIC, self._on_reference,
@@ -192,11 +182,12 @@ class ControllerNode(ConfiguredNode):
         return ref.extrapolate(age)
 
     # -- health ----------------------------------------------------------------------------
-    def health(self, since: dict[str, int] | None = None) -> tuple[bytes, str, dict[str, Any]]:
+    def health(self, since: Mapping[str, Any] | None = None
+               ) -> tuple[bytes, str, dict[str, Any]]:
         """(level, message, figures) for ``/diagnostics``.
 
         WARN while the reference is held for want of updates, or when samples were dropped as
-        malformed or the estimator re-initialised since ``since`` (the last report's counts;
+        malformed or the estimator re-initialised since ``since`` (the last report's figures;
         None: since the start); else OK.
         """
         counts = {'dropped_samples': self.dropped, 'estimator_resets': self.resets}
@@ -210,14 +201,6 @@ class ControllerNode(ConfiguredNode):
         state = 'answering' if self.answered else 'waiting for samples'
         level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
         return level, '; '.join([state] + problems), values
-
-    def _on_diagnostics(self) -> None:
-        level, message, values = self.health(self._reported)
-        self._reported = {k: v for k, v in values.items() if isinstance(v, int)
-                          and not isinstance(v, bool)}
-        self._diagnostics_pub.publish(diagnostics_msg(
-            self.get_clock().now().nanoseconds, f'{self.get_name()}: friction compensation',
-            level, message, values))
 
     # -- answering -------------------------------------------------------------------------
     def _process(self) -> None:

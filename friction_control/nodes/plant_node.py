@@ -32,21 +32,20 @@ import math
 import sys
 import threading
 import time
-from typing import Any
+from typing import Any, Mapping
 
 from rclpy.clock import Clock, ClockType
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticStatus
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
 from ..scenario import ScenarioError
 from ..simulation import SampledPlant, last_sample_index, s_to_ns
 from ..timing import LatenessStats, tighten_timer_slack
-from .common import (CLOCK_TOPIC, COMMAND_TOPIC, DIAGNOSTICS_PERIOD_S, DIAGNOSTICS_TOPIC,
-                     ENCODER_TOPIC, GROUND_TRUTH_TOPIC, QOS, REFERENCE_TOPIC,
-                     SUBSCRIPTION_QOS, ConfigurationError, ConfiguredNode, NodeParameters,
-                     check_combination, diagnostics_msg, encoder_msg, ground_truth_msg,
-                     grown_counts, main_for, ns_to_stamp, parse_command)
+from .common import (CLOCK_TOPIC, COMMAND_TOPIC, ENCODER_TOPIC, GROUND_TRUTH_TOPIC, QOS,
+                     REFERENCE_TOPIC, SUBSCRIPTION_QOS, ConfigurationError, ConfiguredNode,
+                     build_or_raise, encoder_msg, ground_truth_msg, grown_counts, main_for,
+                     ns_to_stamp, parse_command)
 
 STARTUP_POLL_S = 0.05
 """How often the graph is checked for peers before the start (steady time, s)."""
@@ -77,13 +76,8 @@ class PlantNode(ConfiguredNode):
     default_name = 'plant'
 
     def _configure(self) -> None:
-        self.params = NodeParameters(self, ('shared', 'plant'), check=self._check,
-                                     apply=self._apply)
         values = self.params.values
-        reason = check_combination(self._build)
-        if reason is not None:
-            raise ConfigurationError(reason)
-        self.sim = self._build()
+        self.sim = build_or_raise(self._build)
         self.period_ns = s_to_ns(values['sample_period_s'])
         self.samples = last_sample_index(values['duration_s'], self.period_ns)
         """Index n of the last sample: samples 0..n are published, as in ``simulate``."""
@@ -119,9 +113,7 @@ class PlantNode(ConfiguredNode):
         """Why the realtime sampler stopped, if it failed (the process then exits 1)."""
         self.wakeups = LatenessStats(self.period_ns)
         """Realtime: how late the sampler woke against t0 + k Delta."""
-        self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, QOS)
-        self._reported: dict[str, int] = {}
-        self.create_timer(DIAGNOSTICS_PERIOD_S, self._on_diagnostics, clock=self._steady)
+        self.report_health('stage simulator')
         self._startup_began = self._steady.now()
         self._ready_since = None
         self._startup_timer = self.create_timer(STARTUP_POLL_S, self._on_startup_poll,
@@ -138,9 +130,6 @@ class PlantNode(ConfiguredNode):
             raise ConfigurationError(str(exc)) from None
 
     # -- parameters ------------------------------------------------------------------------
-    def _check(self, candidate: dict[str, Any]) -> str | None:
-        return None  # the mutable ones (timeouts) are fully checked by their ranges
-
     def _apply(self, changed: set[str]) -> None:
         if 'lockstep_timeout_s' in changed and self._lockstep_timer is not None:
             self._lockstep_timer.cancel()
@@ -317,12 +306,13 @@ class PlantNode(ConfiguredNode):
         self._next_sample()
 
     # -- health ----------------------------------------------------------------------------
-    def health(self, since: dict[str, int] | None = None) -> tuple[bytes, str, dict[str, Any]]:
+    def health(self, since: Mapping[str, Any] | None = None
+               ) -> tuple[bytes, str, dict[str, Any]]:
         """(level, message, figures) for ``/diagnostics``.
 
         WARN while the force is zeroed for want of commands, or when commands were dropped,
         lockstep waits timed out or realtime wake-ups missed (> Delta/2) since ``since`` (the
-        last report's counts; None: since the start); else OK with the state.
+        last report's figures; None: since the start); else OK with the state.
         """
         with self._lock:
             counts = {'dropped_commands': self.dropped_commands,
@@ -346,14 +336,6 @@ class PlantNode(ConfiguredNode):
                  else 'waiting for controller and reference')
         level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
         return level, '; '.join([state] + problems), values
-
-    def _on_diagnostics(self) -> None:
-        level, message, values = self.health(self._reported)
-        self._reported = {k: v for k, v in values.items() if isinstance(v, int)
-                          and not isinstance(v, bool)}
-        self._diagnostics_pub.publish(diagnostics_msg(
-            self.get_clock().now().nanoseconds, f'{self.get_name()}: stage simulator', level,
-            message, values))
 
     # -- realtime --------------------------------------------------------------------------
     def _now(self) -> int:

@@ -9,7 +9,6 @@ file with a summary on SIGINT or SIGTERM. The file format lives in :mod:`frictio
 
 from __future__ import annotations
 
-import faulthandler
 import functools
 import importlib
 import time
@@ -30,9 +29,8 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 
 from friction_control.bag import BagWriter, COMPRESSIONS, OfferedQos, TopicStats
-from friction_control.nodes.common import (WithMessageInfo, arm_shutdown_watchdog,
-                                           declared_default, descriptor,
-                                           spin_until_shutdown)
+from friction_control.nodes.common import (WithMessageInfo, declared_default, descriptor,
+                                           shutdown_watchdog, spin_until_shutdown)
 from friction_control.parameters import spec
 
 #: Topics recorded by default and their types (``/rosout`` is left out on purpose).
@@ -352,13 +350,10 @@ def main(args: list[str] | None = None) -> None:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        arm_shutdown_watchdog()
-        try:
+        with shutdown_watchdog():
             if node is not None:
                 node.destroy_node()
             rclpy.try_shutdown()
-        finally:
-            faulthandler.cancel_dump_traceback_later()
 
 
 if __name__ == '__main__':

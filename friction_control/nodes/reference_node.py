@@ -32,7 +32,7 @@ from ..reference import Reference, SineReference
 from ..scenario import ScenarioError, build_reference
 from ..simulation import last_sample_index, ns_to_s, s_to_ns
 from .common import (CLOCK_TOPIC, ENCODER_TOPIC, QOS, REFERENCE_TOPIC, SUBSCRIPTION_QOS,
-                     ConfigurationError, ConfiguredNode, NodeParameters, check_combination,
+                     ConfigurationError, ConfiguredNode, build_or_raise, check_combination,
                      main_for, reference_msg, stamp_to_ns)
 
 
@@ -46,13 +46,8 @@ class ReferenceNode(ConfiguredNode):
     default_name = 'reference'
 
     def _configure(self) -> None:
-        self.params = NodeParameters(self, ('shared', 'reference'), check=self._check,
-                                     apply=self._apply)
         values = self.params.values
-        reason = check_combination(lambda: self._build(values))
-        if reason is not None:
-            raise ConfigurationError(reason)
-        self.reference: Reference = self._build(values)
+        self.reference: Reference = build_or_raise(lambda: self._build(values))
         self.lockstep = values['timing_mode'] == 'lockstep'
         self.period_ns = s_to_ns(values['sample_period_s'])
         """Look-ahead step in lockstep (sample_period_s is read-only)."""
