@@ -45,6 +45,10 @@ def _run(cmd: Sequence[str], *, check: bool = True, input_text: str | None = Non
                           input=input_text, timeout=30)
 
 
+SBIN_DIRS = ('/usr/sbin', '/sbin')
+"""Where iproute2 and nftables install ``ip`` and ``nft``."""
+
+
 def namespaces_unavailable() -> str | None:
     """Why two-host tests cannot run here, or None when they can.
 
@@ -53,6 +57,10 @@ def namespaces_unavailable() -> str | None:
     """
     if os.geteuid() != 0:
         return 'network namespaces need root (not running as root)'
+    # ip and nft live in /usr/sbin, which a minimal PATH (cron, env -i, some CI) leaves out;
+    # root may run them from there, and the namespaces' commands inherit this PATH.
+    path = os.environ.get('PATH', '').split(os.pathsep)
+    os.environ['PATH'] = os.pathsep.join(path + [d for d in SBIN_DIRS if d not in path])
     for tool, package in (('ip', 'iproute2'), ('nft', 'nftables')):
         if shutil.which(tool) is None:
             return f'{tool!r} not found (install {package})'
