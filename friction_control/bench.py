@@ -94,9 +94,17 @@ def bench_ceiling(*, quick: bool, domain_id: int) -> dict[str, Any]:
     from .pingpong import run_ring
     count = 1000 if quick else 4000
     out: dict[str, Any] = {}
-    for key, executor in (('pingpong', 'single'), ('pingpong_events_executor', 'events')):
-        result = run_ring(hops=2, count=count, warmup=200, domain_id=domain_id,
-                          executor=executor)
+    from .timing import loop_placement
+    variants = [('pingpong', 'single', []), ('pingpong_events_executor', 'events', [])]
+    loop_cpus = loop_placement().get('plant', [])
+    if loop_cpus:
+        variants.append(('pingpong_one_cpu', 'events', loop_cpus))
+    for key, executor, cpus in variants:
+        for attempt in range(2):  # a ring that hangs (seen once in rclpy 7.1.6) runs again
+            result = run_ring(hops=2, count=count, warmup=200, domain_id=domain_id,
+                              executor=executor, cpus=cpus)
+            if result.ok:
+                break
         if not result.ok:
             raise RuntimeError(f'{key}: {result.figures} exit codes {result.exit_codes}')
         out[key] = result.figures
@@ -123,9 +131,12 @@ def plant_wakeups(log: str) -> dict[str, float]:
 
 
 def bench_lockstep(scenario_path: str, *, duration: float, domain_id: int, log_dir: Path,
-                   profile_dir: Path | None = None) -> dict[str, Any]:
+                   profile_dir: Path | None = None,
+                   placement: dict[str, list[int]] | None = None) -> dict[str, Any]:
     """Samples/s of the full lockstep pipeline (the plant's steady-clock rate from sample 0 to
-    the last) and every process's CPU time per sample while stepping."""
+    the last) and every process's CPU time per sample while stepping.
+
+    :param placement: ``cpu_affinity`` per node (``run --pin``'s); default none."""
     from .faults import Rig, proc_stats, recorded
     bag = log_dir / 'lockstep.mcap'
     if bag.exists():
@@ -133,6 +144,8 @@ def bench_lockstep(scenario_path: str, *, duration: float, domain_id: int, log_d
     rig = Rig(scenario_path, mode='lockstep', duration=duration, domain_id=domain_id,
               log_dir=log_dir, collect=False)
     rig.standard(record=bag)
+    for name, cpus in (placement or {}).items():
+        rig.specs[name].overrides['cpu_affinity'] = cpus
     if profile_dir is not None:
         profile_dir.mkdir(parents=True, exist_ok=True)
         for name in NODES:
@@ -164,10 +177,18 @@ the median ratio is reported (the machine's speed drifts by a factor of two with
 
 def lockstep_round(scenario_path: str, *, quick: bool, duration: float, domain_id: int,
                    log_dir: Path) -> dict[str, Any]:
-    """One ceiling measurement and, right after it, one pipeline run; their ratios."""
+    """One ceiling measurement and, right after it, the pipeline run as ``run`` starts it and
+    pinned as ``run --pin`` does (:func:`~friction_control.timing.loop_placement`); their
+    ratios. Pinned, the pipeline is set against the default ping-pong and against the
+    ping-pong pinned to one CPU as its loop is."""
+    from .timing import loop_placement
     ceiling = bench_ceiling(quick=quick, domain_id=domain_id)
     pipeline = bench_lockstep(scenario_path, duration=duration, domain_id=domain_id,
                               log_dir=log_dir)
+    placement = loop_placement()
+    pinned = (bench_lockstep(scenario_path, duration=duration, domain_id=domain_id,
+                             log_dir=log_dir / 'pinned', placement=placement)
+              if placement else None)
     rate = pipeline['samples_per_s']
     single = ceiling['pingpong']
     events = ceiling['pingpong_events_executor']
@@ -181,7 +202,13 @@ def lockstep_round(scenario_path: str, *, quick: bool, duration: float, domain_i
             cpu_total / events['cpu_us_per_round_trip']),
         'cpu_bound_samples_per_s': cpu_bound,
         'cpu_bound_ratio_to_pingpong': cpu_bound / single['round_trips_per_s'],
-        'core_utilisation': rate / cpu_bound}
+        'core_utilisation': rate / cpu_bound,
+        **({} if pinned is None else {
+            'pinned': pinned, 'placement': placement,
+            'pinned_ratio_to_pingpong': pinned['samples_per_s'] / single['round_trips_per_s'],
+            'pinned_ratio_to_pingpong_one_cpu': (
+                pinned['samples_per_s'] / ceiling['pingpong_one_cpu']['round_trips_per_s']),
+            'pinned_speed_up': pinned['samples_per_s'] / rate})}
 
 
 def profile_summary(profile_dir: Path, top: int = 12) -> dict[str, list[dict[str, Any]]]:
@@ -317,7 +344,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         result['lockstep'] = dict(by_ratio[len(by_ratio) // 2])
         result['lockstep']['rounds'] = [
             {k: r[k] for k in ('ratio_to_pingpong', 'ratio_to_pingpong_events_executor',
-                               'cpu_bound_ratio_to_pingpong', 'core_utilisation')}
+                               'cpu_bound_ratio_to_pingpong', 'core_utilisation',
+                               'pinned_ratio_to_pingpong', 'pinned_ratio_to_pingpong_one_cpu',
+                               'pinned_speed_up') if k in r}
             | {'samples_per_s': r['pipeline']['samples_per_s'],
                'pingpong_round_trips_per_s': r['ceiling']['pingpong']['round_trips_per_s'],
                'pingpong_events_round_trips_per_s': (
@@ -375,12 +404,36 @@ def table(result: dict[str, Any]) -> str:
                      f'{_f(ls["cpu_bound_samples_per_s"], ".0f")} samples/s | ping-pong | '
                      f'{_f(ls["cpu_bound_ratio_to_pingpong"], ".2f")}; cores '
                      f'{_f(100 * ls["core_utilisation"], ".0f")} % busy |')
+        pin = ls.get('pinned')
+        if pin:
+            cpus = ls['placement']
+            lines.append(f'| lockstep samples/s pinned (`run --pin`: plant, controller, '
+                         f'reference on CPU {cpus["plant"]}, recorder on {cpus["recorder"]}) | '
+                         f'{_f(pin["samples_per_s"], ".0f")} | ping-pong '
+                         f'{_f(c["pingpong"]["round_trips_per_s"], ".0f")} RT/s | '
+                         f'{_f(ls["pinned_ratio_to_pingpong"], ".2f")} '
+                         f'({_f(ls["pinned_speed_up"], ".2f")}x unpinned) |')
+            lines.append(f'| same, against the ping-pong pinned to one CPU as the loop is | '
+                         f'{_f(pin["samples_per_s"], ".0f")} | '
+                         f'{_f(c["pingpong_one_cpu"]["round_trips_per_s"], ".0f")} RT/s, '
+                         f'{_f(c["pingpong_one_cpu"]["cpu_us_per_round_trip"], ".0f")} us/RT '
+                         f'| {_f(ls["pinned_ratio_to_pingpong_one_cpu"], ".2f")} |')
+            per = ', '.join(f'{n} {_f(v, ".0f")}' for n, v in pin['cpu_us_per_sample'].items())
+            total, unpinned = pin['cpu_us_per_sample_total'], pl['cpu_us_per_sample_total']
+            lines.append(f'| CPU per lockstep sample pinned (us): {per} | {_f(total, ".0f")} '
+                         f'| unpinned {_f(unpinned, ".0f")} | {_f(total / unpinned, ".2f")} |')
         if len(ls.get('rounds', ())) > 1:
             lines.append('| ratio to ping-pong in each interleaved round (median shown above) | '
                          + ', '.join(_f(r['ratio_to_pingpong'], '.2f') for r in ls['rounds'])
                          + ' | EventsExecutor ping-pong: ' + ', '.join(
                              _f(r['ratio_to_pingpong_events_executor'], '.2f')
                              for r in ls['rounds']) + ' | |')
+            if all('pinned_ratio_to_pingpong' in r for r in ls['rounds']):
+                lines.append('| pinned: ratio to ping-pong in each round | ' + ', '.join(
+                    _f(r['pinned_ratio_to_pingpong'], '.2f') for r in ls['rounds'])
+                    + ' | one-CPU ping-pong: ' + ', '.join(
+                        _f(r['pinned_ratio_to_pingpong_one_cpu'], '.2f') for r in ls['rounds'])
+                    + ' | |')
     rt = result.get('realtime')
     if rt:
         w = rt['wakeup_lateness_frac']

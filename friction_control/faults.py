@@ -447,6 +447,8 @@ class Rig:
             self.node('recorder', overrides={'output': str(record)})
         for name in ('reference', 'controller', 'plant'):
             self.node(name)
+        # The plant waits for its recording readers, as under ``run``.
+        self.specs['plant'].overrides['wait_for_recorders'] = int(self._collect) + bool(record)
         return self
 
     def env(self) -> dict[str, str]:

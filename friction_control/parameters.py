@@ -43,6 +43,13 @@ class ParameterSpec:
     def kind(self) -> type:
         return type(self.default)
 
+    @property
+    def element(self) -> type | None:
+        """The element type of a list parameter (None for scalars)."""
+        if self.kind is not list:
+            return None
+        return {_STRING_LIST: str, _INT_LIST: int}.get(self.choices, float)
+
     def check(self, value: Any) -> Any:
         """Return ``value`` converted to the parameter's type, or raise ``ValueError`` saying why.
 
@@ -71,8 +78,16 @@ class ParameterSpec:
         elif kind is list:
             if not isinstance(value, (list, tuple)):
                 raise ValueError(f'{self.name}: expected a list, got {value!r}')
-            element = str if self.choices == ('str',) else float
-            if element is float:
+            element = self.element
+            if element is int:
+                if any(isinstance(v, bool) or not isinstance(v, int) for v in value):
+                    raise ValueError(f'{self.name}: expected a list of integers, got {value!r}')
+                value = [int(v) for v in value]
+                for v in value:
+                    if self.low is not None and v < self.low:
+                        raise ValueError(f'{self.name}: entries must be >= {self.low:g}, '
+                                         f'got {v}')
+            elif element is float:
                 if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value):
                     raise ValueError(f'{self.name}: expected a list of numbers, got {value!r}')
                 value = [float(v) for v in value]
@@ -96,6 +111,15 @@ def _p(*args: Any, **kwargs: Any) -> ParameterSpec:
 
 
 _STRING_LIST = ('str',)  # marker in ``choices`` for a string-array parameter
+_INT_LIST = ('int',)  # marker in ``choices`` for an integer-array parameter
+
+
+def _cpu_affinity() -> ParameterSpec:
+    """Every node's own ``cpu_affinity`` (per node, not ``/**``: placement differs by node)."""
+    return _p('cpu_affinity', [], "CPUs (Linux numbers) this node's process and all its "
+              "threads, DDS ones included, may run on, like ros2_control's cpu_affinity; "
+              'empty: any (run --pin sets it, see the README)', 0, None, choices=_INT_LIST)
+
 
 SPECS: dict[str, tuple[ParameterSpec, ...]] = {
     'shared': (
@@ -124,6 +148,7 @@ SPECS: dict[str, tuple[ParameterSpec, ...]] = {
            '(full-state variant) besides the position encoder'),
     ),
     'plant': (
+        _cpu_affinity(),
         _p('initial_position_m', 0.0, 'Initial position x(0) (m)', -1e9, 1e9),
         _p('initial_velocity_m_s', 0.0, "Initial velocity x'(0) (m/s)", -1e9, 1e9),
         _p('external_force.sine_amplitude_n', 0.0, 'Amplitude A of tau1 = A sin(Omega t) (N)',
@@ -157,8 +182,14 @@ SPECS: dict[str, tuple[ParameterSpec, ...]] = {
            'sample before continuing with the last one (s)', 1e-3, 1e3, read_only=False),
         _p('startup_timeout_s', 30.0, 'Lockstep: wall-clock wait for the controller and '
            'reference to be discovered before stepping anyway (s)', 0.0, 1e4),
+        _p('wait_for_recorders', 0, 'Before sample 0, also wait (up to startup_timeout_s) '
+           'for this many recording readers (subscribers of /plant/ground_truth other than '
+           "the controller: the recorder, ros2 bag record, run's collector), so that none "
+           "discovers the plant late and misses samples beyond the publishers' history",
+           0, 100),
     ),
     'controller': (
+        _cpu_affinity(),
         _p('law', 'force_balance', 'force_balance: eqs. 9-10; ideal: eq. 6 (oracle baseline, '
            'reads ground truth); pd: no friction compensation; none: open loop, tau2 = 0',
            choices=('force_balance', 'ideal', 'pd', 'none')),
@@ -218,6 +249,7 @@ SPECS: dict[str, tuple[ParameterSpec, ...]] = {
            'counts as at rest (m/s); above the velocity noise', 0.0, 1e3),
     ),
     'reference': (
+        _cpu_affinity(),
         _p('shape', 'sine', 'Reference y(t): sine (offset + B sin(Omega_bar t + phase)), '
            'constant (offset) or point_to_point (quintic moves through waypoints)',
            choices=('sine', 'constant', 'point_to_point')),
@@ -233,6 +265,7 @@ SPECS: dict[str, tuple[ParameterSpec, ...]] = {
         _p('publish_rate_hz', 100.0, 'Realtime: rate of the reference topic (Hz)', 0.1, 1e4),
     ),
     'recorder': (
+        _cpu_affinity(),
         _p('output', '', 'Bag to write: a path ending in .mcap is a bare MCAP file, any other '
            'path a bag directory with <name>_0.mcap and metadata.yaml; empty: '
            'friction_control_<date-time> in the working directory'),
@@ -272,16 +305,18 @@ def markdown_table() -> str:
         out.append('| name | type | default | range / choices | live | description |')
         out.append('|---|---|---|---|---|---|')
         for s in SPECS[section]:
-            if s.choices and s.choices != _STRING_LIST:
+            if s.choices and s.kind is not list:
                 allowed = ', '.join(s.choices)
+            elif s.kind is list and s.low is not None:
+                allowed = f'entries >= {s.low:g}'
             elif s.low is not None or s.high is not None:
                 low = '-inf' if s.low is None else f'{s.low:g}'
                 high = 'inf' if s.high is None else f'{s.high:g}'
                 allowed = f'[{low}, {high}]'
             else:
                 allowed = ''
-            kind = {float: 'double', int: 'integer', bool: 'bool', str: 'string'}.get(
-                s.kind, 'string[]' if s.choices == _STRING_LIST else 'double[]')
+            names = {float: 'double', int: 'integer', bool: 'bool', str: 'string'}
+            kind = f'{names[s.element]}[]' if s.kind is list else names[s.kind]
             default = repr(s.default) if not isinstance(s.default, str) else f"'{s.default}'"
             live = '' if s.read_only else 'yes'
             out.append(f'| `{s.name}` | {kind} | `{default}` | {allowed} | {live} | '

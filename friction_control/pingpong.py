@@ -55,8 +55,13 @@ def _make_executor(kind: str, context):  # noqa: ANN001, ANN202
 
 
 def member(index: int, hops: int, count: int, warmup: int, executor_kind: str,
-           timeout_s: float) -> int:
-    """Run one ring member in this process; member 0 prints the figures as one JSON line."""
+           timeout_s: float, cpus: Sequence[int] = ()) -> int:
+    """Run one ring member in this process; member 0 prints the figures as one JSON line.
+
+    :param cpus: pin the process to these CPUs first (as the nodes' ``cpu_affinity``).
+    """
+    from .timing import pin_process
+    pin_process(cpus)
     import rclpy
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
@@ -187,12 +192,17 @@ class RingResult:
 def run_ring(*, hops: int = 2, count: int = 2000, warmup: int = 200, domain_id: int = 77,
              executor: str = 'single', timeout_s: float = 120.0,
              prefixes: Sequence[Sequence[str]] | None = None,
-             envs: Sequence[dict[str, str]] | None = None) -> RingResult:
+             envs: Sequence[dict[str, str]] | None = None,
+             cpus: Sequence[int] = ()) -> RingResult:
     """Start ``hops`` member processes and return member 0's figures.
+
+    A ring that does not finish within ``timeout_s`` (plus a margin) is killed and reported
+    as an error result, not raised.
 
     :param prefixes: per member, a command prefix (e.g. ``['ip', 'netns', 'exec', 'a']``) so
         members can run in different network namespaces; default none.
     :param envs: per member, the environment; default :func:`ros_env` on ``domain_id``.
+    :param cpus: pin every member to these CPUs (empty: no pinning).
     """
     procs: list[subprocess.Popen] = []
     try:
@@ -202,10 +212,18 @@ def run_ring(*, hops: int = 2, count: int = 2000, warmup: int = 200, domain_id: 
             cmd = prefix + [sys.executable, '-m', 'friction_control.pingpong', '--member',
                             str(i), '--hops', str(hops), '--count', str(count), '--warmup',
                             str(warmup), '--executor', executor, '--timeout', str(timeout_s)]
+            if cpus:
+                cmd += ['--cpus', ','.join(str(c) for c in cpus)]
             procs.append(subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE,
                                           stderr=subprocess.PIPE, text=True))
         procs.reverse()
-        out, err = procs[0].communicate(timeout=timeout_s + 30)
+        try:
+            out, err = procs[0].communicate(timeout=timeout_s + 30)
+        except subprocess.TimeoutExpired:
+            procs[0].kill()
+            procs[0].communicate()
+            return RingResult({'error': f'member 0 still running {timeout_s + 30:g} s after '
+                                        f'the start: killed'}, [procs[0].returncode])
         codes = [procs[0].returncode]
         member_cpu = []
         for p in procs[1:]:
@@ -242,14 +260,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--executor', choices=EXECUTORS, default='single')
     parser.add_argument('--domain', type=int, default=77, help='ROS_DOMAIN_ID')
     parser.add_argument('--timeout', type=float, default=120.0, help='give up after (s)')
+    parser.add_argument('--cpus', default='',
+                        help='pin every member to these CPUs, comma-separated (e.g. 0)')
     args = parser.parse_args(argv)
     if args.hops < 2:
         parser.error('--hops must be >= 2')
+    try:
+        cpus = [int(c) for c in args.cpus.split(',') if c.strip()]
+    except ValueError:
+        parser.error(f'--cpus: expected comma-separated CPU numbers, got {args.cpus!r}')
     if args.member is not None:
         return member(args.member, args.hops, args.count, args.warmup, args.executor,
-                      args.timeout)
+                      args.timeout, cpus)
     result = run_ring(hops=args.hops, count=args.count, warmup=args.warmup,
-                      domain_id=args.domain, executor=args.executor, timeout_s=args.timeout)
+                      domain_id=args.domain, executor=args.executor, timeout_s=args.timeout,
+                      cpus=cpus)
     print(json.dumps({**result.figures, 'exit_codes': result.exit_codes}, indent=2))
     return 0 if result.ok else 1
 

@@ -27,7 +27,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any, Mapping
+from typing import IO, Any, Mapping, Sequence
 
 import numpy as np
 
@@ -36,6 +36,7 @@ from .reference import ReferenceSample
 from .cli import add_scenario_arguments, load_scenario
 from .scenario import Scenario
 from .simulation import last_sample_index, s_to_ns, write_trajectory_csv
+from .timing import loop_placement, pin_process
 
 NODES = ('reference', 'controller', 'plant')
 """Started in this order; the plant waits for the others anyway."""
@@ -194,6 +195,10 @@ class NodeProcess:
         return '\n'.join(text.splitlines()[-lines:])
 
 
+BOOKKEEPING_PERIOD_S = 0.02
+"""How often ``run`` decodes what its collector took and checks the nodes (s)."""
+
+
 def run_overrides(name: str, mode: str, duration: float) -> dict[str, Any]:
     """The parameters a run sets on node ``name`` besides its scenario file.
 
@@ -307,6 +312,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         help='record the run with the recorder node into this file')
     parser.add_argument('--trajectory', metavar='FILE.csv',
                         help='write one row per sample, as simulate --trajectory does')
+    parser.add_argument('--pin', action='store_true',
+                        help='pin plant, controller and reference to one CPU and the recorder '
+                        '(and this command) to the others (cpu_affinity); in lockstep this '
+                        "avoids cross-CPU wake-ups, see the README's benchmarks")
     parser.add_argument('--log-dir', default=None,
                         help='directory for the node logs; default <out>.logs or a temporary '
                         'directory')
@@ -343,6 +352,14 @@ def execute(args: argparse.Namespace) -> int:
     log_dir.mkdir(parents=True, exist_ok=True)
     print(f'run: {mode}, {duration:g} s of {args.scenario} in ROS domain {domain_id}; node '
           f'logs in {log_dir}', file=sys.stderr)
+    placement: dict[str, list[int]] = {}
+    if args.pin:
+        placement = loop_placement()
+        if placement:
+            print(f'run: plant, controller and reference on CPU {placement["plant"]}, '
+                  f'recorder and collector on CPU {placement["recorder"]}', file=sys.stderr)
+        else:
+            print('run: --pin: only one CPU available, nothing to pin', file=sys.stderr)
     started = time.perf_counter()
     expected = sample_count(scenario, duration) + 1
     for attempt in range(1, ATTEMPTS + 1):
@@ -350,7 +367,7 @@ def execute(args: argparse.Namespace) -> int:
         try:
             recording, unanswered = run_nodes(
                 scenario, args.scenario, mode=mode, duration=duration, domain_id=domain_id,
-                log_dir=log_dir, out=args.out)
+                log_dir=log_dir, out=args.out, placement=placement)
         except MissedStart as exc:
             if not retry:
                 print(f'error: {exc}', file=sys.stderr)
@@ -400,9 +417,12 @@ def remove_output(out: str | None) -> None:
 
 
 def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: float,
-              domain_id: int, log_dir: Path, out: str | None = None) -> tuple[Recording, int]:
+              domain_id: int, log_dir: Path, out: str | None = None,
+              placement: Mapping[str, Sequence[int]] | None = None) -> tuple[Recording, int]:
     """Start the nodes, collect until the plant is done, stop them; the recording.
 
+    :param placement: CPUs per node name (``cpu_affinity``), e.g.
+        :func:`~friction_control.timing.loop_placement`; default none.
     :returns: the recording and the number of samples the controller did not answer.
     :raises RunError: when a node dies, the plant never starts or stalls.
     """
@@ -424,6 +444,7 @@ def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: fl
     processes: list[NodeProcess] = []
     collector = None
     executor = None
+    original_cpus: list[int] = []
     try:
         collector = make_collector(context)
         # The collector takes five topics at the sample rate while the nodes compete for two
@@ -437,6 +458,10 @@ def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: fl
 
         def start(name: str) -> None:
             overrides = run_overrides(name, mode, duration)
+            if name == 'plant':
+                overrides['wait_for_recorders'] = 2 if out else 1  # collector (+ recorder)
+            if placement and placement.get(name):
+                overrides['cpu_affinity'] = list(placement[name])
             if name == 'recorder':
                 overrides['output'] = out
             log_path = log_dir / f'{name}.log'
@@ -468,12 +493,22 @@ def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: fl
                                f'{first_sample_s:g} s; see the logs in {log_dir}')
             executor.spin_once(timeout_sec=0.02)
         start('plant')
+        if placement and placement.get('recorder'):
+            # This process's collector runs beside the recorder. Pinned only now, as children
+            # inherit the mask (the restoring below lets a retry start its nodes unpinned).
+            original_cpus = sorted(os.sched_getaffinity(0))
+            pin_process(placement['recorder'])
         rec = collector.recording
         last_progress = begin
         seen = 0
         final_at = None
         while True:
-            executor.spin_once(timeout_sec=0.02)
+            # Take every message that arrives for BOOKKEEPING_PERIOD_S, then do the checks
+            # once: checking after each message (a log read, four polls) made this collector
+            # the slowest reader, which lost samples once the loop ran fast (--pin).
+            until = time.monotonic() + BOOKKEEPING_PERIOD_S
+            while time.monotonic() < until:
+                executor.spin_once(timeout_sec=BOOKKEEPING_PERIOD_S)
             collector.decode()
             now = time.monotonic()
             check_alive()
@@ -511,6 +546,8 @@ def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: fl
         if collector is not None:
             collector.destroy_node()
         rclpy.try_shutdown(context=context)
+        if original_cpus:
+            pin_process(original_cpus, allowed=original_cpus)
     unclean = {name: code for name, code in codes.items() if code not in (0, -2, 130)}
     if unclean:
         print(f'warning: nodes did not stop cleanly on SIGINT: {unclean}; see {log_dir}',

@@ -1,17 +1,22 @@
-"""Loop timing as rttest reports it: how late each wake-up came against the schedule t0 + k T.
+"""Loop timing as rttest reports it: how late each wake-up came against the schedule t0 + k T;
+and where the loop runs.
 
 :class:`LatenessStats` keeps running figures in constant memory (Welford's mean and variance,
 a fixed histogram for percentiles), so a realtime plant can keep them for hours and report
 them when it stops; the figures are fractions of the period, the way ros2/demos'
-pendulum_control judges jitter. No ROS here.
+pendulum_control judges jitter. :func:`tighten_timer_slack`, :func:`pin_process` and
+:func:`loop_placement` are the OS settings a loop needs (timer slack, CPU affinity). No ROS
+here.
 """
 from __future__ import annotations
 
 import ctypes
 import ctypes.util
 import math
+import os
 import re
 import sys
+from typing import Iterable
 
 PR_SET_TIMERSLACK = 29
 """``prctl`` option (linux/prctl.h): the calling thread's timer slack in ns."""
@@ -31,6 +36,57 @@ def tighten_timer_slack(slack_ns: int = 1) -> bool:
         return libc.prctl(PR_SET_TIMERSLACK, int(slack_ns), 0, 0, 0) == 0
     except (OSError, AttributeError):
         return False
+
+
+def pin_process(cpus: Iterable[int], *, allowed: Iterable[int] | None = None) -> list[int]:
+    """Restrict this process, every thread it has (DDS threads too) and every thread it will
+    start to ``cpus``; return them sorted. Empty: leave the placement alone, return [].
+
+    ``sched_setaffinity`` acts on one thread, and a ROS process has a dozen by the time its
+    parameters are known, so each thread in ``/proc/self/task`` is set (threads started later
+    inherit the setting). Linux only.
+
+    :param allowed: the CPUs that may be asked for; default those this thread may use now
+        (give the earlier set to undo a pinning).
+    :raises ValueError: naming the CPUs this process may use, if ``cpus`` asks for others.
+    """
+    wanted = sorted(set(int(c) for c in cpus))
+    if not wanted:
+        return []
+    if not hasattr(os, 'sched_setaffinity'):
+        raise ValueError('cpu_affinity needs Linux (sched_setaffinity)')
+    allowed = sorted(os.sched_getaffinity(0) if allowed is None else allowed)
+    outside = [c for c in wanted if c not in allowed]
+    if outside:
+        raise ValueError(f'cpu_affinity {wanted}: CPU {outside} not available to this process '
+                         f'(it may run on {allowed})')
+    try:
+        threads = [int(t) for t in os.listdir('/proc/self/task')]
+    except OSError:
+        threads = [0]
+    for tid in threads:
+        try:
+            os.sched_setaffinity(tid, wanted)
+        except ProcessLookupError:
+            pass  # the thread ended meanwhile
+    return wanted
+
+
+def loop_placement(allowed: Iterable[int] | None = None) -> dict[str, list[int]]:
+    """The lockstep placement ``run --pin`` and the bench use: plant, controller and reference
+    share the first CPU this process may use, the recorder gets the rest (empty when only one
+    CPU is available: pinning then changes nothing).
+
+    The lockstep loop is a chain of wake-ups (sample, command, sample, ...) that never runs
+    two links at once, so one CPU loses it no parallelism, and a wake-up on the same CPU is
+    much cheaper than one across CPUs (measured: a ping-pong is 3x faster on one CPU of a
+    2-vCPU VM); the recorder only consumes and runs beside it.
+    """
+    cpus = sorted(os.sched_getaffinity(0) if allowed is None else allowed)
+    if len(cpus) < 2:
+        return {}
+    loop = [cpus[0]]
+    return {'plant': loop, 'controller': loop, 'reference': loop, 'recorder': cpus[1:]}
 
 
 SUMMARY_KEYS = ('mean', 'std', 'min', 'p50', 'p99', 'max')

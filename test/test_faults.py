@@ -48,6 +48,12 @@ def _clean(codes: dict[str, int]) -> bool:
     return all(code in (0, -2, 130) for code in codes.values())
 
 
+def _unclean(rig: Rig, codes: dict[str, int]) -> str:
+    """The exit codes and the log tail of each node that did not stop cleanly."""
+    return f'{codes}' + ''.join(f'\n--- {name} (exit {code}):\n{rig.log(name)[-3000:]}'
+                                for name, code in codes.items() if code not in (0, -2, 130))
+
+
 def _tracking_rms(rec: dict[str, dict[int, Any]], start_s: float) -> float:
     """RMS of x - y over the samples from ``start_s`` (s after the first), y as the controller
     used it (its state), x the true position."""
@@ -108,7 +114,7 @@ def test_controller_killed_and_restarted(tmp_path: Path, domain_id: int) -> None
         rig.start('controller')
         assert rig.wait_done(STARTUP_S + 3 * duration), rig.log('plant')[-2000:]
         codes = rig.stop()
-    assert _clean(codes), codes
+    assert _clean(codes), _unclean(rig, codes)
     rec = recorded(out)
     stamps, truth = _series(rec, '/plant/ground_truth')
     # The plant never stopped publishing and the recorder never stopped recording (it may
@@ -215,7 +221,7 @@ def test_reference_stall_holds_then_resumes_without_jump(
         rig.signal('reference', signal.SIGCONT)
         assert rig.wait_done(STARTUP_S + 3 * duration), rig.log('plant')[-2000:]
         codes = rig.stop()
-    assert _clean(codes), codes
+    assert _clean(codes), _unclean(rig, codes)
     rec = recorded(out)
     refs = np.array(sorted(rec['/reference']), dtype=np.int64)
     gap = int(np.argmax(np.diff(refs)))
@@ -286,7 +292,7 @@ def test_malformed_commands_and_samples_are_dropped(tmp_path: Path, domain_id: i
     commands = [c for c in bad_commands() if c[0] != 'huge']
     samples = bad_encoder_samples()
     rig, codes, rec = _inject(tmp_path, domain_id, commands, samples)
-    assert _clean(codes), codes
+    assert _clean(codes), _unclean(rig, codes)
     plant_log, controller_log = rig.log('plant'), rig.log('controller')
     done = log_lines(plant_log, r' done: ')
     assert done and f'{5 * len(commands)} malformed commands dropped' in done[0], done
@@ -305,7 +311,7 @@ def test_huge_command_is_not_integrated(tmp_path: Path, domain_id: int) -> None:
     """A finite but absurd command (1e300 N) is dropped or clamped, not integrated."""
     commands = [c for c in bad_commands() if c[0] == 'huge']
     rig, codes, rec = _inject(tmp_path, domain_id, commands, [], rounds=1)
-    assert _clean(codes), codes
+    assert _clean(codes), _unclean(rig, codes)
     _, truth = _series(rec, '/plant/ground_truth')
     assert _truth_finite(rec)
     assert max(abs(row['applied_force']) for row in truth) < 1e3
@@ -356,7 +362,7 @@ def test_sigint_mid_realtime_run_ends_every_node_cleanly(tmp_path: Path, domain_
         assert rig.wait_stepping(STARTUP_S)
         rig.spin(2.0)
         codes = rig.stop()
-    assert _clean(codes), codes
+    assert _clean(codes), _unclean(rig, codes)
     for name in codes:
         assert 'Traceback' not in rig.log(name), (name, rig.log(name)[-2000:])
     assert recorded(out)['#count']['/encoder'] > 100

@@ -169,6 +169,8 @@ def test_stability_is_checked_by_the_core(ros_context: Any) -> None:
     ({'g1': -1.0}, ('g1',)),                   # out of range
     ({'law': 'bogus'}, ('law', 'one of')),     # not a choice
     ({'measure_velocity': False}, ('position_only',)),  # full_state needs a velocity sensor
+    ({'cpu_affinity': [100_000]}, ('cpu_affinity', 'not available')),  # no such CPU
+    ({'cpu_affinity': [-1]}, ('cpu_affinity', '>= 0')),
 ])
 def test_bad_node_parameters_raise_configuration_error(ros_context: Any,
                                                        overrides: dict[str, Any],
@@ -196,6 +198,89 @@ def test_malformed_parameter_files_are_rejected(tmp_path: Path, node_env: dict[s
     assert proc.returncode == 2, proc.stderr
     assert 'Traceback' not in proc.stderr, proc.stderr
     assert all(w in proc.stderr for w in words), proc.stderr
+
+
+@pytest.mark.skipif(not hasattr(__import__('os'), 'sched_setaffinity'), reason='Linux only')
+@pytest.mark.parametrize('module', ['controller_node', 'recorder_node'])
+def test_cpu_affinity_pins_every_thread_of_the_node(tmp_path: Path, node_env: dict[str, str],
+                                                    module: str) -> None:
+    """A node process started with cpu_affinity runs all its threads (DDS ones too) there."""
+    import os
+    import signal
+    cpu = sorted(os.sched_getaffinity(0))[-1]
+    args = ['--params-file', str(scenario_path(FIG3))] if module == 'controller_node' else [
+        '-p', f'output:={tmp_path / "pinned.mcap"}']
+    log = tmp_path / 'node.log'
+    with open(log, 'wb') as out:
+        proc = subprocess.Popen([sys.executable, '-m', f'friction_control.nodes.{module}',
+                                 '--ros-args', *args, '-p', f'cpu_affinity:=[{cpu}]'],
+                                env=node_env, cwd=REPO, stdout=out, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + WAIT_S
+        while 'process pinned to CPU' not in log.read_text() and time.monotonic() < deadline:
+            assert proc.poll() is None, log.read_text()
+            time.sleep(0.1)
+        assert f'process pinned to CPU [{cpu}]' in log.read_text()
+        masks = {tid: os.sched_getaffinity(int(tid))
+                 for tid in os.listdir(f'/proc/{proc.pid}/task')}
+        assert len(masks) > 3 and all(m == {cpu} for m in masks.values()), masks
+    finally:
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=WAIT_S) == 0, log.read_text()
+
+
+@pytest.mark.parametrize('args, words', [
+    (['-p', 'cpu_affinity:=[100000]'], ('cpu_affinity', 'not available')),
+    (['-p', 'compression:=lz4'], ('compression',)),
+])
+def test_recorder_refuses_bad_parameters_with_a_message(tmp_path: Path, node_env: dict[str, str],
+                                                        args: list[str],
+                                                        words: tuple[str, ...]) -> None:
+    proc = subprocess.run(
+        [sys.executable, '-m', 'friction_control.nodes.recorder_node', '--ros-args',
+         '-p', f'output:={tmp_path / "x.mcap"}', *args], env=node_env, cwd=REPO,
+        capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    assert 'Traceback' not in proc.stderr and proc.stderr.startswith('error: '), proc.stderr
+    assert all(w in proc.stderr for w in words), proc.stderr
+    assert not (tmp_path / 'x.mcap').exists()
+
+
+def test_recorder_never_overwrites_a_bag(tmp_path: Path, node_env: dict[str, str]) -> None:
+    existing = tmp_path / 'x.mcap'
+    existing.write_bytes(b'keep me')
+    proc = subprocess.run(
+        [sys.executable, '-m', 'friction_control.nodes.recorder_node', '--ros-args',
+         '-p', f'output:={existing}'], env=node_env, cwd=REPO, capture_output=True, text=True,
+        timeout=60)
+    assert proc.returncode == 2 and 'exists' in proc.stderr, proc.stderr
+    assert 'Traceback' not in proc.stderr
+    assert existing.read_bytes() == b'keep me'
+
+
+# -- plant: start-up ---------------------------------------------------------------------------
+def test_plant_waits_for_its_recording_readers(ros_context: Any) -> None:
+    """wait_for_recorders: with controller and reference there, sample 0 waits for the
+    recording readers (a controller's own ground-truth subscription does not count)."""
+    plant, fake, executor = plant_with_fake(ros_context, lambda k: [command([0.0])],
+                                            duration=0.05, wait_for_recorders=1)
+    recorder = None
+    try:
+        spin_until(executor, lambda: plant.started, timeout=3.0)  # > STARTUP_GRACE_S
+        assert not plant.started
+        assert any('1 recording readers of /plant/ground_truth (0 seen)' in m
+                   for m in plant._peers())
+        recorder = Node('recorder_like', context=ros_context)
+        recorder.create_subscription(JointState, common.GROUND_TRUTH_TOPIC, lambda _: None,
+                                     common.COLLECTOR_QOS)
+        executor.add_node(recorder)
+        assert spin_until(executor, lambda: plant.done)
+        assert 0 in fake.truth  # nothing was missed
+    finally:
+        executor.shutdown()
+        for node in (recorder, fake, plant):
+            if node is not None:
+                node.destroy_node()
 
 
 # -- plant: commands ---------------------------------------------------------------------------

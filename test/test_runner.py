@@ -82,3 +82,35 @@ def test_out_starts_the_recorder(tmp_path: Path, node_env: dict[str, str]) -> No
     assert json.loads(proc.stdout)['output'] == str(out)
     assert out.stat().st_size > 0
     assert (tmp_path / 'runs' / 'short.logs' / 'recorder.log').exists()
+
+
+@pytest.mark.skipif(len(__import__('os').sched_getaffinity(0)) < 2
+                    if hasattr(__import__('os'), 'sched_getaffinity') else True,
+                    reason='--pin needs Linux and at least two CPUs to separate')
+def test_pinned_run_records_everything_and_equals_simulate(tmp_path: Path,
+                                                           node_env: dict[str, str]) -> None:
+    """run --pin: loop nodes on one CPU, recorder and collector on the others; same numbers,
+    every sample in the bag and in the collector (the plant waits for both readers)."""
+    from friction_control.faults import recorded
+    from friction_control.timing import loop_placement
+    path = scenario_path('paper_fig3_full_state')
+    duration = 20.0
+    out = tmp_path / 'pinned.mcap'
+    proc = run([str(path), '--duration', str(duration), '--json', '--pin', '--out', str(out),
+                '--log-dir', str(tmp_path / 'logs')], node_env)
+    assert proc.returncode == 0, proc.stderr
+    metrics = json.loads(proc.stdout)
+    want = simulate(Scenario.from_file(path), duration=duration)
+    n = len(want['t'])
+    assert metrics['samples_received'] == n and metrics['unanswered_samples'] == 0
+    for key, value in compute_metrics(want).items():
+        if isinstance(value, float):
+            assert metrics[key] == pytest.approx(value, abs=1e-9), key
+    counts = recorded(out)['#count']
+    assert all(counts[t] == n for t in ('/encoder', '/plant/ground_truth', '/force_command',
+                                        '/reference', '/controller/state', '/clock')), counts
+    placement = loop_placement()
+    for name in ('plant', 'controller', 'reference', 'recorder'):
+        log = (tmp_path / 'logs' / f'{name}.log').read_text()
+        assert f'process pinned to CPU {placement[name]}' in log, name
+    assert 'Traceback' not in proc.stderr

@@ -126,6 +126,10 @@ def test_paper_file_round_trips():
     ('plant', 'encoder.seed', 1.5, r'encoder\.seed: expected an integer'),
     ('controller', 'law', 'fuzzy', r'law: must be one of'),
     ('/**', 'normal_load.table_x_m', 'abc', r'normal_load\.table_x_m: expected a list'),
+    ('plant', 'cpu_affinity', [0.5], r'cpu_affinity: expected a list of integers'),
+    ('reference', 'cpu_affinity', [True], r'cpu_affinity: expected a list of integers'),
+    ('controller', 'cpu_affinity', [-1], r'cpu_affinity: entries must be >= 0'),
+    ('plant', 'wait_for_recorders', -1, r'wait_for_recorders: must be >= 0'),
     # negative or out-of-range physics
     ('/**', 'mass_kg', -1.0, r'mass_kg: must be >= '),
     ('/**', 'friction.beta1_n', -0.5, r'friction\.beta1_n: must be >= 0'),

@@ -69,3 +69,75 @@ def test_timer_slack_is_set_for_the_calling_thread() -> None:
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                          check=True, cwd=REPO).stdout.split()
     assert out[1:] == ['True', '7'] and out[0] != '7'
+
+
+# -- placement ---------------------------------------------------------------------------------
+PIN_CHILD = """
+import json, os, sys, threading
+from friction_control.timing import pin_process
+
+def masks():
+    return [sorted(os.sched_getaffinity(int(t))) for t in os.listdir('/proc/self/task')]
+
+started, stop = threading.Event(), threading.Event()
+early = threading.Thread(target=lambda: (started.set(), stop.wait()))
+early.start()
+started.wait()  # a thread that exists before the pinning
+original = sorted(os.sched_getaffinity(0))
+try:
+    pinned = pin_process(json.loads(sys.argv[1]))
+except ValueError as exc:
+    print(json.dumps({'error': str(exc)}))
+    stop.set()
+    sys.exit(0)
+later = []
+late = threading.Thread(target=lambda: later.append(sorted(os.sched_getaffinity(0))))
+late.start()
+late.join()
+threads = masks()
+pin_process(original, allowed=original)
+restored = sorted(set(map(tuple, masks())))
+stop.set()
+early.join()
+print(json.dumps({'pinned': pinned, 'threads': threads, 'later': later[0],
+                  'restored': [list(r) for r in restored], 'original': original}))
+"""
+
+
+def pin_child(cpus: list[int]) -> dict:
+    """Pin a child process (never this one: it would slow the rest of the suite)."""
+    import json
+    out = subprocess.run([sys.executable, '-c', PIN_CHILD, json.dumps(cpus)], cwd=REPO,
+                         capture_output=True, text=True, check=True).stdout
+    return json.loads(out)
+
+
+@pytest.mark.skipif(not hasattr(__import__('os'), 'sched_setaffinity'), reason='Linux only')
+def test_pinning_covers_every_thread_and_can_be_undone() -> None:
+    import os
+    allowed = sorted(os.sched_getaffinity(0))
+    cpu = allowed[-1]
+    got = pin_child([cpu, cpu])
+    assert got['pinned'] == [cpu]
+    assert len(got['threads']) >= 2 and all(t == [cpu] for t in got['threads'])
+    assert got['later'] == [cpu]  # threads started afterwards inherit it
+    assert got['restored'] == [got['original']]
+    assert pin_child([])['pinned'] == []  # empty: placement left alone
+    if len(got['original']) > 1:
+        assert got['original'] != [cpu]
+
+
+@pytest.mark.skipif(not hasattr(__import__('os'), 'sched_setaffinity'), reason='Linux only')
+def test_pinning_to_an_unavailable_cpu_says_which_are_available() -> None:
+    import os
+    allowed = sorted(os.sched_getaffinity(0))
+    error = pin_child([max(allowed) + 1000])['error']
+    assert f'CPU [{max(allowed) + 1000}] not available' in error and str(allowed) in error
+
+
+def test_loop_placement_puts_the_loop_on_one_cpu_and_the_recorder_beside_it() -> None:
+    from friction_control.timing import loop_placement
+    assert loop_placement([3, 1]) == {'plant': [1], 'controller': [1], 'reference': [1],
+                                      'recorder': [3]}
+    assert loop_placement(range(4))['recorder'] == [1, 2, 3]
+    assert loop_placement([5]) == {}  # one CPU: nothing to separate

@@ -39,6 +39,7 @@ from ..parameters import SPECS, ParameterSpec, defaults
 from ..reference import ReferenceSample
 from ..scenario import Scenario, ScenarioError
 from ..simulation import GroundTruth
+from ..timing import pin_process
 
 T = TypeVar('T')
 
@@ -128,6 +129,7 @@ class ConfiguredNode(Node):
         try:
             self.params = NodeParameters(self, ('shared', self.default_name),
                                          check=self._check, apply=self._apply)
+            self.cpus = apply_cpu_affinity(self, self.params.values['cpu_affinity'])
             self._configure()
         except ConfigurationError:
             self.destroy_node()
@@ -164,6 +166,21 @@ class ConfiguredNode(Node):
 
         self.create_timer(DIAGNOSTICS_PERIOD_S, report,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
+def apply_cpu_affinity(node: Node, cpus: Sequence[int]) -> list[int]:
+    """Pin the node's process to ``cpus`` (parameter ``cpu_affinity``; empty: no change) and
+    log it; the CPUs pinned to, sorted.
+
+    :raises ConfigurationError: if the process may not run on them.
+    """
+    try:
+        pinned = pin_process(cpus)
+    except ValueError as exc:
+        raise ConfigurationError(str(exc)) from None
+    if pinned:
+        node.get_logger().info(f'process pinned to CPU {pinned}')
+    return pinned
 
 
 # -- time --------------------------------------------------------------------------------------
@@ -326,8 +343,10 @@ def descriptor(spec: ParameterSpec) -> ParameterDescriptor:
     if spec.kind is str and spec.choices:
         d.additional_constraints = f'one of: {", ".join(spec.choices)}'
     elif spec.kind is list:
-        d.additional_constraints = ('list of strings' if spec.choices == ('str',)
-                                    else 'list of numbers')
+        d.additional_constraints = {str: 'list of strings', int: 'list of integers'}.get(
+            spec.element, 'list of numbers')
+        if spec.low is not None:
+            d.additional_constraints += f', each >= {spec.low:g}'
     return d
 
 
@@ -341,8 +360,8 @@ def _python_value(value: Any) -> Any:
 def declared_default(spec: ParameterSpec) -> Any:
     """The default to declare with; an empty list needs its element type spelled out."""
     if spec.kind is list and not spec.default:
-        return (Parameter.Type.STRING_ARRAY if spec.choices == ('str',)
-                else Parameter.Type.DOUBLE_ARRAY)
+        return {str: Parameter.Type.STRING_ARRAY, int: Parameter.Type.INTEGER_ARRAY}.get(
+            spec.element, Parameter.Type.DOUBLE_ARRAY)
     return spec.default
 
 

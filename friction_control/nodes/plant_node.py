@@ -23,8 +23,9 @@ It runs :class:`~friction_control.simulation.SampledPlant` and only wires it to 
 
 Before stepping, in both modes, the plant waits (at most ``startup_timeout_s``) until a
 controller (a node publishing ``/force_command`` and subscribed to ``/encoder``) and a
-reference (publishing ``/reference``, in lockstep subscribed to ``/clock``) are matched. After
-``duration_s`` it stops, logs ``done`` and publishes nothing more.
+reference (publishing ``/reference``, in lockstep subscribed to ``/clock``) are matched, and
+``wait_for_recorders`` recording readers (``run`` sets it for its collector and recorder).
+After ``duration_s`` it stops, logs ``done`` and publishes nothing more.
 """
 from __future__ import annotations
 
@@ -51,6 +52,9 @@ STARTUP_POLL_S = 0.05
 """How often the graph is checked for peers before the start (steady time, s)."""
 SAMPLER_POLL_S = 0.1
 """Longest single sleep of the realtime sampler (s): how soon it sees a stop request."""
+LOCKSTEP_CHECKS = 4
+"""Lockstep: how often per ``lockstep_timeout_s`` the wait for a command is checked, so a
+timeout is noticed between 1 and 1.25 timeouts after the sample went out."""
 STARTUP_GRACE_S = 1.0
 """Steady wait after the peers are seen, so that the discovery of other readers (recorder,
 run collector) completes before sample 0."""
@@ -105,6 +109,8 @@ class PlantNode(ConfiguredNode):
         self._command_sub = self.create_subscription(JointState, COMMAND_TOPIC,
                                                      self._on_command, SUBSCRIPTION_QOS)
         self._lockstep_timer = None
+        self._published_at_ns = 0
+        """Steady time the current sample went out (the lockstep timeout counts from it)."""
         self._lock = threading.Lock()
         """Serialises stepping between the executor (commands, lockstep) and the sampler."""
         self._stop = threading.Event()
@@ -158,6 +164,13 @@ class PlantNode(ConfiguredNode):
         if not references:
             missing.append('a reference (publishing /reference'
                            + (', subscribed to /clock)' if self.lockstep else ')'))
+        wanted = self.params.values['wait_for_recorders']
+        if wanted:
+            recorders = (nodes(self.get_subscriptions_info_by_topic(GROUND_TRUTH_TOPIC))
+                         - nodes(self.get_publishers_info_by_topic(COMMAND_TOPIC)))
+            if len(recorders) < wanted:
+                missing.append(f'{wanted} recording readers of {GROUND_TRUTH_TOPIC} '
+                               f'({len(recorders)} seen)')
         # Every reader the graph knows of (controller, recorder, run collector) matched, so
         # none misses sample 0.
         for topic, pub in ((ENCODER_TOPIC, self._encoder_pub),
@@ -204,8 +217,12 @@ class PlantNode(ConfiguredNode):
             self._sampler.start()
 
     def _create_lockstep_timer(self) -> Any:
-        return self.create_timer(self.params.values['lockstep_timeout_s'],
-                                 self._on_lockstep_timeout, clock=self._steady)
+        """A steady timer checking, LOCKSTEP_CHECKS times per ``lockstep_timeout_s``, whether
+        the current sample has waited that long; resetting a timeout timer at every sample
+        instead wakes the executor's timer thread once per sample (measured: about a tenth of
+        the plant's CPU per lockstep sample)."""
+        return self.create_timer(self.params.values['lockstep_timeout_s'] / LOCKSTEP_CHECKS,
+                                 self._on_lockstep_check, clock=self._steady)
 
     # -- stepping --------------------------------------------------------------------------
     def _stamp(self, t_ns: int) -> int:
@@ -220,8 +237,7 @@ class PlantNode(ConfiguredNode):
         if self._clock_pub is not None:
             self._clock_pub.publish(ClockMsg(clock=ns_to_stamp(stamp)))
         self._truth_pub.publish(ground_truth_msg(stamp, truth))
-        if self._lockstep_timer is not None:
-            self._lockstep_timer.reset()
+        self._published_at_ns = time.monotonic_ns()
 
     def _advance(self, t_ns: int) -> None:
         """Integrate to ``t_ns`` with the held command, or zero force once it is too old."""
@@ -291,9 +307,11 @@ class PlantNode(ConfiguredNode):
             self._advance(max(now, self.sim.t_ns))
             self._take(tau2, self.sim.t_ns)
 
-    def _on_lockstep_timeout(self) -> None:
+    def _on_lockstep_check(self) -> None:
+        timeout_ns = s_to_ns(self.params.values['lockstep_timeout_s'])
         with self._lock:
-            self._lockstep_timeout()
+            if time.monotonic_ns() - self._published_at_ns >= timeout_ns:
+                self._lockstep_timeout()
 
     def _lockstep_timeout(self) -> None:
         if not self.started or self.done:

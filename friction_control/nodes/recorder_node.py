@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import importlib
+import sys
 import time
 from typing import Any, Sequence
 
@@ -32,6 +33,7 @@ from friction_control.bag import BagWriter, COMPRESSIONS, OfferedQos, TopicStats
 from friction_control.nodes.common import (WithMessageInfo, declared_default, descriptor,
                                            shutdown_watchdog, spin_until_shutdown)
 from friction_control.parameters import spec
+from friction_control.timing import pin_process
 
 #: Topics recorded by default and their types (``/rosout`` is left out on purpose).
 DEFAULT_TOPIC_TYPES: dict[str, str] = {
@@ -151,7 +153,7 @@ class RecorderNode(Node):
         super().__init__(node_name, **kwargs)
         # Declared from the package's one parameter table, like every node's.
         values = {}
-        for name in ('output', 'topics', 'compression', 'flush_period_s'):
+        for name in ('cpu_affinity', 'output', 'topics', 'compression', 'flush_period_s'):
             entry = spec('recorder', name)
             values[name] = self.declare_parameter(
                 name, declared_default(entry), descriptor(entry)).value
@@ -160,6 +162,13 @@ class RecorderNode(Node):
         if compression not in COMPRESSIONS:
             raise ValueError(f"parameter 'compression' must be one of {COMPRESSIONS}, "
                              f'got {compression!r}')
+        try:
+            spec('recorder', 'cpu_affinity').check(list(values['cpu_affinity'] or []))
+            pinned = pin_process(values['cpu_affinity'] or [])
+        except ValueError as exc:
+            raise ValueError(f'parameter {exc}') from None
+        if pinned:
+            self.get_logger().info(f'process pinned to CPU {pinned}')
         self._topics: list[str] = []
         for topic in topics:
             resolved = self.resolve_topic_name(topic)
@@ -331,7 +340,7 @@ class RecorderNode(Node):
             f'\n  {line}' for line in lines)
 
 
-def main(args: list[str] | None = None) -> None:
+def main(args: list[str] | None = None) -> int:
     """Run the recorder until SIGINT or SIGTERM, then finish the bag.
 
     Both signals shut the context down (rclpy's handlers, ``SignalHandlerOptions.ALL``, and
@@ -340,13 +349,22 @@ def main(args: list[str] | None = None) -> None:
     fraction of the ``SingleThreadedExecutor``'s Python work per message; the recorder takes
     six messages per lockstep sample, so this bounds the whole pipeline's rate.
 
+    A parameter that cannot work (a wrong compression, CPUs the process may not use, an output
+    that exists already) is printed and exits 2, as the other nodes do.
+
     :param args: Command-line arguments (``--ros-args ...``); ``None`` uses ``sys.argv``.
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.ALL)
     node = None
+    code = 0
     try:
-        node = RecorderNode()
-        spin_until_shutdown(node)
+        try:
+            node = RecorderNode()
+        except (ValueError, ImportError, OSError) as exc:
+            print(f'error: {exc}', file=sys.stderr)
+            code = 2
+        else:
+            spin_until_shutdown(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -354,7 +372,8 @@ def main(args: list[str] | None = None) -> None:
             if node is not None:
                 node.destroy_node()
             rclpy.try_shutdown()
+    return code
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())
