@@ -314,8 +314,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         help='write one row per sample, as simulate --trajectory does')
     parser.add_argument('--pin', action='store_true',
                         help='pin plant, controller and reference to one CPU and the recorder '
-                        '(and this command) to the others (cpu_affinity); in lockstep this '
-                        "avoids cross-CPU wake-ups, see the README's benchmarks")
+                        '(and this command) to the others (cpu_affinity); for lockstep: it '
+                        'avoids cross-CPU wake-ups (faster); in realtime jitter is worse')
     parser.add_argument('--log-dir', default=None,
                         help='directory for the node logs; default <out>.logs or a temporary '
                         'directory')
