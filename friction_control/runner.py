@@ -355,6 +355,10 @@ def execute(args: argparse.Namespace) -> int:
     placement: dict[str, list[int]] = {}
     if args.pin:
         placement = loop_placement()
+        if placement and mode == 'realtime':
+            print('warning: --pin in realtime: the sampler shares its CPU with controller and '
+                  'reference, its wake-ups come later (see the README); meant for lockstep',
+                  file=sys.stderr)
         if placement:
             print(f'run: plant, controller and reference on CPU {placement["plant"]}, '
                   f'recorder and collector on CPU {placement["recorder"]}', file=sys.stderr)
