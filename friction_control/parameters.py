@@ -26,7 +26,8 @@ class ParameterSpec:
     :param description: what it means, with its SI unit.
     :param low: inclusive lower bound for numbers (None: unbounded).
     :param high: inclusive upper bound for numbers (None: unbounded).
-    :param choices: allowed values for strings.
+    :param choices: allowed values for strings; for a list, a marker of its element type
+        (``_STRING_LIST``, ``_INT_LIST``; none: numbers).
     :param read_only: True when changing it on a running node makes no sense
         (physical constants, topology, timing).
     """
