@@ -24,22 +24,30 @@ def run(args: list[str], env: dict[str, str]) -> subprocess.CompletedProcess:
                           cwd=REPO, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
 
 
+def run_against_simulate(path: Path, duration: float, args: list[str], env: dict[str, str]
+                         ) -> tuple[subprocess.CompletedProcess, dict[str, np.ndarray]]:
+    """``run`` the scenario; assert it received and answered every sample and that its metrics
+    are ``simulate``'s; return the process and the offline columns."""
+    proc = run([str(path), '--duration', str(duration), '--json', *args], env)
+    assert proc.returncode == 0, proc.stderr
+    metrics = json.loads(proc.stdout)
+    want = simulate(Scenario.from_file(path), duration=duration)
+    assert metrics['samples_received'] == len(want['t']) and metrics['unanswered_samples'] == 0
+    for key, value in compute_metrics(want).items():
+        if isinstance(value, float):
+            assert metrics[key] == pytest.approx(value, abs=1e-9), key
+    return proc, want
+
+
 def test_run_as_processes_equals_simulate(tmp_path: Path, node_env: dict[str, str]) -> None:
     path = scenario_path('paper_fig3_position_only')
     duration = 6.0
     csv = tmp_path / 'run.csv'
-    proc = run([str(path), '--duration', str(duration), '--json', '--trajectory', str(csv),
-                '--log-dir', str(tmp_path / 'logs')], node_env)
-    assert proc.returncode == 0, proc.stderr
-    metrics = json.loads(proc.stdout)
-    want = simulate(Scenario.from_file(path), duration=duration)
+    proc, want = run_against_simulate(
+        path, duration, ['--trajectory', str(csv), '--log-dir', str(tmp_path / 'logs')],
+        node_env)
     n = len(want['t'])
-    assert metrics['samples_received'] == n and metrics['unanswered_samples'] == 0
-    assert metrics['mode'] == 'lockstep'
-    offline = compute_metrics(want)
-    for key, value in offline.items():
-        if isinstance(value, float):
-            assert metrics[key] == pytest.approx(value, abs=1e-9), key
+    assert json.loads(proc.stdout)['mode'] == 'lockstep'
     data = np.genfromtxt(csv, delimiter=',', names=True)
     assert list(data.dtype.names) == list(COLUMNS)
     for name in COLUMNS:
@@ -96,16 +104,10 @@ def test_pinned_run_records_everything_and_equals_simulate(tmp_path: Path,
     path = scenario_path('paper_fig3_full_state')
     duration = 20.0
     out = tmp_path / 'pinned.mcap'
-    proc = run([str(path), '--duration', str(duration), '--json', '--pin', '--out', str(out),
-                '--log-dir', str(tmp_path / 'logs')], node_env)
-    assert proc.returncode == 0, proc.stderr
-    metrics = json.loads(proc.stdout)
-    want = simulate(Scenario.from_file(path), duration=duration)
+    proc, want = run_against_simulate(
+        path, duration, ['--pin', '--out', str(out), '--log-dir', str(tmp_path / 'logs')],
+        node_env)
     n = len(want['t'])
-    assert metrics['samples_received'] == n and metrics['unanswered_samples'] == 0
-    for key, value in compute_metrics(want).items():
-        if isinstance(value, float):
-            assert metrics[key] == pytest.approx(value, abs=1e-9), key
     counts = recorded(out)['#count']
     assert all(counts[t] == n for t in ('/encoder', '/plant/ground_truth', '/force_command',
                                         '/reference', '/controller/state', '/clock')), counts
