@@ -1,0 +1,54 @@
+"""``bench`` on a tiny scale: the ceilings and both lockstep placements run and say something
+checkable (complete recordings, consistent ratios). The figures themselves are the bench's
+to print, never asserted here: timings on this machine are noise."""
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import pytest
+
+from friction_control import bench
+from friction_control.pingpong import run_ring
+from friction_control.timing import loop_placement
+
+from conftest import scenario_path
+
+
+def test_pingpong_pinned_completes_and_reports_its_cpu(domain_id: int) -> None:
+    cpus = sorted(os.sched_getaffinity(0))[:1] if hasattr(os, 'sched_getaffinity') else []
+    result = run_ring(hops=2, count=100, warmup=20, domain_id=domain_id, executor='events',
+                      cpus=cpus, timeout_s=60.0)
+    assert result.ok, result.figures
+    figures = result.figures
+    assert figures['round_trips'] == 100 and figures['round_trips_per_s'] > 0
+    assert len(figures['cpu_s_per_member']) == 2 and figures['cpu_us_per_round_trip'] > 0
+    assert figures['rtt_p50_us'] <= figures['rtt_p99_us']
+
+
+@pytest.mark.skipif(not loop_placement(), reason='pinned placement needs two CPUs')
+def test_a_lockstep_round_records_every_sample_both_ways(tmp_path: Path,
+                                                         domain_id: int) -> None:
+    duration = 2.0
+    r = bench.lockstep_round(str(scenario_path('paper_fig3_full_state')), quick=True,
+                             duration=duration, domain_id=domain_id, log_dir=tmp_path)
+    samples = round(duration / 0.01) + 1
+    for key in ('pipeline', 'pinned'):
+        run = r[key]
+        assert run['samples'] == samples, key
+        assert all(c == 0 for c in run['exit_codes'].values()), (key, run['exit_codes'])
+        counts = run['recorded_per_topic']
+        for topic in ('/encoder', '/clock', '/plant/ground_truth', '/reference',
+                      '/force_command', '/controller/state'):
+            assert counts[topic] == samples, (key, topic, counts)
+        assert set(run['cpu_us_per_sample']) == set(bench.NODES)
+    assert r['placement'] == loop_placement()
+    single = r['ceiling']['pingpong']['round_trips_per_s']
+    assert r['ratio_to_pingpong'] == pytest.approx(r['pipeline']['samples_per_s'] / single)
+    assert r['pinned_speed_up'] == pytest.approx(
+        r['pinned']['samples_per_s'] / r['pipeline']['samples_per_s'])
+    assert all(math.isfinite(v) and v > 0 for k, v in r.items() if 'ratio' in k)
+    text = bench.table({'machine': bench.machine(), 'scenario': 'x', 'quick': True,
+                        'lockstep': r})
+    assert 'lockstep samples/s pinned' in text and 'pinned to one CPU' in text
