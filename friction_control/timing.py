@@ -38,6 +38,10 @@ def tighten_timer_slack(slack_ns: int = 1) -> bool:
         return False
 
 
+PIN_PASSES = 5
+"""Most passes over ``/proc/self/task`` by :func:`pin_process`."""
+
+
 def pin_process(cpus: Iterable[int], *, allowed: Iterable[int] | None = None) -> list[int]:
     """Restrict this process, every thread it has (DDS threads too) and every thread it will
     start to ``cpus``; return them sorted. Empty: leave the placement alone, return [].
@@ -60,15 +64,20 @@ def pin_process(cpus: Iterable[int], *, allowed: Iterable[int] | None = None) ->
     if outside:
         raise ValueError(f'cpu_affinity {wanted}: CPU {outside} not available to this process '
                          f'(it may run on {allowed})')
-    try:
-        threads = [int(t) for t in os.listdir('/proc/self/task')]
-    except OSError:
-        threads = [0]
-    for tid in threads:
-        try:
-            os.sched_setaffinity(tid, wanted)
-        except ProcessLookupError:
-            pass  # the thread ended meanwhile
+    done: set[int] = set()
+    for _ in range(PIN_PASSES):  # again while threads appear: one started meanwhile by a
+        try:                     # thread not yet pinned would keep the old mask
+            threads = {int(t) for t in os.listdir('/proc/self/task')}
+        except OSError:
+            threads = {0}
+        if threads <= done:
+            break
+        for tid in threads - done:
+            try:
+                os.sched_setaffinity(tid, wanted)
+            except ProcessLookupError:
+                pass  # the thread ended meanwhile
+        done |= threads
     return wanted
 
 
