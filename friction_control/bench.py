@@ -89,14 +89,14 @@ def bench_offline(scenario_path: str, *, quick: bool) -> dict[str, Any]:
 
 
 # -- lockstep ----------------------------------------------------------------------------------
-def bench_ceiling(*, quick: bool, domain_id: int) -> dict[str, Any]:
-    """Round trips/s and CPU per round trip of the ping-pong, under both executors."""
+def bench_ceiling(*, quick: bool, domain_id: int,
+                  loop_cpus: list[int] | None = None) -> dict[str, Any]:
+    """Round trips/s and CPU per round trip of the ping-pong, under both executors, and
+    (given ``loop_cpus``) under the EventsExecutor pinned there as the pinned loop is."""
     from .pingpong import run_ring
     count = 1000 if quick else 4000
     out: dict[str, Any] = {}
-    from .timing import loop_placement
     variants = [('pingpong', 'single', []), ('pingpong_events_executor', 'events', [])]
-    loop_cpus = loop_placement().get('plant', [])
     if loop_cpus:
         variants.append(('pingpong_one_cpu', 'events', loop_cpus))
     for key, executor, cpus in variants:
@@ -182,10 +182,11 @@ def lockstep_round(scenario_path: str, *, quick: bool, duration: float, domain_i
     ratios. Pinned, the pipeline is set against the default ping-pong and against the
     ping-pong pinned to one CPU as its loop is."""
     from .timing import loop_placement
-    ceiling = bench_ceiling(quick=quick, domain_id=domain_id)
+    placement = loop_placement()
+    ceiling = bench_ceiling(quick=quick, domain_id=domain_id,
+                            loop_cpus=placement.get('plant'))
     pipeline = bench_lockstep(scenario_path, duration=duration, domain_id=domain_id,
                               log_dir=log_dir)
-    placement = loop_placement()
     pinned = (bench_lockstep(scenario_path, duration=duration, domain_id=domain_id,
                              log_dir=log_dir / 'pinned', placement=placement)
               if placement else None)
@@ -367,6 +368,11 @@ def _f(value: Any, fmt: str = '.3g') -> str:
     return format(value, fmt) if isinstance(value, (int, float)) else str(value)
 
 
+def _per_node(pipeline: dict[str, Any]) -> str:
+    """``plant 443, controller 445, ...``: a pipeline run's CPU us per sample by node."""
+    return ', '.join(f'{n} {_f(v, ".0f")}' for n, v in pipeline['cpu_us_per_sample'].items())
+
+
 def table(result: dict[str, Any]) -> str:
     """The figures as a Markdown table (what goes into the README)."""
     m = result['machine']
@@ -393,8 +399,7 @@ def table(result: dict[str, Any]) -> str:
                      f'{_f(pl["samples_per_s"], ".0f")} | '
                      f'{_f(c["pingpong_events_executor"]["round_trips_per_s"], ".0f")} RT/s | '
                      f'{_f(ls["ratio_to_pingpong_events_executor"], ".2f")} |')
-        per = ', '.join(f'{n} {_f(v, ".0f")}' for n, v in pl['cpu_us_per_sample'].items())
-        lines.append(f'| CPU per lockstep sample (us): {per} | '
+        lines.append(f'| CPU per lockstep sample (us): {_per_node(pl)} | '
                      f'{_f(pl["cpu_us_per_sample_total"], ".0f")} | ping-pong '
                      f'{_f(c["pingpong_events_executor"]["cpu_us_per_round_trip"], ".0f")} '
                      f'us/RT (EventsExecutor), '
@@ -418,9 +423,9 @@ def table(result: dict[str, Any]) -> str:
                          f'{_f(c["pingpong_one_cpu"]["round_trips_per_s"], ".0f")} RT/s, '
                          f'{_f(c["pingpong_one_cpu"]["cpu_us_per_round_trip"], ".0f")} us/RT '
                          f'| {_f(ls["pinned_ratio_to_pingpong_one_cpu"], ".2f")} |')
-            per = ', '.join(f'{n} {_f(v, ".0f")}' for n, v in pin['cpu_us_per_sample'].items())
             total, unpinned = pin['cpu_us_per_sample_total'], pl['cpu_us_per_sample_total']
-            lines.append(f'| CPU per lockstep sample pinned (us): {per} | {_f(total, ".0f")} '
+            lines.append(f'| CPU per lockstep sample pinned (us): {_per_node(pin)} | '
+                         f'{_f(total, ".0f")} '
                          f'| unpinned {_f(unpinned, ".0f")} | {_f(total / unpinned, ".2f")} |')
         if len(ls.get('rounds', ())) > 1:
             lines.append('| ratio to ping-pong in each interleaved round (median shown above) | '

@@ -430,11 +430,12 @@ class Rig:
         self.collector: Any = None
 
     # -- set-up ------------------------------------------------------------------------------
-    def node(self, name: str, **kwargs: Any) -> NodeSpec:
+    def node(self, name: str, *, recorders: int = 0, **kwargs: Any) -> NodeSpec:
         """Declare node ``name`` (plant, controller, reference, recorder) with the run's
-        overrides (timing mode, duration, sim time) plus ``kwargs`` for :class:`NodeSpec`."""
+        overrides (timing mode, duration, sim time, the ``recorders`` the plant waits for)
+        plus ``kwargs`` for :class:`NodeSpec`."""
         from .runner import run_overrides
-        overrides = run_overrides(name, self.mode, self.duration)
+        overrides = run_overrides(name, self.mode, self.duration, recorders=recorders)
         overrides.update(kwargs.pop('overrides', {}))
         spec = NodeSpec(module=kwargs.pop('module', f'friction_control.nodes.{name}_node'),
                         overrides=overrides, **kwargs)
@@ -445,10 +446,9 @@ class Rig:
         """Declare the run's usual nodes: reference, controller, plant (and the recorder)."""
         if record:
             self.node('recorder', overrides={'output': str(record)})
-        for name in ('reference', 'controller', 'plant'):
-            self.node(name)
-        # The plant waits for its recording readers, as under ``run``.
-        self.specs['plant'].overrides['wait_for_recorders'] = int(self._collect) + bool(record)
+        self.node('reference')
+        self.node('controller')
+        self.node('plant', recorders=int(self._collect) + bool(record))  # as under ``run``
         return self
 
     def env(self) -> dict[str, str]:

@@ -199,18 +199,25 @@ BOOKKEEPING_PERIOD_S = 0.02
 """How often ``run`` decodes what its collector took and checks the nodes (s)."""
 
 
-def run_overrides(name: str, mode: str, duration: float) -> dict[str, Any]:
+def run_overrides(name: str, mode: str, duration: float, *,
+                  recorders: int = 0) -> dict[str, Any]:
     """The parameters a run sets on node ``name`` besides its scenario file.
 
     Timing mode and duration for the loop's nodes; ``use_sim_time`` only for the recorder in
     lockstep, so the bag's log times are simulation time. The plant owns time in lockstep,
     and the controller and reference act on message stamps, never on their clocks: on wall
     time they save a ``/clock`` subscription each (two deliveries per sample).
+
+    :param recorders: recording readers of the run (recorder, collector) the plant waits for
+        before sample 0 (``wait_for_recorders``).
     """
     sim_time = mode == 'lockstep'
     if name == 'recorder':
         return {'use_sim_time': sim_time}
-    return {'timing_mode': mode, 'duration_s': float(duration), 'use_sim_time': False}
+    overrides = {'timing_mode': mode, 'duration_s': float(duration), 'use_sim_time': False}
+    if name == 'plant' and recorders:
+        overrides['wait_for_recorders'] = recorders
+    return overrides
 
 
 def cli_value(value: Any) -> str:
@@ -461,9 +468,7 @@ def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: fl
             names.insert(0, 'recorder')
 
         def start(name: str) -> None:
-            overrides = run_overrides(name, mode, duration)
-            if name == 'plant':
-                overrides['wait_for_recorders'] = 2 if out else 1  # collector (+ recorder)
+            overrides = run_overrides(name, mode, duration, recorders=1 + bool(out))
             if placement and placement.get(name):
                 overrides['cpu_affinity'] = list(placement[name])
             if name == 'recorder':

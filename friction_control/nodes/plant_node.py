@@ -64,10 +64,10 @@ STEPPING_MESSAGE = 'peers matched: stepping'
 DONE_MESSAGE = 'done: '
 """Starts the line logged once after the last sample."""
 RATE_UNIT = 'samples/s'
-WAKEUP_MESSAGE = 'wake-up lateness against t0 + k Delta (fraction of Delta): '
-"""Precedes the realtime sampler's :meth:`~friction_control.timing.LatenessStats.format`."""
 """Unit of the stepping rate in the ``done`` line (steps after sample 0 over the steady time
 from sample 0 to the last): the lockstep throughput, read by ``bench``."""
+WAKEUP_MESSAGE = 'wake-up lateness against t0 + k Delta (fraction of Delta): '
+"""Precedes the realtime sampler's :meth:`~friction_control.timing.LatenessStats.format`."""
 
 
 class PlantNode(ConfiguredNode):

@@ -18,7 +18,6 @@ from typing import Any, Sequence
 import rclpy
 import rclpy.logging
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import (
     DurabilityPolicy,
@@ -26,14 +25,13 @@ from rclpy.qos import (
     QoSProfile,
     ReliabilityPolicy,
 )
-from rclpy.signals import SignalHandlerOptions
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 
 from friction_control.bag import BagWriter, COMPRESSIONS, OfferedQos, TopicStats
-from friction_control.nodes.common import (WithMessageInfo, declared_default, descriptor,
-                                           shutdown_watchdog, spin_until_shutdown)
+from friction_control.nodes.common import (ConfigurationError, WithMessageInfo,
+                                           apply_cpu_affinity, declared_default, descriptor,
+                                           main_for)
 from friction_control.parameters import spec
-from friction_control.timing import pin_process
 
 #: Topics recorded by default and their types (``/rosout`` is left out on purpose).
 DEFAULT_TOPIC_TYPES: dict[str, str] = {
@@ -163,12 +161,10 @@ class RecorderNode(Node):
             raise ValueError(f"parameter 'compression' must be one of {COMPRESSIONS}, "
                              f'got {compression!r}')
         try:
-            spec('recorder', 'cpu_affinity').check(list(values['cpu_affinity'] or []))
-            pinned = pin_process(values['cpu_affinity'] or [])
+            cpus = spec('recorder', 'cpu_affinity').check(list(values['cpu_affinity'] or []))
         except ValueError as exc:
             raise ValueError(f'parameter {exc}') from None
-        if pinned:
-            self.get_logger().info(f'process pinned to CPU {pinned}')
+        apply_cpu_affinity(self, cpus)
         self._topics: list[str] = []
         for topic in topics:
             resolved = self.resolve_topic_name(topic)
@@ -341,38 +337,29 @@ class RecorderNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    """Run the recorder until SIGINT or SIGTERM, then finish the bag.
+    """Run the recorder until SIGINT or SIGTERM, then finish the bag (as every node's main,
+    :func:`~friction_control.nodes.common.main_for`).
 
-    Both signals shut the context down (rclpy's handlers, ``SignalHandlerOptions.ALL``, and
-    the ``EventsExecutor``'s own), which ends the spin so that the ``finally`` block closes the
-    file properly instead of the process dying mid-chunk. The ``EventsExecutor`` costs a
-    fraction of the ``SingleThreadedExecutor``'s Python work per message; the recorder takes
-    six messages per lockstep sample, so this bounds the whole pipeline's rate.
+    Both signals shut the context down (rclpy's handlers and the ``EventsExecutor``'s own),
+    which ends the spin so that the node's destruction closes the file properly instead of
+    the process dying mid-chunk. The ``EventsExecutor`` costs a fraction of the
+    ``SingleThreadedExecutor``'s Python work per message; the recorder takes six messages per
+    lockstep sample, so this bounds the whole pipeline's rate.
 
     A parameter that cannot work (a wrong compression, CPUs the process may not use, an output
     that exists already) is printed and exits 2, as the other nodes do.
 
     :param args: Command-line arguments (``--ros-args ...``); ``None`` uses ``sys.argv``.
     """
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.ALL)
-    node = None
-    code = 0
+    return main_for(_configured_recorder, args)
+
+
+def _configured_recorder() -> RecorderNode:
+    """A :class:`RecorderNode`, its refusals as :class:`ConfigurationError` for ``main_for``."""
     try:
-        try:
-            node = RecorderNode()
-        except (ValueError, ImportError, OSError) as exc:
-            print(f'error: {exc}', file=sys.stderr)
-            code = 2
-        else:
-            spin_until_shutdown(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        with shutdown_watchdog():
-            if node is not None:
-                node.destroy_node()
-            rclpy.try_shutdown()
-    return code
+        return RecorderNode()
+    except (ValueError, ImportError, OSError) as exc:
+        raise ConfigurationError(str(exc)) from None
 
 
 if __name__ == '__main__':
