@@ -332,8 +332,8 @@ def test_bad_parameter_file_is_refused_with_reason(case: str, tmp_path: Path,
                                                    node_env: dict[str, str]) -> None:
     """``run`` and ``simulate`` refuse a bad scenario with exit code 2 and a message naming
     the key, before any node starts; a node given the file directly refuses it too (exit 2
-    and the key), except an unknown key, which ROS itself ignores for undeclared
-    parameters (run and simulate are where it is caught)."""
+    and the key), except an unknown key: ROS ignores overrides nobody declares (a shared file
+    may serve other nodes), so the node starts and warns, naming it."""
     text, key = BAD_FILES[case]
     path = tmp_path / f'{case}.yaml'
     path.write_text(text)
@@ -342,15 +342,39 @@ def test_bad_parameter_file_is_refused_with_reason(case: str, tmp_path: Path,
                                 env=node_env, capture_output=True, text=True, timeout=120)
         assert result.returncode == 2, (command, result.stdout, result.stderr)
         assert key in result.stderr and 'Traceback' not in result.stderr, result.stderr
-    if case == 'unknown_key':
-        return
     node = 'plant' if case in ('wrong_type', 'negative_mass') else 'controller'
-    result = subprocess.run(
-        [sys.executable, '-m', f'friction_control.nodes.{node}_node', '--ros-args',
-         '--params-file', str(path)], env=node_env, capture_output=True, text=True,
-        timeout=120)
+    command = [sys.executable, '-m', f'friction_control.nodes.{node}_node', '--ros-args',
+               '--params-file', str(path)]
+    if case == 'unknown_key':
+        _assert_starts_and_warns(command, node_env, key)
+        return
+    result = subprocess.run(command, env=node_env, capture_output=True, text=True,
+                            timeout=120)
     assert result.returncode == 2, (result.stdout, result.stderr)
     assert key in result.stderr and 'Traceback' not in result.stderr, result.stderr
+
+
+def _assert_starts_and_warns(command: list[str], env: dict[str, str], key: str) -> None:
+    """The node starts, warns about ``key`` and exits 0 on Ctrl-C."""
+    proc = subprocess.Popen(command, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    lines: list[str] = []
+    try:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            lines.append(line)
+            if 'controller: law' in line:  # configured: the warning came before this
+                break
+        proc.send_signal(signal.SIGINT)
+        rest, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    text = ''.join(lines) + rest
+    warnings = [ln for ln in lines if 'WARN' in ln and 'ignoring parameter' in ln]
+    assert warnings and key in warnings[0], text
+    assert proc.returncode == 0 and 'Traceback' not in text, text
 
 
 def test_sigint_mid_realtime_run_ends_every_node_cleanly(tmp_path: Path, domain_id: int) -> None:

@@ -181,6 +181,22 @@ def test_bad_node_parameters_raise_configuration_error(ros_context: Any,
     assert all(w in str(info.value) for w in words), str(info.value)
 
 
+@pytest.mark.parametrize('node_class', [PlantNode, ControllerNode, ReferenceNode])
+def test_unknown_overrides_are_named_and_known_ones_are_not(ros_context: Any,
+                                                             node_class: type) -> None:
+    """A typo is reported; a name another node declares (a shared file), ROS's own and QoS
+    overrides are not; the node still starts (ROS ignores undeclared overrides)."""
+    node = node_class(context=ros_context, parameter_overrides=[
+        Parameter('gain_g1', value=2.0), Parameter('mass_kgs', value=1.0),
+        Parameter('g1', value=2.0), Parameter('amplitude_m', value=1.0),
+        Parameter('output', value='x.mcap'), Parameter('use_sim_time', value=False),
+        Parameter('qos_overrides./encoder.publisher.depth', value=10)])
+    try:
+        assert common.unknown_overrides(node) == ['gain_g1', 'mass_kgs']
+    finally:
+        node.destroy_node()
+
+
 @pytest.mark.parametrize('text, words', [
     ('/**:\n  ros__parameters:\n    mass_kg: [1.0\n', ('params',)),        # not YAML
     ('controller:\n  ros__parameters:\n    g1: 2\n', ('g1',)),             # int for float

@@ -102,6 +102,36 @@ class ConfigurationError(RuntimeError):
     """A node cannot start with the parameters it was given; the message says which and why."""
 
 
+ROS_PARAMETERS = ('use_sim_time', 'start_type_description_service')
+"""Parameters rclpy itself declares on every node."""
+
+
+def unknown_overrides(node: Node) -> list[str]:
+    """Names the parameter file or ``-p`` set for ``node`` that no friction_control node and
+    not ROS itself declares, sorted: most likely typos.
+
+    ROS ignores an override nobody declares (a ``/**`` section may serve other packages' nodes
+    too), so the value silently does nothing; a name the table knows for another node is
+    expected in a shared file and not reported. ``simulate`` and ``run`` refuse these files.
+    """
+    known = {s.name for section in SPECS.values() for s in section}
+    # rclpy keeps the overrides of this node (its own section and /**) in this attribute; no
+    # public accessor exists.
+    overrides = getattr(node, '_parameter_overrides', {})
+    return sorted(n for n in overrides
+                  if n not in known and n not in ROS_PARAMETERS
+                  and not n.startswith('qos_overrides.'))
+
+
+def warn_unknown_overrides(node: Node) -> None:
+    """Log :func:`unknown_overrides` as one warning, if there are any."""
+    names = unknown_overrides(node)
+    if names:
+        node.get_logger().warning(
+            f'ignoring parameter(s) no friction_control node declares: {", ".join(names)} '
+            f'(a typo? the README lists every parameter)')
+
+
 class ConfiguredNode(Node):
     """A node that configures itself from the parameter table, or is destroyed cleanly.
 
@@ -129,6 +159,7 @@ class ConfiguredNode(Node):
         try:
             self.params = NodeParameters(self, ('shared', self.default_name),
                                          check=self._check, apply=self._apply)
+            warn_unknown_overrides(self)
             self.cpus = apply_cpu_affinity(self, self.params.values['cpu_affinity'])
             self._configure()
         except ConfigurationError:

@@ -30,7 +30,7 @@ from rclpy.topic_endpoint_info import TopicEndpointInfo
 from friction_control.bag import BagWriter, COMPRESSIONS, OfferedQos, TopicStats
 from friction_control.nodes.common import (ConfigurationError, WithMessageInfo,
                                            apply_cpu_affinity, declared_default, descriptor,
-                                           main_for)
+                                           main_for, warn_unknown_overrides)
 from friction_control.parameters import spec
 
 #: Topics recorded by default and their types (``/rosout`` is left out on purpose).
@@ -155,6 +155,7 @@ class RecorderNode(Node):
             entry = spec('recorder', name)
             values[name] = self.declare_parameter(
                 name, declared_default(entry), descriptor(entry)).value
+        warn_unknown_overrides(self)
         output, topics = values['output'], list(values['topics'])
         compression, flush_period_s = values['compression'], values['flush_period_s']
         if compression not in COMPRESSIONS:
