@@ -182,8 +182,8 @@ def test_bad_node_parameters_raise_configuration_error(ros_context: Any,
 
 
 @pytest.mark.parametrize('node_class', [PlantNode, ControllerNode, ReferenceNode])
-def test_unknown_overrides_are_named_and_known_ones_are_not(ros_context: Any,
-                                                             node_class: type) -> None:
+def test_unknown_overrides_are_named_and_known_ones_are_not(
+        ros_context: Any, node_class: type) -> None:
     """A typo is reported; a name another node declares (a shared file), ROS's own and QoS
     overrides are not; the node still starts (ROS ignores undeclared overrides)."""
     node = node_class(context=ros_context, parameter_overrides=[
