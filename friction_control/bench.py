@@ -38,7 +38,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -90,19 +90,32 @@ def bench_offline(scenario_path: str, *, quick: bool) -> dict[str, Any]:
 
 # -- lockstep ----------------------------------------------------------------------------------
 def bench_ceiling(*, quick: bool, domain_id: int,
-                  loop_cpus: list[int] | None = None) -> dict[str, Any]:
-    """Round trips/s and CPU per round trip of the ping-pong, under both executors, and
-    (given ``loop_cpus``) under the EventsExecutor pinned there as the pinned loop is."""
+                  placement: dict[str, list[int]] | None = None) -> dict[str, Any]:
+    """The baselines of a lockstep round: round trips/s and CPU per round trip of the
+    ping-pong under both executors and, given the pinned ``placement``, under the
+    EventsExecutor pinned to the loop's CPU; samples/s and CPU per sample of the bare loop
+    (:mod:`friction_control.bare_loop`: the pipeline's traffic without its nodes), as the
+    scheduler places it and, given ``placement``, pinned as the pipeline is."""
+    from .bare_loop import run_bare_loop
     from .pingpong import run_ring
     count = 1000 if quick else 4000
-    out: dict[str, Any] = {}
-    variants = [('pingpong', 'single', []), ('pingpong_events_executor', 'events', [])]
+    loop_cpus = (placement or {}).get('plant', [])
+    runs: list[tuple[str, Callable[[], Any]]] = [
+        ('pingpong', lambda: run_ring(hops=2, count=count, domain_id=domain_id,
+                                      executor='single')),
+        ('pingpong_events_executor', lambda: run_ring(hops=2, count=count,
+                                                      domain_id=domain_id, executor='events')),
+        ('bare_loop', lambda: run_bare_loop(count=count, domain_id=domain_id))]
     if loop_cpus:
-        variants.append(('pingpong_one_cpu', 'events', loop_cpus))
-    for key, executor, cpus in variants:
+        runs += [('pingpong_one_cpu', lambda: run_ring(hops=2, count=count,
+                                                       domain_id=domain_id, executor='events',
+                                                       cpus=loop_cpus)),
+                 ('bare_loop_pinned', lambda: run_bare_loop(count=count, domain_id=domain_id,
+                                                            placement=placement))]
+    out: dict[str, Any] = {}
+    for key, measure in runs:
         for attempt in range(2):  # a ring that hangs (seen once in rclpy 7.1.6) runs again
-            result = run_ring(hops=2, count=count, warmup=200, domain_id=domain_id,
-                              executor=executor, cpus=cpus)
+            result = measure()
             if result.ok:
                 break
         if not result.ok:
@@ -183,8 +196,7 @@ def lockstep_round(scenario_path: str, *, quick: bool, duration: float, domain_i
     ping-pong pinned to one CPU as its loop is."""
     from .timing import loop_placement
     placement = loop_placement()
-    ceiling = bench_ceiling(quick=quick, domain_id=domain_id,
-                            loop_cpus=placement.get('plant'))
+    ceiling = bench_ceiling(quick=quick, domain_id=domain_id, placement=placement)
     pipeline = bench_lockstep(scenario_path, duration=duration, domain_id=domain_id,
                               log_dir=log_dir)
     pinned = (bench_lockstep(scenario_path, duration=duration, domain_id=domain_id,
@@ -195,9 +207,12 @@ def lockstep_round(scenario_path: str, *, quick: bool, duration: float, domain_i
     events = ceiling['pingpong_events_executor']
     cpu_total = pipeline['cpu_us_per_sample_total']
     cpu_bound = (os.cpu_count() or 1) * 1e6 / cpu_total
+    bare = ceiling['bare_loop']
     return {
         'pipeline': pipeline, 'ceiling': ceiling,
         'ratio_to_pingpong': rate / single['round_trips_per_s'],
+        'ratio_to_bare_loop': rate / bare['samples_per_s'],
+        'bare_loop_ratio_to_pingpong': bare['samples_per_s'] / single['round_trips_per_s'],
         'ratio_to_pingpong_events_executor': rate / events['round_trips_per_s'],
         'cpu_per_sample_over_pingpong_cpu_per_round_trip': (
             cpu_total / events['cpu_us_per_round_trip']),
@@ -209,7 +224,9 @@ def lockstep_round(scenario_path: str, *, quick: bool, duration: float, domain_i
             'pinned_ratio_to_pingpong': pinned['samples_per_s'] / single['round_trips_per_s'],
             'pinned_ratio_to_pingpong_one_cpu': (
                 pinned['samples_per_s'] / ceiling['pingpong_one_cpu']['round_trips_per_s']),
-            'pinned_speed_up': pinned['samples_per_s'] / rate})}
+            'pinned_speed_up': pinned['samples_per_s'] / rate,
+            'pinned_ratio_to_bare_loop_pinned': (
+                pinned['samples_per_s'] / ceiling['bare_loop_pinned']['samples_per_s'])})}
 
 
 def profile_summary(profile_dir: Path, top: int = 12) -> dict[str, list[dict[str, Any]]]:
@@ -347,7 +364,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             {k: r[k] for k in ('ratio_to_pingpong', 'ratio_to_pingpong_events_executor',
                                'cpu_bound_ratio_to_pingpong', 'core_utilisation',
                                'pinned_ratio_to_pingpong', 'pinned_ratio_to_pingpong_one_cpu',
-                               'pinned_speed_up') if k in r}
+                               'pinned_speed_up', 'ratio_to_bare_loop',
+                               'bare_loop_ratio_to_pingpong',
+                               'pinned_ratio_to_bare_loop_pinned') if k in r}
             | {'samples_per_s': r['pipeline']['samples_per_s'],
                'pingpong_round_trips_per_s': r['ceiling']['pingpong']['round_trips_per_s'],
                'pingpong_events_round_trips_per_s': (
@@ -399,6 +418,17 @@ def table(result: dict[str, Any]) -> str:
                      f'{_f(pl["samples_per_s"], ".0f")} | '
                      f'{_f(c["pingpong_events_executor"]["round_trips_per_s"], ".0f")} RT/s | '
                      f'{_f(ls["ratio_to_pingpong_events_executor"], ".2f")} |')
+        bare = c['bare_loop']
+        lines.append(f'| bare loop: the same traffic without the nodes (4 processes, 6 '
+                     f'messages and 11 deliveries per sample, no logic) | '
+                     f'{_f(bare["samples_per_s"], ".0f")} samples/s | ping-pong '
+                     f'{_f(c["pingpong"]["round_trips_per_s"], ".0f")} RT/s | '
+                     f'{_f(ls["bare_loop_ratio_to_pingpong"], ".2f")} |')
+        lines.append(f'| lockstep samples/s against the bare loop | '
+                     f'{_f(pl["samples_per_s"], ".0f")} | bare loop '
+                     f'{_f(bare["samples_per_s"], ".0f")} samples/s, '
+                     f'{_f(bare.get("cpu_us_per_sample_total"), ".0f")} us CPU per sample | '
+                     f'{_f(ls["ratio_to_bare_loop"], ".2f")} |')
         lines.append(f'| CPU per lockstep sample (us): {_per_node(pl)} | '
                      f'{_f(pl["cpu_us_per_sample_total"], ".0f")} | ping-pong '
                      f'{_f(c["pingpong_events_executor"]["cpu_us_per_round_trip"], ".0f")} '
@@ -423,6 +453,12 @@ def table(result: dict[str, Any]) -> str:
                          f'{_f(c["pingpong_one_cpu"]["round_trips_per_s"], ".0f")} RT/s, '
                          f'{_f(c["pingpong_one_cpu"]["cpu_us_per_round_trip"], ".0f")} us/RT '
                          f'| {_f(ls["pinned_ratio_to_pingpong_one_cpu"], ".2f")} |')
+            bare_pin = c['bare_loop_pinned']
+            lines.append(f'| same, against the bare loop pinned as the pipeline is | '
+                         f'{_f(pin["samples_per_s"], ".0f")} | '
+                         f'{_f(bare_pin["samples_per_s"], ".0f")} samples/s, '
+                         f'{_f(bare_pin.get("cpu_us_per_sample_total"), ".0f")} us CPU per '
+                         f'sample | {_f(ls["pinned_ratio_to_bare_loop_pinned"], ".2f")} |')
             total, unpinned = pin['cpu_us_per_sample_total'], pl['cpu_us_per_sample_total']
             lines.append(f'| CPU per lockstep sample pinned (us): {_per_node(pin)} | '
                          f'{_f(total, ".0f")} '
@@ -439,6 +475,13 @@ def table(result: dict[str, Any]) -> str:
                     + ' | one-CPU ping-pong: ' + ', '.join(
                         _f(r['pinned_ratio_to_pingpong_one_cpu'], '.2f') for r in ls['rounds'])
                     + ' | |')
+            lines.append('| against the bare loop in each round (unpinned; pinned) | '
+                         + ', '.join(_f(r['ratio_to_bare_loop'], '.2f') for r in ls['rounds'])
+                         + '; ' + ', '.join(_f(r.get('pinned_ratio_to_bare_loop_pinned'), '.2f')
+                                            for r in ls['rounds'])
+                         + ' | bare loop / ping-pong: ' + ', '.join(
+                             _f(r['bare_loop_ratio_to_pingpong'], '.2f') for r in ls['rounds'])
+                         + ' | |')
     rt = result.get('realtime')
     if rt:
         w = rt['wakeup_lateness_frac']

@@ -10,6 +10,9 @@ from pathlib import Path
 import pytest
 
 from friction_control import bench
+from friction_control.bare_loop import run_bare_loop
+from friction_control.nodes.common import (CLOCK_TOPIC, COMMAND_TOPIC, CONTROLLER_STATE_TOPIC,
+                                           ENCODER_TOPIC, GROUND_TRUTH_TOPIC, REFERENCE_TOPIC)
 from friction_control.pingpong import run_ring
 from friction_control.timing import loop_placement
 
@@ -25,6 +28,27 @@ def test_pingpong_pinned_completes_and_reports_its_cpu(domain_id: int) -> None:
     assert figures['round_trips'] == 100 and figures['round_trips_per_s'] > 0
     assert len(figures['cpu_s_per_member']) == 2 and figures['cpu_us_per_round_trip'] > 0
     assert figures['rtt_p50_us'] <= figures['rtt_p99_us']
+
+
+@pytest.mark.parametrize('pinned', [False, True])
+def test_the_bare_loop_carries_the_pipelines_traffic(domain_id: int, pinned: bool) -> None:
+    """Every sample puts a message on each of the pipeline's six topics (the recorder takes
+    them all), and each role reports its CPU."""
+    placement = loop_placement() if pinned else None
+    if pinned and not placement:
+        pytest.skip('pinned placement needs two CPUs')
+    result = run_bare_loop(count=100, warmup=20, domain_id=domain_id, timeout_s=60.0,
+                           placement=placement)
+    assert result.ok, (result.figures, result.exit_codes)
+    figures = result.figures
+    assert figures['samples'] == 100 and figures['samples_per_s'] > 0
+    assert set(figures['cpu_us_per_sample']) == {'plant', 'controller', 'reference', 'recorder'}
+    assert all(v > 0 for v in figures['cpu_us_per_sample'].values()), figures
+    samples = 20 + 100 + 1  # 0 .. warmup + count
+    taken = figures['recorded_per_topic']
+    for topic in (ENCODER_TOPIC, CLOCK_TOPIC, GROUND_TRUTH_TOPIC, REFERENCE_TOPIC,
+                  COMMAND_TOPIC, CONTROLLER_STATE_TOPIC):
+        assert taken[topic] >= samples, (topic, taken)
 
 
 @pytest.mark.skipif(not loop_placement(), reason='pinned placement needs two CPUs')
@@ -52,3 +76,6 @@ def test_a_lockstep_round_records_every_sample_both_ways(tmp_path: Path,
     text = bench.table({'machine': bench.machine(), 'scenario': 'x', 'quick': True,
                         'lockstep': r})
     assert 'lockstep samples/s pinned' in text and 'pinned to one CPU' in text
+    assert 'against the bare loop pinned' in text
+    bare = r['ceiling']['bare_loop']['samples_per_s']
+    assert r['ratio_to_bare_loop'] == pytest.approx(r['pipeline']['samples_per_s'] / bare)

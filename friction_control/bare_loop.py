@@ -1,0 +1,326 @@
+"""Bare rclpy processes exchanging exactly the lockstep pipeline's messages, with no node logic.
+
+The ping-pong (:mod:`friction_control.pingpong`) is the least a lockstep sample can cost: two
+messages. A lockstep sample of the package is six messages and eleven deliveries; this is
+the like-for-like ceiling for that traffic: four processes, as the pipeline's, pass the same
+message types with the same QoS on the same topics, in the same order, under the
+``EventsExecutor`` the nodes use, and do nothing else:
+
+* ``plant`` publishes ``/encoder``, ``/clock`` and ``/plant/ground_truth`` of sample k and
+  sends sample k + 1 when ``/force_command`` k arrives;
+* ``reference`` publishes ``/reference`` of tick k + 1 on ``/clock`` tick k (and of tick k on
+  the first one), as the reference node looks one sample ahead;
+* ``controller`` answers encoder sample k, once it holds reference k, with
+  ``/force_command`` and ``/controller/state``;
+* ``recorder`` takes all six raw (serialised, as the recorder node does) and a typed
+  ``/clock`` (the sim time of ``use_sim_time``), and throws them away.
+
+``pipeline samples/s / bare samples/s`` then says how much the package's nodes (numerics,
+parsing, checks, the MCAP writer) cost on top of their traffic; ``bare / ping-pong`` what
+the traffic itself costs. Run ``python -m friction_control.bare_loop --count 2000``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from typing import Any, Callable, Sequence
+
+from .pingpong import RingResult, ros_env
+
+ROLES = ('plant', 'controller', 'reference', 'recorder')
+PERIOD_NS = 10_000_000
+"""Stamp step between samples (the paper's Delta); only the stamps' order matters here."""
+STOP_SEC = 2**31 - 1
+"""``/clock`` seconds of the stop marker the plant sends after the last sample."""
+
+
+def _cpu_s() -> float:
+    t = os.times()
+    return t.user + t.system
+
+
+def member(role: str, count: int, warmup: int, timeout_s: float,
+           cpus: Sequence[int] = ()) -> int:
+    """Run one role in this process; the plant prints the figures as one JSON line, the others
+    their CPU time over the measured samples."""
+    from .timing import pin_process
+    pin_process(cpus)
+    import rclpy
+    from rclpy.experimental import EventsExecutor
+    from rclpy.node import Node
+    from rosgraph_msgs.msg import Clock as ClockMsg
+    from sensor_msgs.msg import JointState
+    from trajectory_msgs.msg import JointTrajectory
+
+    from .nodes.common import (CLOCK_TOPIC, COLLECTOR_QOS, COMMAND_TOPIC,
+                               CONTROLLER_STATE_NAMES, CONTROLLER_STATE_TOPIC, ENCODER_TOPIC,
+                               GROUND_TRUTH_NAMES, GROUND_TRUTH_TOPIC, QOS, REFERENCE_TOPIC,
+                               SUBSCRIPTION_QOS, command_msg, encoder_msg, named_values_msg,
+                               ns_to_stamp, reference_msg, stamp_to_ns)
+    from .encoder import Measurement
+    from .reference import ReferenceSample
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = Node(f'bare_{role}', context=context)
+    executor = EventsExecutor(context=context)
+    executor.add_node(node)
+    last = warmup + count
+    state: dict[str, Any] = {'done': False, 'cpu_start': None, 'cpu_s': None, 'started': 0.0,
+                             'elapsed': 0.0, 'next': 0}
+
+    def window(k: int) -> None:
+        """CPU time of this process from sample ``warmup`` to sample ``last``."""
+        if k == warmup and state['cpu_start'] is None:
+            state['cpu_start'] = _cpu_s()
+        elif k == last and state['cpu_start'] is not None and state['cpu_s'] is None:
+            state['cpu_s'] = _cpu_s() - state['cpu_start']
+
+    def is_stop(msg: ClockMsg) -> bool:
+        return msg.clock.sec == STOP_SEC
+
+    if role == 'plant':
+        encoder = node.create_publisher(JointState, ENCODER_TOPIC, QOS)
+        clock = node.create_publisher(ClockMsg, CLOCK_TOPIC, QOS)
+        truth = node.create_publisher(JointState, GROUND_TRUTH_TOPIC, QOS)
+
+        def send(k: int) -> None:
+            stamp = k * PERIOD_NS
+            encoder.publish(encoder_msg(stamp, Measurement(t=1e-9 * stamp, x=0.001 * k, v=0.1,
+                                                           applied_force=0.2)))
+            clock.publish(ClockMsg(clock=ns_to_stamp(stamp)))
+            truth.publish(named_values_msg(stamp, GROUND_TRUTH_NAMES,
+                                           [0.001 * k] * len(GROUND_TRUTH_NAMES)))
+
+        def on_command(msg: JointState) -> None:
+            k = stamp_to_ns(msg.header.stamp) // PERIOD_NS
+            if k != state['next']:
+                return  # a repeated answer to the probe of sample 0
+            window(k)
+            if k == warmup:
+                state['started'] = time.perf_counter()
+            if k == last:
+                state['elapsed'] = time.perf_counter() - state['started']
+                state['done'] = True
+                return
+            state['next'] = k + 1
+            send(k + 1)
+
+        node.create_subscription(JointState, COMMAND_TOPIC, on_command, SUBSCRIPTION_QOS)
+    elif role == 'controller':
+        command = node.create_publisher(JointState, COMMAND_TOPIC, QOS)
+        controller_state = node.create_publisher(JointState, CONTROLLER_STATE_TOPIC, QOS)
+        samples: set[int] = set()
+        references: set[int] = set()
+        answered = {'last': -1}
+
+        def answer() -> None:
+            for k in sorted(samples & references):
+                if k > answered['last']:
+                    window(k)
+                    stamp = k * PERIOD_NS
+                    command.publish(command_msg(stamp, 0.5))
+                    controller_state.publish(named_values_msg(
+                        stamp, CONTROLLER_STATE_NAMES, [0.5] * len(CONTROLLER_STATE_NAMES)))
+                    answered['last'] = k
+            for held in (samples, references):
+                held.difference_update([k for k in held if k <= answered['last']])
+
+        def on_encoder(msg: JointState) -> None:
+            if msg.header.frame_id == 'stop':
+                state['done'] = True
+                return
+            samples.add(stamp_to_ns(msg.header.stamp) // PERIOD_NS)
+            answer()
+
+        def on_reference(msg: JointTrajectory) -> None:
+            references.add(stamp_to_ns(msg.header.stamp) // PERIOD_NS)
+            answer()
+
+        node.create_subscription(JointState, ENCODER_TOPIC, on_encoder, SUBSCRIPTION_QOS)
+        node.create_subscription(JointTrajectory, REFERENCE_TOPIC, on_reference,
+                                 SUBSCRIPTION_QOS)
+    elif role == 'reference':
+        reference = node.create_publisher(JointTrajectory, REFERENCE_TOPIC, QOS)
+        published = {'last': -1}
+
+        def publish(k: int) -> None:
+            reference.publish(reference_msg(k * PERIOD_NS, ReferenceSample(0.1, 0.2, 0.3)))
+            published['last'] = max(published['last'], k)
+
+        def on_clock(msg: ClockMsg) -> None:
+            if is_stop(msg):
+                state['done'] = True
+                return
+            k = stamp_to_ns(msg.clock) // PERIOD_NS
+            window(k)
+            if k == 0:  # the plant probes with sample 0 until the loop is closed
+                publish(0)
+                publish(1)
+            elif k + 1 > published['last']:
+                publish(k + 1)
+
+        node.create_subscription(ClockMsg, CLOCK_TOPIC, on_clock, SUBSCRIPTION_QOS)
+    elif role == 'recorder':
+        types = {ENCODER_TOPIC: JointState, CLOCK_TOPIC: ClockMsg,
+                 GROUND_TRUTH_TOPIC: JointState, COMMAND_TOPIC: JointState,
+                 CONTROLLER_STATE_TOPIC: JointState, REFERENCE_TOPIC: JointTrajectory}
+        taken = dict.fromkeys(types, 0)
+
+        def taker(topic: str) -> Callable[[bytes], None]:
+            def take_raw(data: bytes) -> None:
+                taken[topic] += 1
+            return take_raw
+
+        for topic, msg_type in types.items():
+            node.create_subscription(msg_type, topic, taker(topic), COLLECTOR_QOS, raw=True)
+
+        def on_sim_time(msg: ClockMsg) -> None:
+            if is_stop(msg):
+                state['done'] = True
+                return
+            window(stamp_to_ns(msg.clock) // PERIOD_NS)
+
+        node.create_subscription(ClockMsg, CLOCK_TOPIC, on_sim_time, SUBSCRIPTION_QOS)
+    else:
+        raise ValueError(f'role must be one of {ROLES}, got {role!r}')
+
+    code = 0
+    try:
+        deadline = time.monotonic() + timeout_s
+        if role == 'plant':
+            # Every reader matched (recorder included), then probe with sample 0 until the loop
+            # answers: the loop's subscriptions are volatile, so nothing is sent into the void.
+            wanted = ((encoder, 2), (clock, 3), (truth, 1))
+            while (any(p.get_subscription_count() < n for p, n in wanted)
+                   and time.monotonic() < deadline):
+                executor.spin_once(timeout_sec=0.05)
+            while state['next'] == 0 and time.monotonic() < deadline:
+                send(0)
+                end = time.monotonic() + 0.2
+                while state['next'] == 0 and time.monotonic() < end:
+                    executor.spin_once(timeout_sec=0.05)
+        while not state['done'] and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+        if role == 'plant':
+            stop = JointState()
+            stop.header.frame_id = 'stop'
+            encoder.publish(stop)
+            clock.publish(ClockMsg(clock=ns_to_stamp(STOP_SEC * 1_000_000_000)))
+            if state['done']:
+                print(json.dumps({'samples': count, 'elapsed_s': state['elapsed'],
+                                  'samples_per_s': count / state['elapsed'],
+                                  'cpu_s': state['cpu_s']}), flush=True)
+            else:
+                print(json.dumps({'error': f'the bare loop did not complete {count} samples '
+                                           f'in {timeout_s} s',
+                                  'completed': max(0, state['next'] - warmup)}), flush=True)
+                code = 1
+        elif state['done']:
+            print(json.dumps({'role': role, 'cpu_s': state['cpu_s'],
+                              **({'taken': taken} if role == 'recorder' else {})}), flush=True)
+        else:
+            code = 1
+        time.sleep(0.2)  # let the stop markers leave before the participant goes
+    except KeyboardInterrupt:
+        code = 130
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    return code
+
+
+def run_bare_loop(*, count: int = 2000, warmup: int = 200, domain_id: int = 77,
+                  timeout_s: float = 120.0,
+                  placement: dict[str, list[int]] | None = None) -> RingResult:
+    """Start the four roles as processes and return the figures: samples/s, CPU per sample
+    of every role (``cpu_us_per_sample``) and in all (``cpu_us_per_sample_total``), and how
+    many messages the recorder took per topic (``recorded_per_topic``).
+
+    A loop that does not finish within ``timeout_s`` (plus a margin) is killed and reported as
+    an error result, not raised.
+
+    :param placement: CPUs per role (``cpu_affinity``'s, as :func:`timing.loop_placement`
+        gives them); default none.
+    """
+    procs: dict[str, subprocess.Popen] = {}
+    try:
+        for role in reversed(ROLES):  # readers first, the plant last
+            cmd = [sys.executable, '-m', 'friction_control.bare_loop', '--role', role,
+                   '--count', str(count), '--warmup', str(warmup), '--timeout', str(timeout_s)]
+            cpus = (placement or {}).get(role)
+            if cpus:
+                cmd += ['--cpus', ','.join(str(c) for c in cpus)]
+            procs[role] = subprocess.Popen(cmd, env=ros_env(domain_id), stdout=subprocess.PIPE,
+                                           stderr=subprocess.PIPE, text=True)
+        try:
+            out, err = procs['plant'].communicate(timeout=timeout_s + 30)
+        except subprocess.TimeoutExpired:
+            procs['plant'].kill()
+            procs['plant'].communicate()
+            return RingResult({'error': f'plant still running {timeout_s + 30:g} s after the '
+                                        f'start: killed'}, [procs['plant'].returncode])
+        codes = [procs['plant'].returncode]
+        cpu: dict[str, float | None] = {}
+        taken: dict[str, int] = {}
+        for role in ROLES[1:]:
+            try:
+                p_out, _ = procs[role].communicate(timeout=10)
+            except subprocess.TimeoutExpired:
+                procs[role].terminate()
+                p_out, _ = procs[role].communicate(timeout=10)
+            codes.append(procs[role].returncode)
+            found = [json.loads(line) for line in p_out.splitlines() if line.startswith('{')]
+            cpu[role] = found[-1].get('cpu_s') if found else None
+            if found and 'taken' in found[-1]:
+                taken = found[-1]['taken']
+        lines = [line for line in out.splitlines() if line.startswith('{')]
+        figures = json.loads(lines[-1]) if lines else {'error': f'no figures; stderr: {err}'}
+        if 'error' not in figures:
+            cpu = {'plant': figures.pop('cpu_s'), **cpu}
+            if all(c is not None for c in cpu.values()):
+                per_sample = {r: 1e6 * c / count for r, c in cpu.items()}
+                figures['cpu_us_per_sample'] = per_sample
+                figures['cpu_us_per_sample_total'] = sum(per_sample.values())
+            figures['recorded_per_topic'] = taken
+        return RingResult(figures, codes)
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--role', choices=ROLES, default=None,
+                        help='internal: run this role in this process')
+    parser.add_argument('--count', type=int, default=2000, help='measured samples')
+    parser.add_argument('--warmup', type=int, default=200, help='unmeasured samples first')
+    parser.add_argument('--domain', type=int, default=77, help='ROS_DOMAIN_ID')
+    parser.add_argument('--timeout', type=float, default=120.0, help='give up after (s)')
+    parser.add_argument('--cpus', default='', help='internal: pin this role to these CPUs')
+    parser.add_argument('--pin', action='store_true',
+                        help="place the roles as 'run --pin' places the nodes")
+    args = parser.parse_args(argv)
+    try:
+        cpus = [int(c) for c in args.cpus.split(',') if c.strip()]
+    except ValueError:
+        parser.error(f'--cpus: expected comma-separated CPU numbers, got {args.cpus!r}')
+    if args.role is not None:
+        return member(args.role, args.count, args.warmup, args.timeout, cpus)
+    from .timing import loop_placement
+    result = run_bare_loop(count=args.count, warmup=args.warmup, domain_id=args.domain,
+                           timeout_s=args.timeout,
+                           placement=loop_placement() if args.pin else None)
+    print(json.dumps({**result.figures, 'exit_codes': result.exit_codes}, indent=2))
+    return 0 if result.ok else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())
