@@ -300,6 +300,8 @@ def bench_realtime(scenario_path: str, *, duration: float, domain_id: int,
     rig = Rig(scenario_path, mode='realtime', duration=duration, domain_id=domain_id,
               log_dir=log_dir, collect=False)
     out = log_dir / 'realtime.mcap'
+    if out.exists():  # the bench's own output of an earlier run (--log-dir given again)
+        out.unlink()
     rig.standard(record=out)
     with rig:
         rig.start()
