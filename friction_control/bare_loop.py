@@ -24,16 +24,17 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import time
 from typing import Any, Callable, Sequence
 
-from .pingpong import RingResult, ros_env
+from .pingpong import RingResult, ros_env, run_processes
 
 ROLES = ('plant', 'controller', 'reference', 'recorder')
 PERIOD_NS = 10_000_000
 """Stamp step between samples (the paper's Delta); only the stamps' order matters here."""
+DRAIN_S = 0.3
+"""How long the recorder goes on taking messages after the stop marker."""
 STOP_SEC = 2**31 - 1
 """``/clock`` seconds of the stop marker the plant sends after the last sample."""
 
@@ -80,6 +81,13 @@ def member(role: str, count: int, warmup: int, timeout_s: float,
         elif k == last and state['cpu_start'] is not None and state['cpu_s'] is None:
             state['cpu_s'] = _cpu_s() - state['cpu_start']
 
+    def matched(wanted: Sequence[tuple[Any, int]]) -> bool:
+        """Whether every (publisher, readers) has its readers (checked until it has): the
+        loop's readers are volatile, so a message sent before they match is lost to them."""
+        if not state.get('matched'):
+            state['matched'] = all(p.get_subscription_count() >= n for p, n in wanted)
+        return state['matched']
+
     def is_stop(msg: ClockMsg) -> bool:
         return msg.clock.sec == STOP_SEC
 
@@ -119,6 +127,8 @@ def member(role: str, count: int, warmup: int, timeout_s: float,
         answered = {'last': -1}
 
         def answer() -> None:
+            if not matched(((command, 2), (controller_state, 1))):
+                return  # the plant probes again
             for k in sorted(samples & references):
                 if k > answered['last']:
                     window(k)
@@ -157,6 +167,8 @@ def member(role: str, count: int, warmup: int, timeout_s: float,
                 state['done'] = True
                 return
             k = stamp_to_ns(msg.clock) // PERIOD_NS
+            if not matched(((reference, 2),)):
+                return  # the plant probes again
             window(k)
             if k == 0:  # the plant probes with sample 0 until the loop is closed
                 publish(0)
@@ -194,9 +206,8 @@ def member(role: str, count: int, warmup: int, timeout_s: float,
         deadline = time.monotonic() + timeout_s
         if role == 'plant':
             # Every reader matched (recorder included), then probe with sample 0 until the loop
-            # answers: the loop's subscriptions are volatile, so nothing is sent into the void.
-            wanted = ((encoder, 2), (clock, 3), (truth, 1))
-            while (any(p.get_subscription_count() < n for p, n in wanted)
+            # answers (the controller and the reference wait for their readers likewise).
+            while (not matched(((encoder, 2), (clock, 3), (truth, 1)))
                    and time.monotonic() < deadline):
                 executor.spin_once(timeout_sec=0.05)
             while state['next'] == 0 and time.monotonic() < deadline:
@@ -206,6 +217,10 @@ def member(role: str, count: int, warmup: int, timeout_s: float,
                     executor.spin_once(timeout_sec=0.05)
         while not state['done'] and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.1)
+        if role == 'recorder':  # take what is still on its way behind the stop marker
+            drained = time.monotonic() + DRAIN_S
+            while time.monotonic() < drained:
+                executor.spin_once(timeout_sec=0.05)
         if role == 'plant':
             stop = JointState()
             stop.header.frame_id = 'stop'
@@ -248,52 +263,25 @@ def run_bare_loop(*, count: int = 2000, warmup: int = 200, domain_id: int = 77,
     :param placement: CPUs per role (``cpu_affinity``'s, as :func:`timing.loop_placement`
         gives them); default none.
     """
-    procs: dict[str, subprocess.Popen] = {}
-    try:
-        for role in reversed(ROLES):  # readers first, the plant last
-            cmd = [sys.executable, '-m', 'friction_control.bare_loop', '--role', role,
-                   '--count', str(count), '--warmup', str(warmup), '--timeout', str(timeout_s)]
-            cpus = (placement or {}).get(role)
-            if cpus:
-                cmd += ['--cpus', ','.join(str(c) for c in cpus)]
-            procs[role] = subprocess.Popen(cmd, env=ros_env(domain_id), stdout=subprocess.PIPE,
-                                           stderr=subprocess.PIPE, text=True)
-        try:
-            out, err = procs['plant'].communicate(timeout=timeout_s + 30)
-        except subprocess.TimeoutExpired:
-            procs['plant'].kill()
-            procs['plant'].communicate()
-            return RingResult({'error': f'plant still running {timeout_s + 30:g} s after the '
-                                        f'start: killed'}, [procs['plant'].returncode])
-        codes = [procs['plant'].returncode]
-        cpu: dict[str, float | None] = {}
-        taken: dict[str, int] = {}
-        for role in ROLES[1:]:
-            try:
-                p_out, _ = procs[role].communicate(timeout=10)
-            except subprocess.TimeoutExpired:
-                procs[role].terminate()
-                p_out, _ = procs[role].communicate(timeout=10)
-            codes.append(procs[role].returncode)
-            found = [json.loads(line) for line in p_out.splitlines() if line.startswith('{')]
-            cpu[role] = found[-1].get('cpu_s') if found else None
-            if found and 'taken' in found[-1]:
-                taken = found[-1]['taken']
-        lines = [line for line in out.splitlines() if line.startswith('{')]
-        figures = json.loads(lines[-1]) if lines else {'error': f'no figures; stderr: {err}'}
-        if 'error' not in figures:
-            cpu = {'plant': figures.pop('cpu_s'), **cpu}
-            if all(c is not None for c in cpu.values()):
-                per_sample = {r: 1e6 * c / count for r, c in cpu.items()}
-                figures['cpu_us_per_sample'] = per_sample
-                figures['cpu_us_per_sample_total'] = sum(per_sample.values())
-            figures['recorded_per_topic'] = taken
-        return RingResult(figures, codes)
-    finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.kill()
-                p.wait()
+    commands = []
+    for role in ROLES:
+        cmd = [sys.executable, '-m', 'friction_control.bare_loop', '--role', role,
+               '--count', str(count), '--warmup', str(warmup), '--timeout', str(timeout_s)]
+        cpus = (placement or {}).get(role)
+        if cpus:
+            cmd += ['--cpus', ','.join(str(c) for c in cpus)]
+        commands.append((cmd, ros_env(domain_id)))
+    figures, others, codes = run_processes(commands, timeout_s)  # the plant measures
+    if 'error' not in figures:
+        cpu = {'plant': figures.pop('cpu_s'),
+               **{role: o.get('cpu_s') if o else None for role, o in zip(ROLES[1:], others)}}
+        if all(c is not None for c in cpu.values()):
+            per_sample = {r: 1e6 * c / count for r, c in cpu.items()}
+            figures['cpu_us_per_sample'] = per_sample
+            figures['cpu_us_per_sample_total'] = sum(per_sample.values())
+        recorder = others[-1] or {}
+        figures['recorded_per_topic'] = recorder.get('taken', {})
+    return RingResult(figures, codes)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -204,28 +204,51 @@ def run_ring(*, hops: int = 2, count: int = 2000, warmup: int = 200, domain_id: 
     :param envs: per member, the environment; default :func:`ros_env` on ``domain_id``.
     :param cpus: pin every member to these CPUs (empty: no pinning).
     """
+    commands = []
+    for i in range(hops):
+        prefix = list(prefixes[i]) if prefixes else []
+        cmd = prefix + [sys.executable, '-m', 'friction_control.pingpong', '--member', str(i),
+                        '--hops', str(hops), '--count', str(count), '--warmup', str(warmup),
+                        '--executor', executor, '--timeout', str(timeout_s)]
+        if cpus:
+            cmd += ['--cpus', ','.join(str(c) for c in cpus)]
+        commands.append((cmd, envs[i] if envs else ros_env(domain_id)))
+    figures, others, codes = run_processes(commands, timeout_s)
+    if 'error' not in figures:
+        cpu = [figures.get('cpu_s')] + [o.get('cpu_s') if o else None for o in others]
+        figures['cpu_s_per_member'] = cpu
+        if all(c is not None for c in cpu):
+            figures['cpu_us_per_round_trip'] = 1e6 * sum(cpu) / count
+    return RingResult(figures, codes)
+
+
+def run_processes(commands: Sequence[tuple[list[str], dict[str, str]]], timeout_s: float,
+                  *, margin_s: float = 30.0) -> tuple[dict, list[dict | None], list[int]]:
+    """Run measuring processes: the first one measures and prints its figures as its last
+    JSON line, the others serve it and print theirs (e.g. CPU time) when it ends.
+
+    The others start first, so the first finds them listening. Returns the first's figures
+    (an ``error`` entry when it printed none, or did not end within ``timeout_s`` plus
+    ``margin_s`` and was killed), the others' last JSON lines (None where there is none) and the
+    exit codes, the first's first. Nothing is left running.
+
+    :param commands: (argv, environment) per process.
+    """
     procs: list[subprocess.Popen] = []
     try:
-        for i in reversed(range(hops)):  # echoers first, so member 0 finds them listening
-            prefix = list(prefixes[i]) if prefixes else []
-            env = envs[i] if envs else ros_env(domain_id)
-            cmd = prefix + [sys.executable, '-m', 'friction_control.pingpong', '--member',
-                            str(i), '--hops', str(hops), '--count', str(count), '--warmup',
-                            str(warmup), '--executor', executor, '--timeout', str(timeout_s)]
-            if cpus:
-                cmd += ['--cpus', ','.join(str(c) for c in cpus)]
+        for cmd, env in reversed(commands):
             procs.append(subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE,
                                           stderr=subprocess.PIPE, text=True))
         procs.reverse()
         try:
-            out, err = procs[0].communicate(timeout=timeout_s + 30)
+            out, err = procs[0].communicate(timeout=timeout_s + margin_s)
         except subprocess.TimeoutExpired:
             procs[0].kill()
             procs[0].communicate()
-            return RingResult({'error': f'member 0 still running {timeout_s + 30:g} s after '
-                                        f'the start: killed'}, [procs[0].returncode])
+            return ({'error': f'{_name(commands[0][0])} still running {timeout_s + margin_s:g} '
+                              f's after the start: killed'}, [], [procs[0].returncode])
         codes = [procs[0].returncode]
-        member_cpu = []
+        others: list[dict | None] = []
         for p in procs[1:]:
             try:
                 p_out, _ = p.communicate(timeout=10)
@@ -233,21 +256,25 @@ def run_ring(*, hops: int = 2, count: int = 2000, warmup: int = 200, domain_id: 
                 p.terminate()
                 p_out, _ = p.communicate(timeout=10)
             codes.append(p.returncode)
-            found = [json.loads(line) for line in p_out.splitlines() if line.startswith('{')]
-            member_cpu.append(found[-1].get('cpu_s') if found else None)
-        lines = [line for line in out.splitlines() if line.startswith('{')]
-        figures = json.loads(lines[-1]) if lines else {'error': f'no figures; stderr: {err}'}
-        if 'error' not in figures:
-            cpu = [figures.get('cpu_s')] + member_cpu
-            figures['cpu_s_per_member'] = cpu
-            if all(c is not None for c in cpu):
-                figures['cpu_us_per_round_trip'] = 1e6 * sum(cpu) / count
-        return RingResult(figures, codes)
+            found = _json_lines(p_out)
+            others.append(found[-1] if found else None)
+        lines = _json_lines(out)
+        figures = lines[-1] if lines else {'error': f'no figures; stderr: {err}'}
+        return figures, others, codes
     finally:
         for p in procs:
             if p.poll() is None:
                 p.kill()
                 p.wait()
+
+
+def _json_lines(text: str) -> list[dict]:
+    return [json.loads(line) for line in text.splitlines() if line.startswith('{')]
+
+
+def _name(argv: Sequence[str]) -> str:
+    """A measuring process's name for messages: its module and role (``--member 0``)."""
+    return ' '.join(argv[argv.index('-m') + 1:][:3]) if '-m' in argv else argv[0]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 from pathlib import Path
 
 import pytest
@@ -13,7 +14,7 @@ from friction_control import bench
 from friction_control.bare_loop import run_bare_loop
 from friction_control.nodes.common import (CLOCK_TOPIC, COMMAND_TOPIC, CONTROLLER_STATE_TOPIC,
                                            ENCODER_TOPIC, GROUND_TRUTH_TOPIC, REFERENCE_TOPIC)
-from friction_control.pingpong import run_ring
+from friction_control.pingpong import run_processes, run_ring
 from friction_control.timing import loop_placement
 
 from conftest import scenario_path
@@ -28,6 +29,23 @@ def test_pingpong_pinned_completes_and_reports_its_cpu(domain_id: int) -> None:
     assert figures['round_trips'] == 100 and figures['round_trips_per_s'] > 0
     assert len(figures['cpu_s_per_member']) == 2 and figures['cpu_us_per_round_trip'] > 0
     assert figures['rtt_p50_us'] <= figures['rtt_p99_us']
+
+
+def test_measuring_processes_report_or_are_killed() -> None:
+    """The first process's last JSON line is the figures, the others' are collected; one that
+    never ends is killed and reported as an error, and nothing is left running."""
+    env = dict(os.environ)
+
+    def prints(text: str, sleep_s: float = 0.0) -> list[str]:
+        return [sys.executable, '-c', f'import time; time.sleep({sleep_s}); print({text!r})']
+
+    figures, others, codes = run_processes(
+        [(prints('{"rate": 5}', 0.2), env), (prints('{"cpu_s": 1.5}'), env),
+         ([sys.executable, '-c', 'pass'], env)], timeout_s=30.0)
+    assert figures == {'rate': 5} and others == [{'cpu_s': 1.5}, None] and codes == [0, 0, 0]
+    figures, others, codes = run_processes([(prints('{}', 60.0), env)], timeout_s=0.5,
+                                           margin_s=0.5)
+    assert 'killed' in figures['error'] and codes and codes[0] != 0
 
 
 @pytest.mark.parametrize('pinned', [False, True])
