@@ -15,7 +15,7 @@ from __future__ import annotations
 import os
 import time
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
 import yaml
@@ -168,3 +168,48 @@ def run_scenario(scenario_path: str | Path, *, domain_id: int, mode: str = 'lock
     with Harness(scenario_path, domain_id=domain_id, mode=mode, duration=duration,
                  overrides=overrides) as harness:
         return harness.run(timeout)
+
+
+def remove_stale_shm_segments(directory: str | Path = '/dev/shm', min_age_s: float = 10.0,
+                              only: Iterable[str] | None = None) -> list[str]:
+    """Remove Fast DDS shared-memory data segments whose owner has died, as Fast DDS's
+    ``fastdds shm clean`` does; the names removed.
+
+    A process killed with SIGKILL (the fault tests do that) leaves its segment
+    ``fastrtps_<id>`` and lock file ``fastrtps_<id>_el`` behind. The owner holds ``flock`` on
+    the lock file while it lives, so a lock this process can take belongs to nobody. Lock files
+    younger than ``min_age_s`` are left alone: their owner may be between creating the file and
+    locking it. Port segments (``fastrtps_port<N>``) are Fast DDS's to reuse and are kept.
+
+    :param only: consider only these segment names (default: all).
+    """
+    import fcntl
+    removed: list[str] = []
+    wanted = None if only is None else set(only)
+    now = time.time()
+    for lock in sorted(Path(directory).glob('fastrtps_*_el')):
+        segment = lock.with_name(lock.name[:-len('_el')])
+        if segment.name.startswith('fastrtps_port'):
+            continue
+        if wanted is not None and segment.name not in wanted:
+            continue
+        try:
+            if now - lock.stat().st_mtime < min_age_s:
+                continue
+            fd = os.open(lock, os.O_RDONLY)
+        except OSError:
+            continue  # gone meanwhile, or not ours to open
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                continue  # its owner is alive
+            for path in (segment, lock):
+                try:
+                    path.unlink()
+                except FileNotFoundError:
+                    pass
+            removed.append(segment.name)
+        finally:
+            os.close(fd)
+    return removed

@@ -84,3 +84,9 @@ def scenario_path(name: str) -> Path:
     if not path.exists():
         pytest.skip(f'{path} not written yet')
     return path
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    """Leave no shared-memory segments of the nodes the tests killed in /dev/shm."""
+    from friction_control.testing import remove_stale_shm_segments
+    remove_stale_shm_segments()

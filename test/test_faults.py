@@ -12,6 +12,7 @@ import math
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -391,3 +392,53 @@ def test_sigint_mid_realtime_run_ends_every_node_cleanly(tmp_path: Path, domain_
         assert 'Traceback' not in rig.log(name), (name, rig.log(name)[-2000:])
     assert recorded(out)['#count']['/encoder'] > 100
     assert 'wrote ' in rig.log('recorder')  # the recorder finished the file
+
+
+# -- what killed processes leave behind ----------------------------------------------------------
+def test_stale_shm_segments_are_removed_and_live_ones_kept(tmp_path: Path) -> None:
+    """A segment whose lock nobody holds goes; one whose lock is held, one too young to judge
+    and Fast DDS's port segments stay."""
+    import fcntl
+    import os
+
+    from friction_control.testing import remove_stale_shm_segments
+    old = time.time() - 60.0
+    for name in ('fastrtps_dead', 'fastrtps_alive', 'fastrtps_young', 'fastrtps_port7000'):
+        for path in (tmp_path / name, tmp_path / f'{name}_el'):
+            path.write_bytes(b'')
+            if name != 'fastrtps_young':
+                os.utime(path, (old, old))
+    holder = os.open(tmp_path / 'fastrtps_alive_el', os.O_RDONLY)
+    try:
+        fcntl.flock(holder, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        assert remove_stale_shm_segments(tmp_path) == ['fastrtps_dead']
+    finally:
+        os.close(holder)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        'fastrtps_alive', 'fastrtps_alive_el', 'fastrtps_port7000', 'fastrtps_port7000_el',
+        'fastrtps_young', 'fastrtps_young_el']
+
+
+@pytest.mark.skipif(not Path('/dev/shm').is_dir(), reason='needs /dev/shm (Linux)')
+def test_a_sigkilled_nodes_segments_are_recognised_as_stale(node_env: dict[str, str]) -> None:
+    """Fast DDS's own lock files: held while the node lives, free once it is killed."""
+    from friction_control.testing import remove_stale_shm_segments
+    shm = Path('/dev/shm')
+    before = {p.name for p in shm.glob('fastrtps_*_el')}
+    proc = subprocess.Popen([sys.executable, '-m', 'friction_control.nodes.reference_node',
+                             '--ros-args', '-p', 'timing_mode:=realtime'], env=node_env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 30.0
+        mine: set[str] = set()
+        while not mine and time.monotonic() < deadline:
+            time.sleep(0.2)
+            mine = {p.name[:-len('_el')] for p in shm.glob('fastrtps_*_el')
+                    if p.name not in before and not p.name.startswith('fastrtps_port')}
+        assert mine, 'the node made no shared-memory segment'
+        assert remove_stale_shm_segments(shm, min_age_s=0.0, only=mine) == []  # alive
+    finally:
+        proc.kill()
+        proc.wait()
+    assert sorted(remove_stale_shm_segments(shm, min_age_s=0.0, only=mine)) == sorted(mine)
+    assert not any((shm / name).exists() or (shm / f'{name}_el').exists() for name in mine)
