@@ -1,9 +1,10 @@
 """Shared fixtures: one ROS domain id per test, localhost-only discovery, node subprocess env.
 
 Domain ids come from 30..99 (the recorder tests use 120 and up, ``run`` picks 100..200 unless
-``ROS_DOMAIN_ID`` is set), starting at an offset derived from the process id, and each is
-claimed with an exclusive lock file for the whole session, so concurrent pytest sessions on
-this machine never share a domain.
+``ROS_DOMAIN_ID`` is set), starting at an offset derived from the process id and going round
+the range test by test (so a domain comes back only after all others, long after the nodes
+of its last test are gone); each is claimed with an exclusive lock file while its test runs,
+so concurrent pytest sessions on this machine never share a domain.
 """
 from __future__ import annotations
 
@@ -24,31 +25,35 @@ REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / 'config'
 DOMAIN_LOW, DOMAIN_HIGH = 30, 99
 _LOCK_DIR = Path('/tmp/friction_control_test_domains')
-_held: list[IO[str]] = []
+_next = [os.getpid() * 7]
+"""Where the next claim starts looking, as an offset into the range."""
 
 
-def _claim_domain() -> int:
-    """Lock and return a domain id no other test process on this machine holds."""
+def _claim_domain() -> tuple[int, IO[str]]:
+    """Lock a domain id no other test process on this machine holds; it and its lock."""
     _LOCK_DIR.mkdir(exist_ok=True)
     span = DOMAIN_HIGH - DOMAIN_LOW + 1
-    start = (os.getpid() * 7 + len(_held) * 13) % span
     for i in range(span):
-        domain = DOMAIN_LOW + (start + i) % span
+        domain = DOMAIN_LOW + (_next[0] + i) % span
         handle = open(_LOCK_DIR / f'{domain}.lock', 'w')
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
             handle.close()
             continue
-        _held.append(handle)
-        return domain
+        _next[0] += i + 1
+        return domain, handle
     raise RuntimeError(f'no free ROS domain id in {DOMAIN_LOW}..{DOMAIN_HIGH}')
 
 
 @pytest.fixture
-def domain_id() -> int:
-    """A ROS domain id of this test alone (locked until the session ends)."""
-    return _claim_domain()
+def domain_id() -> Iterator[int]:
+    """A ROS domain id of this test alone (locked until the test ends)."""
+    domain, handle = _claim_domain()
+    try:
+        yield domain
+    finally:
+        handle.close()  # releases the lock
 
 
 @pytest.fixture
