@@ -59,6 +59,7 @@ def test_realtime_encoder_stream_has_no_gap(tmp_path: Path, node_env: dict[str, 
     run('paper_fig3_full_state', out, node_env, '--mode', 'realtime', '--duration', '60')
     stamps = sorted(stamps_by_topic(out)['/encoder'])
     period = 10_000_000
-    steps = {b - a for a, b in zip(stamps, stamps[1:])}
-    assert steps == {period}, f'encoder stream has gaps or repeats: periods {sorted(steps)[:5]}'
+    odd = [(i, a, b - a) for i, (a, b) in enumerate(zip(stamps, stamps[1:])) if b - a != period]
+    assert not odd, (f'encoder stream has gaps or repeats: {len(odd)} of {len(stamps)} steps, '
+                     f'first (index, stamp ns, step ns) {odd[:5]}')
     assert len(stamps) == 6001
