@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -715,3 +716,32 @@ def test_signal_finishes_the_bag_with_a_summary(tmp_path, signal_number, compres
     for index, (_, _, decoded) in enumerate(by_topic['/reference']):
         check_trajectory(decoded, index)
     assert len(read_with_mcap(mcap_file)['/reference']) == 5
+
+
+def test_sigint_while_writing_loses_no_recorded_message(tmp_path):
+    """Ctrl-C lands while the recorder is busy writing and flushing (a flush every 10 ms, a
+    stream of messages): every message it counted is in the finished bag, and no callback was
+    cut off. Python's SIGINT handler used to raise KeyboardInterrupt inside whatever callback
+    ran, once in the middle of a chunk's flush, and that chunk was lost from the bag."""
+    for attempt in range(4):
+        path = tmp_path / f'busy_{attempt}.mcap'
+        with ros_context(8) as context, recorder_process(
+                tmp_path, 8, f'output:={path}', 'topics:=[/encoder]', 'flush_period_s:=0.01'
+        ) as process:
+            talker = Talker(context, {'/encoder': JointState})
+            try:
+                talker.wait_for_subscribers('/encoder')
+                for index in range(400):
+                    talker.publish('/encoder', joint_state(index))
+                    if index == 300 + 20 * attempt:
+                        process.send_signal(signal.SIGINT)
+                assert process.wait(timeout=WAIT_S) == 0
+            finally:
+                talker.close()
+        log = (tmp_path / 'recorder.log').read_text()
+        assert 'Exception in' not in log and 'Traceback' not in log, log[-3000:]
+        wrote = re.search(r'wrote (\d+) messages', log)
+        assert wrote, log[-3000:]
+        encoder = read_with_mcap(path)['/encoder']
+        assert len(encoder) == int(wrote.group(1)) > 0, (len(encoder), wrote.group(0))
+        assert [joint_state_index(m[3]) for m in encoder] == list(range(len(encoder)))

@@ -14,6 +14,7 @@ import contextlib
 import faulthandler
 import inspect
 import math
+import signal
 import sys
 from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence, TypeVar
 
@@ -597,6 +598,21 @@ class WithMessageInfo:
         self._callback(msg, info)
 
 
+def defer_sigint() -> list[int]:
+    """Make SIGINT stop the node between callbacks instead of raising ``KeyboardInterrupt``
+    inside one; the signals seen before rclpy's handler is installed (a list to test).
+
+    ``rclpy.init`` installs a handler that shuts the context down (the spin then ends with
+    ``ExternalShutdownException`` between callbacks) and chains to the Python handler found.
+    Python's default one raises ``KeyboardInterrupt`` at whatever bytecode runs: once in the
+    middle of the recorder flushing a chunk, which was lost from the bag (52 samples). This
+    handler only notes the signal. Call it in the main thread, before ``rclpy.init``.
+    """
+    seen: list[int] = []
+    signal.signal(signal.SIGINT, lambda signum, frame: seen.append(signum))
+    return seen
+
+
 def main_for(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Jazzy-style ``main``: init, spin until Ctrl-C or shutdown, destroy, try_shutdown.
 
@@ -612,7 +628,10 @@ def main_for(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     A node that cannot be configured (a parameter of the wrong type, out of range or
     inconsistent with the others) prints why and returns 2 instead of a traceback; a node
     whose own thread failed (its ``failure`` says why; it shut the context down) returns 1.
+
+    Ctrl-C stops the node between callbacks, never inside one (:func:`defer_sigint`).
     """
+    interrupted = defer_sigint()
     try:
         rclpy.init(args=args)
     except Exception as exc:  # rcl reports a malformed --params-file here
@@ -621,6 +640,8 @@ def main_for(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     node = None
     code = 0
     try:
+        if interrupted:  # before rclpy's handler was there to shut the context down
+            return 0
         node = factory()
         spin_until_shutdown(node)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -628,6 +649,10 @@ def main_for(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     except ConfigurationError as exc:
         print(f'error: {exc}', file=sys.stderr)
         code = 2
+    except Exception:
+        if rclpy.ok():
+            raise
+        # Ctrl-C while the node was being built: rclpy shut the context down under it.
     finally:
         with shutdown_watchdog():
             if node is not None:
