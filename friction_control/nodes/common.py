@@ -613,7 +613,8 @@ def defer_sigint() -> list[int]:
     return seen
 
 
-def main_for(factory: Callable[[], Node], args: list[str] | None = None) -> int:
+def main_for(factory: Callable[[], Node], args: list[str] | None = None, *,
+             defer_interrupt: bool = False) -> int:
     """Jazzy-style ``main``: init, spin until Ctrl-C or shutdown, destroy, try_shutdown.
 
     The node is spun by rclpy's ``EventsExecutor`` (C++, Jazzy's experimental one), which
@@ -629,9 +630,13 @@ def main_for(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     inconsistent with the others) prints why and returns 2 instead of a traceback; a node
     whose own thread failed (its ``failure`` says why; it shut the context down) returns 1.
 
-    Ctrl-C stops the node between callbacks, never inside one (:func:`defer_sigint`).
+    ``defer_interrupt`` (the recorder's): Ctrl-C stops the node between callbacks, never
+    inside one (:func:`defer_sigint`). The other nodes keep Python's handler: the full
+    teardown that follows a deferred Ctrl-C met a hang in rcl's node destruction in one of
+    four runs of a restarted controller (a peer had been SIGKILLed), which the
+    ``KeyboardInterrupt`` path, cutting that teardown short, did not.
     """
-    interrupted = defer_sigint()
+    interrupted = defer_sigint() if defer_interrupt else []
     try:
         rclpy.init(args=args)
     except Exception as exc:  # rcl reports a malformed --params-file here

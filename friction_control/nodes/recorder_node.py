@@ -342,17 +342,19 @@ def main(args: list[str] | None = None) -> int:
     :func:`~friction_control.nodes.common.main_for`).
 
     Both signals shut the context down (rclpy's handlers and the ``EventsExecutor``'s own),
-    which ends the spin so that the node's destruction closes the file properly instead of
-    the process dying mid-chunk. The ``EventsExecutor`` costs a fraction of the
-    ``SingleThreadedExecutor``'s Python work per message; the recorder takes six messages per
-    lockstep sample, so this bounds the whole pipeline's rate.
+    which ends the spin between callbacks, so that the node's destruction closes the file
+    properly instead of the process dying mid-chunk; Python's own SIGINT handler is replaced
+    (``defer_interrupt``), whose ``KeyboardInterrupt`` once cut a chunk's flush short. The
+    ``EventsExecutor`` costs a fraction of the ``SingleThreadedExecutor``'s Python work per
+    message; the recorder takes six messages per lockstep sample, so this bounds the whole
+    pipeline's rate.
 
     A parameter that cannot work (a wrong compression, CPUs the process may not use, an output
     that exists already) is printed and exits 2, as the other nodes do.
 
     :param args: Command-line arguments (``--ros-args ...``); ``None`` uses ``sys.argv``.
     """
-    return main_for(_configured_recorder, args)
+    return main_for(_configured_recorder, args, defer_interrupt=True)
 
 
 def _configured_recorder() -> RecorderNode:
