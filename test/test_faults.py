@@ -99,12 +99,17 @@ def _recorded_rig(tmp_path: Path, domain_id: int, duration: float,
     return rig, out
 
 
+RECOVERY_S = 6.0
+"""Time the tracking error is given to decay after the restarted controller takes over (the
+error dynamics have a double pole at -1 for g1 = 2, g2 = 1: (1 + t) e^-t is 0.017 at 6 s)."""
+
+
 def test_controller_killed_and_restarted(tmp_path: Path, domain_id: int) -> None:
     """Kill -9 the controller mid-run: the plant zeroes the force within its command timeout
     and keeps publishing, the recorder keeps recording; a restarted controller starts from
     fresh samples (estimate right from its first differences, no force spike) and tracking
     recovers."""
-    duration = 20.0
+    duration = 30.0
     rig, out = _recorded_rig(tmp_path, domain_id, duration)
     with rig:
         rig.start()
@@ -140,8 +145,8 @@ def test_controller_killed_and_restarted(tmp_path: Path, domain_id: int) -> None
     assert held_s <= COMMAND_TIMEOUT_S + 2 * PERIOD_NS / 1e9, f'zeroed only after {held_s} s'
     k_back = k_zero + int(np.argmax(applied[k_zero:] != 0.0))
     assert (stamps[k_back] - stamps[k_zero]) / 1e9 > 0.5, 'zero-force phase too short'
-    # (It stays zero until the plant has matched the new controller, which DDS discovery
-    # makes 0.1 to 2.5 s after its first command: no bound on that here.)
+    # (It stays zero until the restarted controller has matched the reference and the plant,
+    # which DDS discovery makes 0.1 to 9 s after its start: no bound on that here.)
     assert log_lines(rig.log('plant'), r'no valid command .*force set to zero')
     assert log_lines(rig.log('plant'), r'commands resumed')
     # The restarted controller's estimate matches the true window-mean psi from its second
@@ -154,10 +159,15 @@ def test_controller_killed_and_restarted(tmp_path: Path, domain_id: int) -> None
     pre = [abs(rec['/force_command'][s].effort[0]) for s in commands if s <= last_before]
     post = [abs(rec['/force_command'][s].effort[0]) for s in commands if s >= first_after]
     assert max(post) < 3.0 * max(pre), f'force spike after restart: {max(post):.3g} N'
-    # Tracking recovers: by the last 4 s the error is back in the realtime band (about 0.1 m
-    # on this loaded machine, see bench) and a tenth of what the outage left.
+    # Tracking recovers: from RECOVERY_S after the plant took the restarted controller's
+    # commands again, the error is back in the realtime band (about 0.1 m on this loaded
+    # machine, see bench) and a tenth of what the outage left.
+    t_back = (stamps[k_back] - stamps[0]) / 1e9
+    assert duration - (t_back + RECOVERY_S) >= 3.0, (
+        f'the restarted controller took over only {t_back:.1f} s into the run (discovery): '
+        f'too late to see tracking recover')
     errs = [abs(named(rec['/controller/state'][s])['tracking_error']) for s in after]
-    assert _tracking_rms(rec, duration - 4.0) < min(0.2, 0.1 * max(errs[:20]))
+    assert _tracking_rms(rec, t_back + RECOVERY_S) < min(0.2, 0.1 * max(errs[:20]))
     assert _truth_finite(rec)
 
 
