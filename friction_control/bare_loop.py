@@ -28,7 +28,8 @@ import sys
 import time
 from typing import Any, Callable, Sequence
 
-from .pingpong import RingResult, ros_env, run_processes
+from .pingpong import (RingResult, measuring_node, probe, ros_env, run_member,
+                       run_processes)
 
 ROLES = ('plant', 'controller', 'reference', 'recorder')
 PERIOD_NS = 10_000_000
@@ -48,11 +49,7 @@ def member(role: str, count: int, warmup: int, timeout_s: float,
            cpus: Sequence[int] = ()) -> int:
     """Run one role in this process; the plant prints the figures as one JSON line, the others
     their CPU time over the measured samples."""
-    from .timing import pin_process
-    pin_process(cpus)
-    import rclpy
-    from rclpy.experimental import EventsExecutor
-    from rclpy.node import Node
+    node, executor = measuring_node(f'bare_{role}', 'events', cpus)
     from rosgraph_msgs.msg import Clock as ClockMsg
     from sensor_msgs.msg import JointState
     from trajectory_msgs.msg import JointTrajectory
@@ -65,11 +62,6 @@ def member(role: str, count: int, warmup: int, timeout_s: float,
     from .encoder import Measurement
     from .reference import ReferenceSample
 
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    node = Node(f'bare_{role}', context=context)
-    executor = EventsExecutor(context=context)
-    executor.add_node(node)
     last = warmup + count
     state: dict[str, Any] = {'done': False, 'cpu_start': None, 'cpu_s': None, 'started': 0.0,
                              'elapsed': 0.0, 'next': 0}
@@ -201,8 +193,8 @@ def member(role: str, count: int, warmup: int, timeout_s: float,
     else:
         raise ValueError(f'role must be one of {ROLES}, got {role!r}')
 
-    code = 0
-    try:
+    def measure() -> int:
+        code = 0
         deadline = time.monotonic() + timeout_s
         if role == 'plant':
             # Every reader matched (recorder included), then probe with sample 0 until the loop
@@ -210,11 +202,7 @@ def member(role: str, count: int, warmup: int, timeout_s: float,
             while (not matched(((encoder, 2), (clock, 3), (truth, 1)))
                    and time.monotonic() < deadline):
                 executor.spin_once(timeout_sec=0.05)
-            while state['next'] == 0 and time.monotonic() < deadline:
-                send(0)
-                end = time.monotonic() + 0.2
-                while state['next'] == 0 and time.monotonic() < end:
-                    executor.spin_once(timeout_sec=0.05)
+            probe(executor, lambda: send(0), lambda: state['next'] > 0, deadline)
         while not state['done'] and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.1)
         if role == 'recorder':  # take what is still on its way behind the stop marker
@@ -240,14 +228,9 @@ def member(role: str, count: int, warmup: int, timeout_s: float,
                               **({'taken': taken} if role == 'recorder' else {})}), flush=True)
         else:
             code = 1
-        time.sleep(0.2)  # let the stop markers leave before the participant goes
-    except KeyboardInterrupt:
-        code = 130
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
-    return code
+        return code
+
+    return run_member(node, executor, measure)
 
 
 def run_bare_loop(*, count: int = 2000, warmup: int = 200, domain_id: int = 77,

@@ -25,7 +25,7 @@ import subprocess
 import sys
 import time
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Any, Callable, Sequence
 
 EXECUTORS = ('single', 'events')
 
@@ -54,26 +54,63 @@ def _make_executor(kind: str, context):  # noqa: ANN001, ANN202
     return SingleThreadedExecutor(context=context)
 
 
+def measuring_node(name: str, executor_kind: str, cpus: Sequence[int] = ()
+                   ) -> tuple[Any, Any]:
+    """The node and executor of a measuring process (a ring member, a bare-loop role), in a
+    context of its own, the process pinned to ``cpus`` first (empty: not pinned)."""
+    from .timing import pin_process
+    pin_process(cpus)
+    import rclpy
+    from rclpy.node import Node
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = Node(name, context=context)
+    executor = _make_executor(executor_kind, context)
+    executor.add_node(node)
+    return node, executor
+
+
+def probe(executor: Any, send: Callable[[], None], answered: Callable[[], bool],
+          deadline: float) -> None:
+    """Send the first message every 0.2 s, spinning in between, until it is answered (the
+    loop is closed: discovery done) or ``deadline`` (monotonic s) passes."""
+    while not answered() and time.monotonic() < deadline:
+        send()
+        end = time.monotonic() + 0.2
+        while not answered() and time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+
+
+def run_member(node: Any, executor: Any, measure: Callable[[], int]) -> int:
+    """Run a measuring process's ``measure``, then tear its node down; the exit code (130 on
+    Ctrl-C). After ``measure`` the process waits a moment so its stop marker leaves before
+    the participant goes."""
+    import rclpy
+    context = node.context
+    try:
+        code = measure()
+        time.sleep(0.2)
+    except KeyboardInterrupt:
+        code = 130
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    return code
+
+
 def member(index: int, hops: int, count: int, warmup: int, executor_kind: str,
            timeout_s: float, cpus: Sequence[int] = ()) -> int:
     """Run one ring member in this process; member 0 prints the figures as one JSON line.
 
     :param cpus: pin the process to these CPUs first (as the nodes' ``cpu_affinity``).
     """
-    from .timing import pin_process
-    pin_process(cpus)
-    import rclpy
-    from rclpy.node import Node
+    node, executor = measuring_node(f'ring_{index}', executor_kind, cpus)
     from sensor_msgs.msg import JointState
 
     from .nodes.common import QOS, SUBSCRIPTION_QOS
 
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    node = Node(f'ring_{index}', context=context)
     pub = node.create_publisher(JointState, f'/ring_{index}', QOS)
-    executor = _make_executor(executor_kind, context)
-    executor.add_node(node)
     state = {'done': False, 'rtt': [], 'sent_at': 0.0, 'next': 0, 'started': 0.0,
              'elapsed': 0.0, 'cpu_start': None, 'cpu_s': None}
 
@@ -127,16 +164,13 @@ def member(index: int, hops: int, count: int, warmup: int, executor_kind: str,
 
     node.create_subscription(JointState, f'/ring_{(index - 1) % hops}', on_return,
                              SUBSCRIPTION_QOS)
-    code = 0
-    try:
+
+    def measure() -> int:
+        code = 0
         deadline = time.monotonic() + timeout_s
         if index == 0:
             # Probe until the ring is closed (discovery), then run the measured round trips.
-            while state['next'] == 0 and time.monotonic() < deadline:
-                send(0)
-                end = time.monotonic() + 0.2
-                while state['next'] == 0 and time.monotonic() < end:
-                    executor.spin_once(timeout_sec=0.05)
+            probe(executor, lambda: send(0), lambda: state['next'] > 0, deadline)
         while not state['done'] and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.1)
         if index == 0:
@@ -162,14 +196,9 @@ def member(index: int, hops: int, count: int, warmup: int, executor_kind: str,
             code = 1
         else:
             print(json.dumps({'member': index, 'cpu_s': state['cpu_s']}), flush=True)
-        time.sleep(0.2)  # let the stop marker leave before the participant goes
-    except KeyboardInterrupt:
-        code = 130
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
-    return code
+        return code
+
+    return run_member(node, executor, measure)
 
 
 def _cpu_s() -> float:
