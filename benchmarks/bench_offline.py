@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Offline simulation speed: control steps per second on a scenario, and cost growth 1x -> 10x.
 
-Runs the ROS-free lockstep loop (:func:`friction_control.simulation.simulate`) on the paper's
+Runs the ROS-free lockstep loop (:func:`friction_control.sim.simulation.simulate`) on the paper's
 Fig. 3 scenario for its duration and for ten times it, best of ``--repeat`` runs each, and
 reports control steps (samples: measure, estimate, command, integrate one Delta) per second of
 wall time. A cost that grows linearly with duration gives a growth ratio near 10 and the same
@@ -26,9 +26,9 @@ import time
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from friction_control.metrics import compute_metrics  # noqa: E402
-from friction_control.scenario import Scenario  # noqa: E402
-from friction_control.simulation import simulate  # noqa: E402
+from friction_control.sim.metrics import compute_metrics  # noqa: E402
+from friction_control.sim.scenario import Scenario  # noqa: E402
+from friction_control.sim.simulation import simulate  # noqa: E402
 
 
 def time_run(scenario: Scenario, duration: float, repeat: int) -> dict[str, float]:

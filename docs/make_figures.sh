@@ -2,7 +2,7 @@
 # Regenerate the README figures docs/fig2_phase_portrait.png, docs/fig3_tracking.png and
 # docs/fig4_estimate.png from the paper's scenarios (Fig. 2: 1500 s open loop; Figs. 3, 4: 60 s
 # closed loop), with the same plotting code `report` uses on a recording
-# (friction_control.report.figures_from_columns).
+# (friction_control.recording.report.figures_from_columns).
 #
 # Source of the data:
 #   FIGURES_FROM=simulate (default) - the offline lockstep loop, simulate(); no ROS needed.
@@ -29,9 +29,9 @@ else
   "$PY" - "$TMP" <<'PYEOF'
 import sys
 
-from friction_control.report import figures_from_columns
-from friction_control.scenario import Scenario
-from friction_control.simulation import simulate
+from friction_control.recording.report import figures_from_columns
+from friction_control.sim.scenario import Scenario
+from friction_control.sim.simulation import simulate
 
 out = sys.argv[1]
 fig2 = simulate(Scenario.from_file('config/paper_fig2_open_loop.yaml'), duration=1500.0)

@@ -1,7 +1,15 @@
 """Motion stage with friction, controlled by an on-line force-balance friction estimator.
 
-The package's core (``friction``, ``forces``, ``plant``, ``encoder``, ``reference``, ``control``,
-``scenario``, ``simulation``, ``metrics``) imports without ROS; ``friction_control.nodes``
-wires it to ROS 2 topics, parameters and time.
+Layers, each importing only those before it (``test/test_layers.py`` checks the rule):
+
+``physics``    the stage: friction, external forces, plant with exact stick-slip, encoder, y(t)
+``control``    tracking laws, the force-balance estimator and its successors, identification
+``sim``        the parameter table, scenario files, the sampled loop, metrics
+``recording``  rosbag2-compatible MCAP writing, salvage, reading runs back
+``nodes``      the ROS 2 nodes (the first layer that imports rclpy)
+``commands``   ``python -m friction_control <command>`` and the benchmark rigs
+``testing``    the launch-free harness and the fault-injection kit
+
+Everything below ``nodes`` runs without ROS.
 """
 __version__ = '0.1.0'

@@ -1,6 +1,6 @@
-"""``python -m friction_control``: see :mod:`friction_control.cli`."""
+"""``python -m friction_control``: see :mod:`friction_control.commands.cli`."""
 import sys
 
-from friction_control.cli import main
+from friction_control.commands.cli import main
 
 sys.exit(main())

@@ -93,5 +93,5 @@ def scenario_path(name: str) -> Path:
 
 def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
     """Leave no shared-memory segments of the nodes the tests killed in /dev/shm."""
-    from friction_control.testing import remove_stale_shm_segments
+    from friction_control.testing.harness import remove_stale_shm_segments
     remove_stale_shm_segments()

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from friction_control.cli import main
-from friction_control.compare import RUNS, compare, format_table
-from friction_control.scenario import Scenario
+from friction_control.commands.cli import main
+from friction_control.commands.compare import RUNS, compare, format_table
+from friction_control.sim.scenario import Scenario
 
 PAPER = 'config/paper_fig3_full_state.yaml'
 

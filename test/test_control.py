@@ -6,15 +6,15 @@ from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest
 
-from friction_control.control import (ForceBalanceController, ForceBalanceEstimator,
-                                      IdealController, Oracle, PDController, TrackingGains,
-                                      tracking_law)
-from friction_control.encoder import Measurement
-from friction_control.friction import CoulombFriction, FrictionModel, LinearLoad
-from friction_control.metrics import compute_metrics
-from friction_control.reference import ReferenceSample
-from friction_control.scenario import Scenario
-from friction_control.simulation import simulate
+from friction_control.control.laws import (ForceBalanceController, ForceBalanceEstimator,
+                                           IdealController, Oracle, PDController, TrackingGains,
+                                           tracking_law)
+from friction_control.physics.encoder import Measurement
+from friction_control.physics.friction import CoulombFriction, FrictionModel, LinearLoad
+from friction_control.sim.metrics import compute_metrics
+from friction_control.physics.reference import ReferenceSample
+from friction_control.sim.scenario import Scenario
+from friction_control.sim.simulation import simulate
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 PAPER = CONFIG / 'paper_fig3_full_state.yaml'

@@ -7,9 +7,10 @@ import textwrap
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-CORE = ('friction', 'forces', 'plant', 'encoder', 'reference', 'control', 'parameters',
-        'scenario', 'simulation', 'metrics', 'simulate_cmd', 'cli', 'timing', 'estimators',
-        'identification')
+CORE = ('physics.friction', 'physics.forces', 'physics.plant', 'physics.encoder',
+        'physics.reference', 'control.laws', 'control.estimators', 'control.identification',
+        'sim.parameters', 'sim.scenario', 'sim.simulation', 'sim.metrics', 'commands.simulate',
+        'commands.cli', 'nodes.timing')
 
 # A meta-path finder that makes any import of rclpy (or its submodules) fail loudly.
 BLOCKER = textwrap.dedent("""
@@ -63,9 +64,9 @@ def test_all_core_modules_together_and_a_simulation():
         mods = %r
         for m in mods:
             importlib.import_module('friction_control.' + m)
-        from friction_control.scenario import Scenario
-        from friction_control.simulation import simulate
-        from friction_control.metrics import compute_metrics
+        from friction_control.sim.scenario import Scenario
+        from friction_control.sim.simulation import simulate
+        from friction_control.sim.metrics import compute_metrics
         cols = simulate(Scenario.from_file('config/paper_fig3_full_state.yaml'), duration=3.0)
         print('rms', compute_metrics(cols)['rms_tracking_error_m'])
         print('rclpy' in sys.modules)

@@ -1,13 +1,13 @@
 """The README is the user's door: its parameter reference must match the code."""
 from pathlib import Path
 
-from friction_control.parameters import SPECS, readme_with_table
+from friction_control.sim.parameters import SPECS, readme_with_table
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_readme_parameter_table_is_current():
-    """Regenerate with ``python -m friction_control.parameters --update-readme``."""
+    """Regenerate with ``python -m friction_control.sim.parameters --update-readme``."""
     readme = (ROOT / 'README.md').read_text()
     assert readme_with_table(readme) == readme
 

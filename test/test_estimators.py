@@ -8,15 +8,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from friction_control.control import (ForceBalanceController, ForceBalanceEstimator,
-                                      TrackingGains)
-from friction_control.encoder import Measurement
-from friction_control.estimators import (GUARDS, DisturbanceObserver, ExtendedStateObserver,
-                                         ModelResidualEstimator, PredictiveEstimator,
-                                         current_observer_gain, expm, zoh_discretize)
-from friction_control.friction import FrictionModel, CoulombFriction
-from friction_control.scenario import Scenario
-from friction_control.simulation import simulate
+from friction_control.control.laws import (ForceBalanceController, ForceBalanceEstimator,
+                                           TrackingGains)
+from friction_control.physics.encoder import Measurement
+from friction_control.control.estimators import (GUARDS, DisturbanceObserver,
+                                                 ExtendedStateObserver, ModelResidualEstimator,
+                                                 PredictiveEstimator, current_observer_gain, expm,
+                                                 zoh_discretize)
+from friction_control.physics.friction import FrictionModel, CoulombFriction
+from friction_control.sim.scenario import Scenario
+from friction_control.sim.simulation import simulate
 
 DT = 0.01
 ZERO_MODEL = FrictionModel(coulomb=CoulombFriction(0.0))
@@ -241,7 +242,7 @@ def test_estimator_parameter_builds_the_estimator(name: str, cls: type) -> None:
 
 
 def test_unknown_estimator_is_rejected() -> None:
-    from friction_control.scenario import ScenarioError
+    from friction_control.sim.scenario import ScenarioError
     with pytest.raises(ScenarioError, match='estimator'):
         Scenario.from_dict({'controller': {'ros__parameters': {'estimator': 'kalman'}}})
 

@@ -1,7 +1,8 @@
 """Reliability under faults: a killed controller, a lossy encoder link, a stalled reference,
 malformed messages and malformed parameter files.
 
-Every node runs as its own OS process (:class:`friction_control.faults.Rig`, the runner's
+Every node runs as its own OS process (:class:`friction_control.commands.rigs.pipeline.Rig`, the
+runner's
 command lines), in realtime mode where the fault is about time, with the recorder writing an
 MCAP file; the assertions read the recording (ground truth, commands, controller state), the
 node logs and the exit codes. Durations are short; nothing asserts wall time.
@@ -19,8 +20,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from friction_control.faults import (Mangler, Rig, bad_commands, bad_encoder_samples,
-                                     log_lines, named, recorded)
+from friction_control.commands.rigs.pipeline import Rig, log_lines, named, recorded
+from friction_control.testing.faults import Mangler, bad_commands, bad_encoder_samples
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / 'config' / 'paper_fig3_full_state.yaml'
@@ -193,7 +194,7 @@ def test_lossy_encoder_link_tracks_within_twice_lossless(
     duration = 14.0
     lossless, codes0, _ = _run_realtime(tmp_path, domain_id, duration, 'lossless')
     assert _clean(codes0), codes0
-    relay = {'module': 'friction_control.faults', 'params_file': False,
+    relay = {'module': 'friction_control.testing.faults', 'params_file': False,
              'args': ['relay', '--input', '/encoder_raw', '--output', '/encoder', '--drop',
                       '0.1', '--duplicate', '0.03', '--reorder', '0.03', '--seed', '3'],
              'overrides': {}}
@@ -411,7 +412,7 @@ def test_stale_shm_segments_are_removed_and_live_ones_kept(tmp_path: Path) -> No
     import fcntl
     import os
 
-    from friction_control.testing import remove_stale_shm_segments
+    from friction_control.testing.harness import remove_stale_shm_segments
     old = time.time() - 60.0
     for name in ('fastrtps_dead', 'fastrtps_alive', 'fastrtps_young', 'fastrtps_port7000'):
         for path in (tmp_path / name, tmp_path / f'{name}_el'):
@@ -432,7 +433,7 @@ def test_stale_shm_segments_are_removed_and_live_ones_kept(tmp_path: Path) -> No
 @pytest.mark.skipif(not Path('/dev/shm').is_dir(), reason='needs /dev/shm (Linux)')
 def test_a_sigkilled_nodes_segments_are_recognised_as_stale(node_env: dict[str, str]) -> None:
     """Fast DDS's own lock files: held while the node lives, free once it is killed."""
-    from friction_control.testing import remove_stale_shm_segments
+    from friction_control.testing.harness import remove_stale_shm_segments
     shm = Path('/dev/shm')
     before = {p.name for p in shm.glob('fastrtps_*_el')}
     proc = subprocess.Popen([sys.executable, '-m', 'friction_control.nodes.reference_node',

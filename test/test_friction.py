@@ -4,8 +4,9 @@ import math
 from hypothesis import given, settings, strategies as st
 import pytest
 
-from friction_control.friction import (ConstantLoad, CoulombFriction, FrictionModel, LinearLoad,
-                                       PiecewiseLinearLoad, StribeckFriction, ViscousFriction)
+from friction_control.physics.friction import (ConstantLoad, CoulombFriction, FrictionModel,
+                                               LinearLoad, PiecewiseLinearLoad, StribeckFriction,
+                                               ViscousFriction)
 
 FINITE = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)
 NONNEG = st.floats(0.0, 1e2, allow_nan=False, allow_infinity=False)

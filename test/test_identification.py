@@ -6,10 +6,10 @@ import math
 import numpy as np
 import pytest
 
-from friction_control.compare import build_run, hold_error, identify_from_run
-from friction_control.identification import identify, true_parameters
-from friction_control.scenario import Scenario
-from friction_control.simulation import simulate
+from friction_control.commands.compare import build_run, hold_error, identify_from_run
+from friction_control.control.identification import identify, true_parameters
+from friction_control.sim.scenario import Scenario
+from friction_control.sim.simulation import simulate
 
 
 @pytest.fixture(scope='module')

@@ -1,7 +1,7 @@
 """Lockstep through DDS reproduces ``simulate()`` sample for sample (in one process).
 
 The three nodes run in one process with their own Context and domain
-(:mod:`friction_control.testing`); every column of every sample must equal the offline
+(:mod:`friction_control.testing.harness`); every column of every sample must equal the offline
 loop's to 1e-9 (it is in fact bit-exact: the same core code on the same inputs).
 """
 from __future__ import annotations
@@ -9,10 +9,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from friction_control.metrics import COLUMNS
-from friction_control.scenario import Scenario
-from friction_control.simulation import simulate
-from friction_control.testing import Harness
+from friction_control.sim.metrics import COLUMNS
+from friction_control.sim.scenario import Scenario
+from friction_control.sim.simulation import simulate
+from friction_control.testing.harness import Harness
 
 from conftest import scenario_path
 

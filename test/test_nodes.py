@@ -21,19 +21,19 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from friction_control.control import TrackingGains
-from friction_control.encoder import Measurement
-from friction_control.metrics import compute_metrics
+from friction_control.control.laws import TrackingGains
+from friction_control.physics.encoder import Measurement
+from friction_control.sim.metrics import compute_metrics
 from friction_control.nodes import common
 from friction_control.nodes.common import ConfigurationError
 from friction_control.nodes.controller_node import ControllerNode
 from friction_control.nodes.plant_node import PlantNode
 from friction_control.nodes.reference_node import ReferenceNode
-from friction_control.parameters import SPECS
-from friction_control.reference import ReferenceSample
-from friction_control.scenario import Scenario
-from friction_control.simulation import SampledPlant, s_to_ns, simulate
-from friction_control.testing import Harness, scenario_overrides
+from friction_control.sim.parameters import SPECS
+from friction_control.physics.reference import ReferenceSample
+from friction_control.sim.scenario import Scenario
+from friction_control.sim.simulation import SampledPlant, s_to_ns, simulate
+from friction_control.testing.harness import Harness, scenario_overrides
 
 from conftest import REPO, scenario_path
 

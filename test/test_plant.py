@@ -6,13 +6,14 @@ from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest
 
-from friction_control.forces import (BandLimitedNoise, PiecewiseLinearForce, SineForce,
-                                     StepForce, SumForce, ZeroForce)
-from friction_control.friction import (ConstantLoad, CoulombFriction, FrictionModel, LinearLoad,
-                                       PiecewiseLinearLoad, StribeckFriction, ViscousFriction)
-from friction_control.plant import (IntervalReport, PlantParameters, StickSlipPlant,
-                                    merge_reports)
-from friction_control.scenario import Scenario
+from friction_control.physics.forces import (BandLimitedNoise, PiecewiseLinearForce, SineForce,
+                                             StepForce, SumForce, ZeroForce)
+from friction_control.physics.friction import (ConstantLoad, CoulombFriction, FrictionModel,
+                                               LinearLoad, PiecewiseLinearLoad, StribeckFriction,
+                                               ViscousFriction)
+from friction_control.physics.plant import (IntervalReport, PlantParameters, StickSlipPlant,
+                                            merge_reports)
+from friction_control.sim.scenario import Scenario
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 

@@ -40,7 +40,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
 
-from friction_control.bag import (  # noqa: E402
+from friction_control.recording.bag import (  # noqa: E402
     BagWriter,
     MessageDefinitionSource,
     OfferedQos,

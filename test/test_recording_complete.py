@@ -13,8 +13,8 @@ from pathlib import Path
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from friction_control.scenario import Scenario
-from friction_control.simulation import s_to_ns
+from friction_control.sim.scenario import Scenario
+from friction_control.sim.simulation import s_to_ns
 
 from conftest import REPO, scenario_path
 

@@ -2,7 +2,8 @@
 
 The recordings are written without the nodes, with the real message definitions from the
 ament index and real CDR: ``mcap_ros2.writer.Writer`` for bare ``.mcap`` files and the
-project's :class:`friction_control.bag.BagWriter` (rclpy serialisation) for bag directories.
+project's :class:`friction_control.recording.bag.BagWriter` (rclpy serialisation) for bag
+directories.
 """
 from __future__ import annotations
 
@@ -27,11 +28,11 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
 
-from friction_control import report as rp  # noqa: E402
-from friction_control.bag import BagWriter, MessageDefinitionSource  # noqa: E402
-from friction_control.metrics import COLUMNS, compute_metrics  # noqa: E402
-from friction_control.scenario import Scenario  # noqa: E402
-from friction_control.simulation import s_to_ns, simulate  # noqa: E402
+from friction_control.recording import report as rp  # noqa: E402
+from friction_control.recording.bag import BagWriter, MessageDefinitionSource  # noqa: E402
+from friction_control.sim.metrics import COLUMNS, compute_metrics  # noqa: E402
+from friction_control.sim.scenario import Scenario  # noqa: E402
+from friction_control.sim.simulation import s_to_ns, simulate  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 OPEN_LOOP = ROOT / 'config' / 'paper_fig2_open_loop.yaml'
@@ -379,7 +380,7 @@ def test_figures_from_simulated_columns(tmp_path: Path,
 def test_missing_recording_and_missing_truth_are_errors(
         tmp_path: Path, capsys: pytest.CaptureFixture[str],
         closed_loop_sim: dict[str, np.ndarray]) -> None:
-    from friction_control.cli import main
+    from friction_control.commands.cli import main
 
     assert main(['report', str(tmp_path / 'nope.mcap')]) == 2
     assert 'no such recording' in capsys.readouterr().err
@@ -397,7 +398,7 @@ def _runner_supports_out() -> bool:
     try:
         import argparse
 
-        from friction_control import runner
+        from friction_control.commands import run as runner
     except ImportError:
         return False
     parser = argparse.ArgumentParser()

@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from friction_control.bench import plant_rate
-from friction_control.metrics import COLUMNS, compute_metrics
-from friction_control.scenario import Scenario
-from friction_control.simulation import simulate
+from friction_control.commands.bench import plant_rate
+from friction_control.sim.metrics import COLUMNS, compute_metrics
+from friction_control.sim.scenario import Scenario
+from friction_control.sim.simulation import simulate
 
 from conftest import REPO, scenario_path
 
@@ -99,8 +99,8 @@ def test_pinned_run_records_everything_and_equals_simulate(tmp_path: Path,
                                                            node_env: dict[str, str]) -> None:
     """run --pin: loop nodes on one CPU, recorder and collector on the others; same numbers,
     every sample in the bag and in the collector (the plant waits for both readers)."""
-    from friction_control.faults import recorded
-    from friction_control.timing import loop_placement
+    from friction_control.commands.rigs.pipeline import recorded
+    from friction_control.nodes.timing import loop_placement
     path = scenario_path('paper_fig3_full_state')
     duration = 20.0
     out = tmp_path / 'pinned.mcap'

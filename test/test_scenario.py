@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import yaml
 
-from friction_control.forces import BandLimitedNoise, SineForce, SumForce
-from friction_control.metrics import COLUMNS, compute_metrics
-from friction_control.scenario import flatten, Scenario, ScenarioError
-from friction_control.simulation import simulate
+from friction_control.physics.forces import BandLimitedNoise, SineForce, SumForce
+from friction_control.sim.metrics import COLUMNS, compute_metrics
+from friction_control.sim.scenario import flatten, Scenario, ScenarioError
+from friction_control.sim.simulation import simulate
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 FILES = sorted(CONFIG.glob('*.yaml'))

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import yaml
 
-from friction_control.metrics import compute_metrics
-from friction_control.scenario import Scenario
-from friction_control.simulation import simulate
+from friction_control.sim.metrics import compute_metrics
+from friction_control.sim.scenario import Scenario
+from friction_control.sim.simulation import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = 'config/paper_fig3_full_state.yaml'

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from friction_control.timing import LatenessStats, parse_summary
+from friction_control.nodes.timing import LatenessStats, parse_summary
 
 from conftest import REPO
 
@@ -63,7 +63,7 @@ def test_the_log_line_parses_back() -> None:
 @pytest.mark.skipif(not sys.platform.startswith('linux'), reason='prctl is Linux only')
 def test_timer_slack_is_set_for_the_calling_thread() -> None:
     """/proc/<pid>/timerslack_ns shows the main thread's slack: set it in a child process."""
-    code = ('import os; from friction_control.timing import tighten_timer_slack as t; '
+    code = ('import os; from friction_control.nodes.timing import tighten_timer_slack as t; '
             'before = open("/proc/self/timerslack_ns").read().strip(); ok = t(7); '
             'print(before, ok, open("/proc/self/timerslack_ns").read().strip())')
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
@@ -74,7 +74,7 @@ def test_timer_slack_is_set_for_the_calling_thread() -> None:
 # -- placement ---------------------------------------------------------------------------------
 PIN_CHILD = """
 import json, os, sys, threading
-from friction_control.timing import pin_process
+from friction_control.nodes.timing import pin_process
 
 def masks():
     return [sorted(os.sched_getaffinity(int(t))) for t in os.listdir('/proc/self/task')]
@@ -136,7 +136,7 @@ def test_pinning_to_an_unavailable_cpu_says_which_are_available() -> None:
 
 
 def test_loop_placement_puts_the_loop_on_one_cpu_and_the_recorder_beside_it() -> None:
-    from friction_control.timing import loop_placement
+    from friction_control.nodes.timing import loop_placement
     assert loop_placement([3, 1]) == {'plant': [1], 'controller': [1], 'reference': [1],
                                       'recorder': [3]}
     assert loop_placement(range(4))['recorder'] == [1, 2, 3]

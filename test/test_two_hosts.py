@@ -4,7 +4,8 @@ namespace dropped at random (nftables ``numgen random mod 100 < 5 drop``).
 
 DDS must really cross the veth (Fast DDS restricted to UDPv4, so no shared-memory shortcut;
 the drop rule's counters prove the traffic and the loss), reliable topics must repair every
-loss (a short heartbeat period, :func:`friction_control.faults.write_fastdds_profile`), and a
+loss (a short heartbeat period, :func:`friction_control.testing.faults.write_fastdds_profile`),
+and a
 lockstep run must then be what the offline simulation is, sample for sample. Needs root,
 ``ip`` and ``nft``; elsewhere it skips and says why. Namespaces are removed in ``finally``.
 """
@@ -17,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from friction_control import faults
-from friction_control.faults import Rig, log_lines, named, recorded
+from friction_control.testing import faults
+from friction_control.commands.rigs.pipeline import Rig, log_lines, named, recorded
 from friction_control.nodes.common import WATCHDOG_MARKER
 from friction_control.nodes.recorder_node import SUBSCRIBED_MESSAGE
 
@@ -51,7 +52,7 @@ def test_pingpong_crosses_the_lossy_veth(net: faults.TwoHosts, tmp_path: Path,
                                          domain_id: int) -> None:
     """The bare ping-pong completes across the namespaces with 5 % UDP loss, and the drop
     rule saw (and dropped) its packets."""
-    from friction_control.pingpong import run_ring
+    from friction_control.commands.rigs.pingpong import run_ring
     profile = faults.write_fastdds_profile(tmp_path / 'fastdds.xml')
     net.add_udp_drop(net.a, DROP_PERCENT, 'input')
     result = run_ring(hops=2, count=300, warmup=20, prefixes=[net.a.prefix, net.b.prefix],
@@ -67,8 +68,8 @@ def test_lockstep_run_across_lossy_link(net: faults.TwoHosts, tmp_path: Path,
     """Plant + recorder on host a, controller + reference on host b, 5 % UDP loss into a:
     the run completes, every sample that reached a is recorded once, with no stamp missing
     on any topic, no lockstep timeout, and the trajectory is the offline one."""
-    from friction_control.scenario import Scenario
-    from friction_control.simulation import simulate
+    from friction_control.sim.scenario import Scenario
+    from friction_control.sim.simulation import simulate
 
     profile = faults.write_fastdds_profile(tmp_path / 'fastdds.xml')
     net.add_udp_drop(net.a, DROP_PERCENT, 'input')

@@ -1,10 +1,10 @@
 """What the three nodes share: topic names, QoS, messages, parameters from the table, ``main``.
 
 The nodes hold no numerics: they convert messages to and from the core's types
-(:class:`~friction_control.encoder.Measurement`,
-:class:`~friction_control.reference.ReferenceSample`,
-:class:`~friction_control.simulation.GroundTruth`) and declare their parameters from
-:mod:`friction_control.parameters`, so a scenario file means the same to a node as to
+(:class:`~friction_control.physics.encoder.Measurement`,
+:class:`~friction_control.physics.reference.ReferenceSample`,
+:class:`~friction_control.sim.simulation.GroundTruth`) and declare their parameters from
+:mod:`friction_control.sim.parameters`, so a scenario file means the same to a node as to
 ``simulate``.
 """
 from __future__ import annotations
@@ -35,37 +35,23 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from ..encoder import Measurement
-from ..parameters import SPECS, ParameterSpec, defaults
-from ..reference import ReferenceSample
-from ..scenario import Scenario, ScenarioError
-from ..simulation import GroundTruth
-from ..timing import pin_process
+from friction_control.physics.encoder import Measurement
+from friction_control.sim.parameters import SPECS, ParameterSpec, defaults
+from friction_control.physics.reference import ReferenceSample
+from friction_control.sim.scenario import Scenario, ScenarioError
+from friction_control.sim.simulation import GroundTruth
+from friction_control.interface import (CLOCK_TOPIC, COMMAND_TOPIC,  # noqa: F401 (re-exported)
+                                        CONTROLLER_STATE_NAMES, CONTROLLER_STATE_TOPIC,
+                                        DIAGNOSTICS_TOPIC, ENCODER_TOPIC, GROUND_TRUTH_NAMES,
+                                        GROUND_TRUTH_TOPIC, JOINT, REFERENCE_TOPIC)
+from friction_control.nodes.timing import pin_process
 
 T = TypeVar('T')
-
-JOINT = 'stage'
-"""The one joint of the stage, in every JointState and JointTrajectory."""
-
-ENCODER_TOPIC = '/encoder'
-COMMAND_TOPIC = '/force_command'
-REFERENCE_TOPIC = '/reference'
-GROUND_TRUTH_TOPIC = '/plant/ground_truth'
-CONTROLLER_STATE_TOPIC = '/controller/state'
-CLOCK_TOPIC = '/clock'
-DIAGNOSTICS_TOPIC = '/diagnostics'
 
 DIAGNOSTICS_PERIOD_S = 1.0
 """How often the plant and the controller publish their health on ``/diagnostics`` (steady
 time, s): diagnostic_updater's default period, so ``rqt_robot_monitor`` and the diagnostic
 aggregator show them like any driver's."""
-
-GROUND_TRUTH_NAMES = ('x', 'v', 'friction', 'tau1', 'psi', 'applied_force', 'psi_mean',
-                      'stuck_time')
-"""Quantities of ``/plant/ground_truth``, in ``name`` with their values in ``position``."""
-CONTROLLER_STATE_NAMES = ('psi_hat', 'tracking_error', 'tau2', 'velocity',
-                          'desired_acceleration', 'y')
-"""Quantities of ``/controller/state``, in ``name`` with their values in ``position``."""
 
 QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                  reliability=ReliabilityPolicy.RELIABLE,

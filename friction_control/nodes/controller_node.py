@@ -1,6 +1,6 @@
 """Node ``controller``: friction estimator and tracking law on every encoder sample.
 
-The control law is the core's (:func:`friction_control.scenario.build_controller`, chosen by
+The control law is the core's (:func:`friction_control.sim.scenario.build_controller`, chosen by
 ``law``); this node only matches samples with references and publishes the answer:
 
 * ``/encoder`` + ``/reference`` in, ``/force_command`` (stamped with the encoder sample it
@@ -26,16 +26,18 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from ..control import Oracle, TrackingGains
-from ..encoder import Measurement
-from ..reference import ReferenceSample
-from ..scenario import ScenarioError, build_controller
-from ..simulation import ns_to_s, s_to_ns
-from .common import (COMMAND_TOPIC, CONTROLLER_STATE_NAMES, CONTROLLER_STATE_TOPIC,
-                     ENCODER_TOPIC, GROUND_TRUTH_TOPIC, QOS, REFERENCE_TOPIC, SUBSCRIPTION_QOS,
-                     ConfigurationError, ConfiguredNode, build_or_raise, command_msg,
-                     grown_counts, main_for, named_values_msg, parse_encoder,
-                     parse_named_values, parse_reference)
+from friction_control.control.laws import Oracle, TrackingGains
+from friction_control.physics.encoder import Measurement
+from friction_control.physics.reference import ReferenceSample
+from friction_control.sim.scenario import ScenarioError, build_controller
+from friction_control.sim.simulation import ns_to_s, s_to_ns
+from friction_control.nodes.common import (COMMAND_TOPIC, CONTROLLER_STATE_NAMES,
+                                           CONTROLLER_STATE_TOPIC, ENCODER_TOPIC,
+                                           GROUND_TRUTH_TOPIC, QOS, REFERENCE_TOPIC,
+                                           SUBSCRIPTION_QOS, ConfigurationError, ConfiguredNode,
+                                           build_or_raise, command_msg, grown_counts, main_for,
+                                           named_values_msg, parse_encoder, parse_named_values,
+                                           parse_reference)
 
 MAX_BUFFERED = 10_000
 """Most samples, references or ground truths held while waiting for their partners."""

@@ -1,6 +1,6 @@
 """Node ``plant``: the stage with exact stick-slip, its encoder, and (lockstep) the clock.
 
-It runs :class:`~friction_control.simulation.SampledPlant` and only wires it to ROS:
+It runs :class:`~friction_control.sim.simulation.SampledPlant` and only wires it to ROS:
 
 * publishes ``/encoder`` every sample period, first (it is on the lockstep critical path),
   then in lockstep ``/clock``, then ``/plant/ground_truth``, all stamped t_k. No reader
@@ -12,13 +12,14 @@ It runs :class:`~friction_control.simulation.SampledPlant` and only wires it to 
 * **lockstep**: the plant owns time (it never uses sim time itself) and publishes sample k,
   then waits for the command stamped t_k before integrating to t_{k+1}; a steady-clock
   ``lockstep_timeout_s`` continues with the last command, so a dead controller cannot hang it.
-  The sequence is :func:`~friction_control.simulation.simulate`'s, sample for sample;
+  The sequence is :func:`~friction_control.sim.simulation.simulate`'s, sample for sample;
 * **realtime**: a sampling thread sleeps to each t_k = t0 + k Delta on the absolute schedule
   (as rttest and pendulum_control's loop do, rather than on an executor timer, whose wake-up
   passes through two more threads) and samples; a command is applied when it arrives (the
   plant integrates to the arrival time with the old one first, under the same lock), and the
   encoder's effort reports the mean force actually applied, so the balance stays exact. The
-  wake-up lateness against the schedule is kept (:class:`~friction_control.timing.LatenessStats`)
+  wake-up lateness against the schedule is kept
+  (:class:`~friction_control.nodes.timing.LatenessStats`)
   and logged in the ``done`` line.
 
 Before stepping, in both modes, the plant waits (at most ``startup_timeout_s``) until a
@@ -40,13 +41,14 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
-from ..scenario import ScenarioError
-from ..simulation import SampledPlant, last_sample_index, s_to_ns
-from ..timing import LatenessStats, tighten_timer_slack
-from .common import (CLOCK_TOPIC, COMMAND_TOPIC, ENCODER_TOPIC, GROUND_TRUTH_TOPIC, QOS,
-                     REFERENCE_TOPIC, SUBSCRIPTION_QOS, ConfigurationError, ConfiguredNode,
-                     build_or_raise, encoder_msg, ground_truth_msg, grown_counts, main_for,
-                     ns_to_stamp, parse_command)
+from friction_control.sim.scenario import ScenarioError
+from friction_control.sim.simulation import SampledPlant, last_sample_index, s_to_ns
+from friction_control.nodes.timing import LatenessStats, tighten_timer_slack
+from friction_control.nodes.common import (CLOCK_TOPIC, COMMAND_TOPIC, ENCODER_TOPIC,
+                                           GROUND_TRUTH_TOPIC, QOS, REFERENCE_TOPIC,
+                                           SUBSCRIPTION_QOS, ConfigurationError, ConfiguredNode,
+                                           build_or_raise, encoder_msg, ground_truth_msg,
+                                           grown_counts, main_for, ns_to_stamp, parse_command)
 
 STARTUP_POLL_S = 0.05
 """How often the graph is checked for peers before the start (steady time, s)."""
@@ -67,7 +69,7 @@ RATE_UNIT = 'samples/s'
 """Unit of the stepping rate in the ``done`` line (steps after sample 0 over the steady time
 from sample 0 to the last): the lockstep throughput, read by ``bench``."""
 WAKEUP_MESSAGE = 'wake-up lateness against t0 + k Delta (fraction of Delta): '
-"""Precedes the realtime sampler's :meth:`~friction_control.timing.LatenessStats.format`."""
+"""Precedes the realtime sampler's :meth:`~friction_control.nodes.timing.LatenessStats.format`."""
 
 
 class PlantNode(ConfiguredNode):

@@ -4,7 +4,8 @@ It does what ``ros2 bag record -s mcap`` does for these topics, without rosbag2:
 subscriptions, log time = the node clock at reception (sim time under ``use_sim_time``),
 publish time = the publisher's source timestamp, offered QoS and type hash per channel, a flush
 at least every ``flush_period_s`` so a killed recorder loses at most that much, and a finished
-file with a summary on SIGINT or SIGTERM. The file format lives in :mod:`friction_control.bag`.
+file with a summary on SIGINT or SIGTERM. The file format lives in
+:mod:`friction_control.recording.bag`.
 """
 
 from __future__ import annotations
@@ -19,19 +20,14 @@ import rclpy
 import rclpy.logging
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import (
-    DurabilityPolicy,
-    HistoryPolicy,
-    QoSProfile,
-    ReliabilityPolicy,
-)
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 
-from friction_control.bag import BagWriter, COMPRESSIONS, OfferedQos, TopicStats
-from friction_control.nodes.common import (ConfigurationError, WithMessageInfo,
-                                           apply_cpu_affinity, declared_default, descriptor,
-                                           main_for, warn_unknown_overrides)
-from friction_control.parameters import spec
+from friction_control.recording.bag import BagWriter, COMPRESSIONS, OfferedQos, TopicStats
+from friction_control.nodes.common import (ConfigurationError, WithMessageInfo, apply_cpu_affinity,
+                                           declared_default, descriptor, main_for,
+                                           warn_unknown_overrides)
+from friction_control.sim.parameters import spec
 
 #: Topics recorded by default and their types (``/rosout`` is left out on purpose).
 DEFAULT_TOPIC_TYPES: dict[str, str] = {

@@ -28,12 +28,13 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from ..reference import Reference, SineReference
-from ..scenario import ScenarioError, build_reference
-from ..simulation import last_sample_index, ns_to_s, s_to_ns
-from .common import (CLOCK_TOPIC, ENCODER_TOPIC, QOS, REFERENCE_TOPIC, SUBSCRIPTION_QOS,
-                     ConfigurationError, ConfiguredNode, build_or_raise, check_combination,
-                     main_for, reference_msg, stamp_to_ns)
+from friction_control.physics.reference import Reference, SineReference
+from friction_control.sim.scenario import ScenarioError, build_reference
+from friction_control.sim.simulation import last_sample_index, ns_to_s, s_to_ns
+from friction_control.nodes.common import (CLOCK_TOPIC, ENCODER_TOPIC, QOS, REFERENCE_TOPIC,
+                                           SUBSCRIPTION_QOS, ConfigurationError, ConfiguredNode,
+                                           build_or_raise, check_combination, main_for,
+                                           reference_msg, stamp_to_ns)
 
 
 class ReferenceNode(ConfiguredNode):

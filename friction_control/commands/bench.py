@@ -6,7 +6,8 @@ ratio, because absolute numbers on a shared 2-core machine mean little:
 * **lockstep**: samples/s of the full pipeline (plant, controller, reference and recorder as
   separate processes, the runner's command lines, no other reader) on the paper scenario,
   against a bare rclpy ping-pong between two processes with the same message type and QoS
-  (:mod:`friction_control.pingpong`), under rclpy's default ``SingleThreadedExecutor`` and
+  (:mod:`friction_control.commands.rigs.pingpong`), under rclpy's default
+  ``SingleThreadedExecutor`` and
   under the ``EventsExecutor`` the nodes use. The rate is the plant's own (its ``done`` line:
   steps over steady time). The lockstep critical path plant -> /encoder -> controller ->
   /force_command -> plant is the ping-pong's (the reference publishes one tick ahead), but a
@@ -71,8 +72,8 @@ def _stats(values: np.ndarray, scale: float = 1.0) -> dict[str, float]:
 # -- offline -----------------------------------------------------------------------------------
 def bench_offline(scenario_path: str, *, quick: bool) -> dict[str, Any]:
     """Offline steps/s at 1x and 10x the scenario duration (quick: a tenth of each)."""
-    from .scenario import Scenario
-    from .simulation import simulate
+    from friction_control.sim.scenario import Scenario
+    from friction_control.sim.simulation import simulate
     scenario = Scenario.from_file(scenario_path)
     base = scenario.duration / (10.0 if quick else 1.0)
     out: dict[str, Any] = {}
@@ -94,10 +95,11 @@ def bench_ceiling(*, quick: bool, domain_id: int,
     """The baselines of a lockstep round: round trips/s and CPU per round trip of the
     ping-pong under both executors and, given the pinned ``placement``, under the
     EventsExecutor pinned to the loop's CPU; samples/s and CPU per sample of the bare loop
-    (:mod:`friction_control.bare_loop`: the pipeline's traffic without its nodes), as the
+    (:mod:`friction_control.commands.rigs.bare_loop`: the pipeline's traffic without its nodes),
+    as the
     scheduler places it and, given ``placement``, pinned as the pipeline is."""
-    from .bare_loop import run_bare_loop
-    from .pingpong import run_ring
+    from friction_control.commands.rigs.bare_loop import run_bare_loop
+    from friction_control.commands.rigs.pingpong import run_ring
     count = 1000 if quick else 4000
     loop_cpus = (placement or {}).get('plant', [])
     runs: list[tuple[str, Callable[[], Any]]] = [
@@ -126,7 +128,7 @@ def bench_ceiling(*, quick: bool, domain_id: int,
 
 def plant_rate(log: str) -> tuple[int, float, float]:
     """(samples, steady wall s, samples/s) from the plant's ``done`` line."""
-    from .nodes.plant_node import DONE_MESSAGE, RATE_UNIT
+    from friction_control.nodes.plant_node import DONE_MESSAGE, RATE_UNIT
     pattern = (re.escape(DONE_MESSAGE) + r'(\d+) samples .* in ([\d.]+) s wall \(([\d.]+) '
                + re.escape(RATE_UNIT) + r'\)')
     match = re.search(pattern, log)
@@ -137,8 +139,8 @@ def plant_rate(log: str) -> tuple[int, float, float]:
 
 def plant_wakeups(log: str) -> dict[str, float]:
     """The realtime sampler's wake-up figures from the plant's ``done`` line (empty if none)."""
-    from .nodes.plant_node import WAKEUP_MESSAGE
-    from .timing import parse_summary
+    from friction_control.nodes.plant_node import WAKEUP_MESSAGE
+    from friction_control.nodes.timing import parse_summary
     start = log.find(WAKEUP_MESSAGE)
     return parse_summary(log[start:]) if start >= 0 else {}
 
@@ -150,7 +152,7 @@ def bench_lockstep(scenario_path: str, *, duration: float, domain_id: int, log_d
     the last) and every process's CPU time per sample while stepping.
 
     :param placement: ``cpu_affinity`` per node (``run --pin``'s); default none."""
-    from .faults import Rig, proc_stats, recorded
+    from friction_control.commands.rigs.pipeline import Rig, proc_stats, recorded
     bag = log_dir / 'lockstep.mcap'
     if bag.exists():
         bag.unlink()
@@ -191,10 +193,10 @@ the median ratio is reported (the machine's speed drifts by a factor of two with
 def lockstep_round(scenario_path: str, *, quick: bool, duration: float, domain_id: int,
                    log_dir: Path) -> dict[str, Any]:
     """One ceiling measurement and, right after it, the pipeline run as ``run`` starts it and
-    pinned as ``run --pin`` does (:func:`~friction_control.timing.loop_placement`); their
+    pinned as ``run --pin`` does (:func:`~friction_control.nodes.timing.loop_placement`); their
     ratios. Pinned, the pipeline is set against the default ping-pong and against the
     ping-pong pinned to one CPU as its loop is."""
-    from .timing import loop_placement
+    from friction_control.nodes.timing import loop_placement
     placement = loop_placement()
     ceiling = bench_ceiling(quick=quick, domain_id=domain_id, placement=placement)
     pipeline = bench_lockstep(scenario_path, duration=duration, domain_id=domain_id,
@@ -249,7 +251,7 @@ def profile_summary(profile_dir: Path, top: int = 12) -> dict[str, list[dict[str
 # -- realtime ----------------------------------------------------------------------------------
 def realtime_figures(mcap: Path, period_ns: int, expected: int) -> dict[str, Any]:
     """Timing figures of a realtime recording (see the module docstring)."""
-    from .report import read_messages
+    from friction_control.recording.report import read_messages
     msgs = read_messages(mcap, ('/encoder', '/force_command', '/plant/ground_truth'))
 
     def stamp(m: Any) -> int:
@@ -294,9 +296,9 @@ def realtime_figures(mcap: Path, period_ns: int, expected: int) -> dict[str, Any
 def bench_realtime(scenario_path: str, *, duration: float, domain_id: int,
                    log_dir: Path) -> dict[str, Any]:
     """A realtime run with recording; timing, losses, CPU and RSS per node."""
-    from .faults import Rig, proc_stats
-    from .metrics import compute_metrics
-    from .report import read_recording
+    from friction_control.commands.rigs.pipeline import Rig, proc_stats
+    from friction_control.sim.metrics import compute_metrics
+    from friction_control.recording.report import read_recording
     rig = Rig(scenario_path, mode='realtime', duration=duration, domain_id=domain_id,
               log_dir=log_dir, collect=False)
     out = log_dir / 'realtime.mcap'

@@ -12,16 +12,16 @@ import sys
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from .scenario import Scenario
+    from friction_control.sim.scenario import Scenario
 
 COMMANDS = {
-    'simulate': ('friction_control.simulate_cmd', 'run a scenario offline, without ROS'),
-    'run': ('friction_control.runner', 'run plant, controller and reference as ROS 2 '
+    'simulate': ('friction_control.commands.simulate', 'run a scenario offline, without ROS'),
+    'run': ('friction_control.commands.run', 'run plant, controller and reference as ROS 2 '
             'processes'),
-    'report': ('friction_control.report', 'metrics and figures from an MCAP recording'),
-    'compare': ('friction_control.compare', 'compare estimators and baselines offline'),
-    'bench': ('friction_control.bench', 'benchmarks: lockstep throughput, realtime timing, '
-              'offline speed'),
+    'report': ('friction_control.recording.report', 'metrics and figures from an MCAP recording'),
+    'compare': ('friction_control.commands.compare', 'compare estimators and baselines offline'),
+    'bench': ('friction_control.commands.bench', 'benchmarks: lockstep throughput, realtime '
+              'timing, offline speed'),
 }
 
 
@@ -38,7 +38,7 @@ def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
 
 def load_scenario(args: argparse.Namespace) -> 'Scenario | None':
     """The scenario named by ``args``, checked with ``--duration``; None after printing why."""
-    from .scenario import Scenario, ScenarioError
+    from friction_control.sim.scenario import Scenario, ScenarioError
     try:
         scenario = Scenario.from_file(args.scenario)
     except ScenarioError as exc:

@@ -1,8 +1,9 @@
 """Disturbance estimators beyond the paper's: they close (or filter) its one-sample lag.
 
-Every class here implements :class:`friction_control.control.DisturbanceEstimator`
+Every class here implements :class:`friction_control.control.laws.DisturbanceEstimator`
 (``update(meas, applied_force) -> Estimate``, ``reset()``) and plugs into
-:class:`friction_control.control.ForceBalanceController` through ``estimator=``, offline and in
+:class:`friction_control.control.laws.ForceBalanceController` through ``estimator=``, offline and
+in
 the controller node alike. They all estimate ``psi = tau1 - F`` of ``m a = -alpha x + psi +
 tau2`` with the known ``m`` and ``alpha``.
 
@@ -23,7 +24,7 @@ error. The estimators:
   trend whenever the balance window contains a velocity reversal (or rest), where friction
   jumps and extrapolation would overshoot.
 * :class:`ModelResidualEstimator`: a friction model (e.g. identified by
-  :mod:`friction_control.identification`) supplies the part of ``psi`` that jumps at
+  :mod:`friction_control.control.identification`) supplies the part of ``psi`` that jumps at
   reversals, including the direction change predicted inside the next hold interval; the
   predictive tracker estimates only the smooth residual the model misses.
 
@@ -38,10 +39,11 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .control import VARIANTS, DisturbanceEstimator, Estimate, ForceBalanceEstimator
-from .encoder import Measurement
-from .friction import (ConstantLoad, CoulombFriction, FrictionModel, LinearLoad,
-                       StribeckFriction, ViscousFriction)
+from friction_control.control.laws import (VARIANTS, DisturbanceEstimator, Estimate,
+                                           ForceBalanceEstimator)
+from friction_control.physics.encoder import Measurement
+from friction_control.physics.friction import (ConstantLoad, CoulombFriction, FrictionModel,
+                                               LinearLoad, StribeckFriction, ViscousFriction)
 
 ESTIMATORS = ('force_balance', 'eso', 'dob', 'predictive', 'model_residual')
 """Names accepted by the controller parameter ``estimator``."""
@@ -566,7 +568,7 @@ def build_estimator(mass: float, stiffness: float, sample_period: float,
                     values: Mapping[str, Any]) -> DisturbanceEstimator | None:
     """The estimator the controller parameters name (``estimator`` and its tuning).
 
-    :param values: the ``controller`` section (see :mod:`friction_control.parameters`).
+    :param values: the ``controller`` section (see :mod:`friction_control.sim.parameters`).
     :returns: None for ``'force_balance'``: the controller then builds the paper's own
         estimator from ``variant`` and ``balance``, exactly as without this parameter.
     """

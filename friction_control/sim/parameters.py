@@ -1,6 +1,6 @@
 """Every parameter of the package, declared once: name, type, default, unit, range, mutability.
 
-The same table drives the offline scenario loader (:mod:`friction_control.scenario`) and the
+The same table drives the offline scenario loader (:mod:`friction_control.sim.scenario`) and the
 ROS 2 nodes' ``declare_parameter`` calls (with ``ParameterDescriptor``\\ s built from it), so a
 scenario file means the same thing to ``simulate`` and to ``ros2 run``. No ROS import here.
 

@@ -3,7 +3,7 @@
 A scenario keeps the shared physics under ``/**: ros__parameters:`` and each node's own
 parameters under its name, so the very same file is given to every node with
 ``--params-file`` and to ``python -m friction_control simulate``. Nested maps are flattened to
-dotted names, as ROS does. Every key is checked against :mod:`friction_control.parameters`;
+dotted names, as ROS does. Every key is checked against :mod:`friction_control.sim.parameters`;
 an unknown key, a wrong type, a value out of range or an inconsistent combination raises
 :class:`ScenarioError` naming the offending key.
 """
@@ -16,17 +16,18 @@ from typing import Any, Mapping
 
 import yaml
 
-from .control import (Controller, ForceBalanceController, IdealController, PDController,
-                      TrackingGains)
-from .encoder import Encoder
-from .forces import (BandLimitedNoise, ExternalForce, PiecewiseLinearForce, SineForce,
-                     SumForce, ZeroForce)
-from .friction import (CoulombFriction, ConstantLoad, FrictionModel, LinearLoad,
-                       NormalLoad, PiecewiseLinearLoad, StribeckFriction, ViscousFriction)
-from .parameters import NODE_NAMES, SECTIONS, SPECS, defaults, spec
-from .plant import PlantParameters
-from .reference import (ConstantReference, PointToPointReference, Reference,
-                        SineReference)
+from friction_control.control.laws import (Controller, ForceBalanceController, IdealController,
+                                           PDController, TrackingGains)
+from friction_control.physics.encoder import Encoder
+from friction_control.physics.forces import (BandLimitedNoise, ExternalForce, PiecewiseLinearForce,
+                                             SineForce, SumForce, ZeroForce)
+from friction_control.physics.friction import (CoulombFriction, ConstantLoad, FrictionModel,
+                                               LinearLoad, NormalLoad, PiecewiseLinearLoad,
+                                               StribeckFriction, ViscousFriction)
+from friction_control.sim.parameters import NODE_NAMES, SECTIONS, SPECS, defaults, spec
+from friction_control.physics.plant import PlantParameters
+from friction_control.physics.reference import (ConstantReference, PointToPointReference,
+                                                Reference, SineReference)
 
 
 class ScenarioError(ValueError):
@@ -249,7 +250,7 @@ def build_controller(shared: Mapping[str, Any], values: Mapping[str, Any],
     limit = values['force_limit_n'] or math.inf
     law = values['law']
     if law == 'force_balance':
-        from .estimators import build_estimator
+        from friction_control.control.estimators import build_estimator
         estimator = build_estimator(mass, alpha, shared['sample_period_s'], values)
         return ForceBalanceController(mass, alpha, gains, variant=values['variant'],
                                       balance=values['balance'], force_limit=limit,

@@ -13,13 +13,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .control import Controller, Oracle
-from .encoder import Encoder, Measurement
-from .forces import ExternalForce
-from .metrics import COLUMNS
-from .plant import IntervalReport, PlantParameters, StickSlipPlant, merge_reports
-from .reference import Reference
-from .scenario import Scenario
+from friction_control.control.laws import Controller, Oracle
+from friction_control.physics.encoder import Encoder, Measurement
+from friction_control.physics.forces import ExternalForce
+from friction_control.sim.metrics import COLUMNS
+from friction_control.physics.plant import (IntervalReport, PlantParameters, StickSlipPlant,
+                                            merge_reports)
+from friction_control.physics.reference import Reference
+from friction_control.sim.scenario import Scenario
 
 
 def ns_to_s(ns: int) -> float:

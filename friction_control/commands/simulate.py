@@ -6,9 +6,9 @@ import json
 import sys
 import time
 
-from .cli import add_scenario_arguments, load_scenario
-from .metrics import compute_metrics, format_metrics
-from .simulation import simulate, write_trajectory_csv
+from friction_control.commands.cli import add_scenario_arguments, load_scenario
+from friction_control.sim.metrics import compute_metrics, format_metrics
+from friction_control.sim.simulation import simulate, write_trajectory_csv
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:

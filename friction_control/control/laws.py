@@ -28,9 +28,9 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Protocol
 
-from .encoder import Measurement
-from .friction import FrictionModel
-from .reference import ReferenceSample
+from friction_control.physics.encoder import Measurement
+from friction_control.physics.friction import FrictionModel
+from friction_control.physics.reference import ReferenceSample
 
 BALANCES = ('applied', 'paper')
 VARIANTS = ('full_state', 'position_only')

@@ -1,6 +1,7 @@
 """The stage ``m x'' + F(x, x') + alpha x = tau1(t) + tau2``, integrated with exact stick-slip.
 
-The friction ``F`` is discontinuous at ``x' = 0`` (see :mod:`friction_control.friction`), so the
+The friction ``F`` is discontinuous at ``x' = 0`` (see :mod:`friction_control.physics.friction`),
+so the
 motion is a sequence of smooth phases and the integrator treats it as such (event-driven, as in
 Filippov's construction the paper refers to):
 
@@ -23,8 +24,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from .forces import ExternalForce, ZeroForce
-from .friction import FrictionModel
+from friction_control.physics.forces import ExternalForce, ZeroForce
+from friction_control.physics.friction import FrictionModel
 
 # Dormand-Prince 5(4) tableau.
 _C2, _C3, _C4, _C5 = 1 / 5, 3 / 10, 4 / 5, 8 / 9
@@ -143,7 +144,7 @@ class StickSlipPlant:
     :param rtol: relative error tolerance of the slip integrator.
     :param atol: absolute error tolerance of the slip integrator.
 
-    >>> from friction_control.friction import FrictionModel, CoulombFriction
+    >>> from friction_control.physics.friction import FrictionModel, CoulombFriction
     >>> plant = StickSlipPlant(PlantParameters(friction=FrictionModel(CoulombFriction(1.0))))
     >>> report = plant.advance(0.01, tau2=0.5)   # below break-away: stays stuck
     >>> plant.state.stuck, plant.state.x

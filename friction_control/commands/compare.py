@@ -1,14 +1,15 @@
 """``compare``: every estimator, the sampled ideal control and the PD baseline on one scenario.
 
-All runs are offline (:func:`friction_control.simulation.simulate`) on the same plant, load,
+All runs are offline (:func:`friction_control.sim.simulation.simulate`) on the same plant, load,
 encoder noise seed and reference; only the controller differs. Estimator tuning comes from the
-scenario's ``controller`` section (defaults from :mod:`friction_control.parameters`), so a
+scenario's ``controller`` section (defaults from :mod:`friction_control.sim.parameters`), so a
 scenario file can tune what it compares. The model-plus-residual compensator needs a friction
-model: by default it is identified (:func:`friction_control.identification.identify`) from a
+model: by default it is identified (:func:`friction_control.control.identification.identify`) from
+a
 calibration run of the paper's estimator on the same scenario, the way one would commission a
 real stage; ``--model scenario`` uses the ``model.*`` parameters instead.
 
-Figures of merit are :func:`friction_control.metrics.compute_metrics`, plus
+Figures of merit are :func:`friction_control.sim.metrics.compute_metrics`, plus
 ``rms_hold_error_n``: the RMS of ``psi_mean(k+1) - psi_hat(k)``, the estimate against the mean
 disturbance over the interval it is actually applied in. (``rms_estimation_error_n`` compares
 with ``psi`` at the sample instant, which penalises an estimator for predicting.)
@@ -24,14 +25,15 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from .control import (Controller, ForceBalanceController, IdealController, PDController)
-from .estimators import ESTIMATORS, build_estimator, model_from_values
-from .friction import FrictionModel
-from .identification import IdentificationResult, identify, true_parameters
-from .metrics import compute_metrics
-from .cli import add_scenario_arguments, load_scenario
-from .scenario import Scenario
-from .simulation import simulate
+from friction_control.control.laws import (Controller, ForceBalanceController, IdealController,
+                                           PDController)
+from friction_control.control.estimators import ESTIMATORS, build_estimator, model_from_values
+from friction_control.physics.friction import FrictionModel
+from friction_control.control.identification import IdentificationResult, identify, true_parameters
+from friction_control.sim.metrics import compute_metrics
+from friction_control.commands.cli import add_scenario_arguments, load_scenario
+from friction_control.sim.scenario import Scenario
+from friction_control.sim.simulation import simulate
 
 BASELINES = ('ideal', 'pd')
 RUNS = ESTIMATORS + BASELINES

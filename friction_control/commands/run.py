@@ -31,12 +31,12 @@ from typing import IO, Any, Mapping, Sequence
 
 import numpy as np
 
-from .metrics import COLUMNS, compute_metrics, format_metrics
-from .reference import ReferenceSample
-from .cli import add_scenario_arguments, load_scenario
-from .scenario import Scenario
-from .simulation import last_sample_index, s_to_ns, write_trajectory_csv
-from .timing import loop_placement, pin_process
+from friction_control.sim.metrics import COLUMNS, compute_metrics, format_metrics
+from friction_control.physics.reference import ReferenceSample
+from friction_control.commands.cli import add_scenario_arguments, load_scenario
+from friction_control.sim.scenario import Scenario
+from friction_control.sim.simulation import last_sample_index, s_to_ns, write_trajectory_csv
+from friction_control.nodes.timing import loop_placement, pin_process
 
 NODES = ('reference', 'controller', 'plant')
 """Started in this order; the plant waits for the others anyway."""
@@ -66,7 +66,7 @@ class Recording:
     state: dict[int, dict[str, float]] = field(default_factory=dict)
 
     def columns(self, origin_ns: int | None = None) -> dict[str, np.ndarray]:
-        """One row per plant sample, in :data:`friction_control.metrics.COLUMNS`.
+        """One row per plant sample, in :data:`friction_control.sim.metrics.COLUMNS`.
 
         ``t`` counts from ``origin_ns`` (default: the first sample). ``y`` is the reference
         the controller used (its state), ``yd``, ``ydd`` the published reference at the stamp
@@ -124,7 +124,7 @@ def make_collector(context: Any, recording: Recording | None = None) -> Any:
     from sensor_msgs.msg import JointState
     from trajectory_msgs.msg import JointTrajectory
 
-    from .nodes import common
+    from friction_control.nodes import common
 
     topics = {
         common.GROUND_TRUTH_TOPIC: (JointState, common.parse_named_values, 'truth'),
@@ -288,7 +288,7 @@ _stepping_seen: dict[int, float] = {}
 
 def plant_done(plant: NodeProcess) -> bool:
     """Whether the plant's log says it has done its duration."""
-    from .nodes.plant_node import DONE_MESSAGE
+    from friction_control.nodes.plant_node import DONE_MESSAGE
     plant.log.flush()
     try:
         return DONE_MESSAGE in plant.log_path.read_text(errors='replace')
@@ -298,7 +298,7 @@ def plant_done(plant: NodeProcess) -> bool:
 
 def plant_stepping_since(plant: NodeProcess, now: float) -> float:
     """Seconds since the plant's log said it started stepping (0 before)."""
-    from .nodes.plant_node import STEPPING_MESSAGE
+    from friction_control.nodes.plant_node import STEPPING_MESSAGE
     pid = plant.process.pid
     if pid not in _stepping_seen:
         plant.log.flush()
@@ -433,7 +433,7 @@ def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: fl
     """Start the nodes, collect until the plant is done, stop them; the recording.
 
     :param placement: CPUs per node name (``cpu_affinity``), e.g.
-        :func:`~friction_control.timing.loop_placement`; default none.
+        :func:`~friction_control.nodes.timing.loop_placement`; default none.
     :returns: the recording and the number of samples the controller did not answer.
     :raises RunError: when a node dies, the plant never starts or stalls.
     """
@@ -442,7 +442,8 @@ def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: fl
     from rclpy.experimental import EventsExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    from .nodes.common import COMMAND_TOPIC, CONTROLLER_STATE_TOPIC, REFERENCE_TOPIC
+    from friction_control.nodes.common import (COMMAND_TOPIC, CONTROLLER_STATE_TOPIC,
+                                               REFERENCE_TOPIC)
 
     n = sample_count(scenario, duration)
     period_ns = s_to_ns(scenario.sample_period)

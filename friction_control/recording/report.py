@@ -3,7 +3,7 @@
 A recording (a bare ``.mcap`` file or a rosbag2 directory with ``metadata.yaml``) is decoded
 with the MCAP reader and mcap-ros2-support's CDR decoder, using the message definitions stored
 in the file, and joined by header stamp into one row per encoder sample, with the columns of
-:data:`friction_control.metrics.COLUMNS`:
+:data:`friction_control.sim.metrics.COLUMNS`:
 
 * ``t`` from the encoder stamps: sim time as recorded when the run had a ``/clock``
   (lockstep), else seconds since the first encoder stamp (realtime);
@@ -18,7 +18,7 @@ in the file, and joined by header stamp into one row per encoder sample, with th
   ``t_k`` with constant acceleration. In lockstep the reference is stamped ``t_k`` and this is
   exact; in realtime it may be older, and the notes say for how many samples and by how much.
 
-The metrics are :func:`friction_control.metrics.compute_metrics` of those columns, so a
+The metrics are :func:`friction_control.sim.metrics.compute_metrics` of those columns, so a
 lockstep recording gives the numbers ``simulate`` gives. The figures come from
 :func:`figures_from_columns`, which serves a recording and an offline simulation alike.
 Heavy imports (mcap, matplotlib) happen inside the functions, so the CLI stays fast.
@@ -36,15 +36,13 @@ from typing import Any, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 
-from .metrics import COLUMNS, compute_metrics, format_metrics
+from friction_control.sim.metrics import COLUMNS, compute_metrics, format_metrics
 
-ENCODER_TOPIC = '/encoder'
-COMMAND_TOPIC = '/force_command'
-REFERENCE_TOPIC = '/reference'
-TRUTH_TOPIC = '/plant/ground_truth'
-STATE_TOPIC = '/controller/state'
-CLOCK_TOPIC = '/clock'
-TOPICS = (ENCODER_TOPIC, COMMAND_TOPIC, REFERENCE_TOPIC, TRUTH_TOPIC, STATE_TOPIC, CLOCK_TOPIC)
+from friction_control.interface import (CLOCK_TOPIC, COMMAND_TOPIC, ENCODER_TOPIC,
+                                        REFERENCE_TOPIC)
+from friction_control.interface import CONTROLLER_STATE_TOPIC as STATE_TOPIC
+from friction_control.interface import GROUND_TRUTH_TOPIC as TRUTH_TOPIC
+from friction_control.interface import RECORDED_TOPICS as TOPICS
 
 TRUTH_FIELDS = {'x': 'x', 'v': 'v', 'friction': 'friction', 'tau1': 'tau1', 'psi': 'psi',
                 'applied': 'applied_force', 'psi_mean': 'psi_mean',

@@ -1,6 +1,7 @@
 """Bare rclpy processes exchanging exactly the lockstep pipeline's messages, with no node logic.
 
-The ping-pong (:mod:`friction_control.pingpong`) is the least a lockstep sample can cost: two
+The ping-pong (:mod:`friction_control.commands.rigs.pingpong`) is the least a lockstep sample can
+cost: two
 messages. A lockstep sample of the package is six messages and eleven deliveries; this is
 the like-for-like ceiling for that traffic: four processes, as the pipeline's, pass the same
 message types with the same QoS on the same topics, in the same order, under the
@@ -17,7 +18,7 @@ message types with the same QoS on the same topics, in the same order, under the
 
 ``pipeline samples/s / bare samples/s`` then says how much the package's nodes (numerics,
 parsing, checks, the MCAP writer) cost on top of their traffic; ``bare / ping-pong`` what
-the traffic itself costs. Run ``python -m friction_control.bare_loop --count 2000``.
+the traffic itself costs. Run ``python -m friction_control.commands.rigs.bare_loop --count 2000``.
 """
 from __future__ import annotations
 
@@ -28,8 +29,8 @@ import sys
 import time
 from typing import Any, Callable, Sequence
 
-from .pingpong import (RingResult, measuring_node, probe, ros_env, run_member,
-                       run_processes)
+from friction_control.commands.rigs.pingpong import (RingResult, measuring_node, probe, ros_env,
+                                                     run_member, run_processes)
 
 ROLES = ('plant', 'controller', 'reference', 'recorder')
 PERIOD_NS = 10_000_000
@@ -54,13 +55,15 @@ def member(role: str, count: int, warmup: int, timeout_s: float,
     from sensor_msgs.msg import JointState
     from trajectory_msgs.msg import JointTrajectory
 
-    from .nodes.common import (CLOCK_TOPIC, COLLECTOR_QOS, COMMAND_TOPIC,
-                               CONTROLLER_STATE_NAMES, CONTROLLER_STATE_TOPIC, ENCODER_TOPIC,
-                               GROUND_TRUTH_NAMES, GROUND_TRUTH_TOPIC, QOS, REFERENCE_TOPIC,
-                               SUBSCRIPTION_QOS, command_msg, encoder_msg, named_values_msg,
-                               ns_to_stamp, reference_msg, stamp_to_ns)
-    from .encoder import Measurement
-    from .reference import ReferenceSample
+    from friction_control.nodes.common import (CLOCK_TOPIC, COLLECTOR_QOS, COMMAND_TOPIC,
+                                               CONTROLLER_STATE_NAMES, CONTROLLER_STATE_TOPIC,
+                                               ENCODER_TOPIC, GROUND_TRUTH_NAMES,
+                                               GROUND_TRUTH_TOPIC, QOS, REFERENCE_TOPIC,
+                                               SUBSCRIPTION_QOS, command_msg, encoder_msg,
+                                               named_values_msg, ns_to_stamp, reference_msg,
+                                               stamp_to_ns)
+    from friction_control.physics.encoder import Measurement
+    from friction_control.physics.reference import ReferenceSample
 
     last = warmup + count
     state: dict[str, Any] = {'done': False, 'cpu_start': None, 'cpu_s': None, 'started': 0.0,
@@ -248,7 +251,7 @@ def run_bare_loop(*, count: int = 2000, warmup: int = 200, domain_id: int = 77,
     """
     commands = []
     for role in ROLES:
-        cmd = [sys.executable, '-m', 'friction_control.bare_loop', '--role', role,
+        cmd = [sys.executable, '-m', 'friction_control.commands.rigs.bare_loop', '--role', role,
                '--count', str(count), '--warmup', str(warmup), '--timeout', str(timeout_s)]
         cpus = (placement or {}).get(role)
         if cpus:
@@ -285,7 +288,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f'--cpus: expected comma-separated CPU numbers, got {args.cpus!r}')
     if args.role is not None:
         return member(args.role, args.count, args.warmup, args.timeout, cpus)
-    from .timing import loop_placement
+    from friction_control.nodes.timing import loop_placement
     result = run_bare_loop(count=args.count, warmup=args.warmup, domain_id=args.domain,
                            timeout_s=args.timeout,
                            placement=loop_placement() if args.pin else None)

@@ -5,7 +5,7 @@ domain id, localhost discovery), each given what ``--params-file <scenario>`` wo
 (the ``/**`` section then its own, see :func:`scenario_overrides`), adds the run collector, and
 spins them with one single-threaded executor. :func:`run_scenario` runs a scenario to its end
 and returns the published samples as columns in the format of
-:func:`friction_control.simulation.simulate`.
+:func:`friction_control.sim.simulation.simulate`.
 
 >>> columns = run_scenario('config/paper_fig3_full_state.yaml', duration=1.0,
 ...                        domain_id=150)  # doctest: +SKIP
@@ -20,8 +20,8 @@ from typing import Any, Callable, Iterable, Mapping
 import numpy as np
 import yaml
 
-from .runner import Recording, make_collector, run_overrides, sample_count
-from .scenario import Scenario, flatten
+from friction_control.commands.run import Recording, make_collector, run_overrides, sample_count
+from friction_control.sim.scenario import Scenario, flatten
 
 NODE_CLASSES = ('reference', 'controller', 'plant')
 
@@ -32,11 +32,11 @@ def scenario_overrides(path: str | Path, node_name: str,
 
     ROS gives a node the ``/**`` section and the one under its own name, later entries of the
     file winning; the file is first validated as a whole with
-    :meth:`Scenario.from_file <friction_control.scenario.Scenario.from_file>` (so a malformed
-    one raises :class:`~friction_control.scenario.ScenarioError` naming the key). ``extra``
+    :meth:`Scenario.from_file <friction_control.sim.scenario.Scenario.from_file>` (so a malformed
+    one raises :class:`~friction_control.sim.scenario.ScenarioError` naming the key). ``extra``
     plays the role of ``-p name:=value``.
     """
-    from .nodes.common import overrides_from_mapping
+    from friction_control.nodes.common import overrides_from_mapping
 
     Scenario.from_file(path)
     data = yaml.safe_load(Path(path).read_text()) or {}
@@ -85,9 +85,9 @@ class Harness:
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
 
-        from .nodes.controller_node import ControllerNode
-        from .nodes.plant_node import PlantNode
-        from .nodes.reference_node import ReferenceNode
+        from friction_control.nodes.controller_node import ControllerNode
+        from friction_control.nodes.plant_node import PlantNode
+        from friction_control.nodes.reference_node import ReferenceNode
 
         classes = {'plant': PlantNode, 'controller': ControllerNode,
                    'reference': ReferenceNode}

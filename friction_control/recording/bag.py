@@ -36,18 +36,8 @@ import mcap
 import yaml
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
-from mcap.records import (
-    Attachment,
-    Channel,
-    Chunk,
-    DataEnd,
-    Footer,
-    Header,
-    McapRecord,
-    Message,
-    Metadata,
-    Schema,
-)
+from mcap.records import (Attachment, Channel, Chunk, DataEnd, Footer, Header, McapRecord, Message,
+                          Metadata, Schema)
 from mcap.writer import CompressionType, IndexType, Writer
 
 __all__ = [
@@ -149,8 +139,8 @@ class MessageDefinitionSource:
                     return candidate
             return None
         try:
-            from ament_index_python.packages import (
-                get_package_share_directory, PackageNotFoundError)
+            from ament_index_python.packages import (get_package_share_directory,
+                                                     PackageNotFoundError)
             return Path(get_package_share_directory(package))
         except (ImportError, OSError):
             self._prefixes = [Path(sys.prefix)]

@@ -13,7 +13,8 @@ member also reports the CPU time it used during the measured round trips, so the
 one round trip (a take and a publish per member) can be set against the pipeline's CPU per
 sample.
 
-Run ``python -m friction_control.pingpong --hops 2 --count 2000`` for the figure as JSON.
+Run ``python -m friction_control.commands.rigs.pingpong --hops 2 --count 2000`` for the figure as
+JSON.
 """
 from __future__ import annotations
 
@@ -58,7 +59,7 @@ def measuring_node(name: str, executor_kind: str, cpus: Sequence[int] = ()
                    ) -> tuple[Any, Any]:
     """The node and executor of a measuring process (a ring member, a bare-loop role), in a
     context of its own, the process pinned to ``cpus`` first (empty: not pinned)."""
-    from .timing import pin_process
+    from friction_control.nodes.timing import pin_process
     pin_process(cpus)
     import rclpy
     from rclpy.node import Node
@@ -108,7 +109,7 @@ def member(index: int, hops: int, count: int, warmup: int, executor_kind: str,
     node, executor = measuring_node(f'ring_{index}', executor_kind, cpus)
     from sensor_msgs.msg import JointState
 
-    from .nodes.common import QOS, SUBSCRIPTION_QOS
+    from friction_control.nodes.common import QOS, SUBSCRIPTION_QOS
 
     pub = node.create_publisher(JointState, f'/ring_{index}', QOS)
     state = {'done': False, 'rtt': [], 'sent_at': 0.0, 'next': 0, 'started': 0.0,
@@ -236,7 +237,8 @@ def run_ring(*, hops: int = 2, count: int = 2000, warmup: int = 200, domain_id: 
     commands = []
     for i in range(hops):
         prefix = list(prefixes[i]) if prefixes else []
-        cmd = prefix + [sys.executable, '-m', 'friction_control.pingpong', '--member', str(i),
+        cmd = prefix + [sys.executable, '-m', 'friction_control.commands.rigs.pingpong',
+                        '--member', str(i),
                         '--hops', str(hops), '--count', str(count), '--warmup', str(warmup),
                         '--executor', executor, '--timeout', str(timeout_s)]
         if cpus:

@@ -9,7 +9,8 @@ one way (no reversal, no rest) the friction law of eqs. (2)-(4) is smooth, and
 
 is linear in ``beta1, beta2, beta3`` and in the external-load terms, nonlinear only in ``mu``
 and in the load slope ``k`` of ``phi(x) = 1 + k x`` (clipped at 0 as
-:class:`friction_control.friction.LinearLoad` is). The external load ``tau1`` is unknown; it is
+:class:`friction_control.physics.friction.LinearLoad` is). The external load ``tau1`` is unknown;
+it is
 modelled as a constant ``c0`` plus, optionally, sinusoids of *given* frequencies whose
 amplitudes and phases are fitted (the frequencies of a known vibration source, say). The fit is
 separable least squares: a grid over the nonlinear parameters with the linear ones solved
@@ -21,7 +22,7 @@ inflated by ``(1 + rho) / (1 - rho)`` for the lag-one autocorrelation ``rho`` of
 With a constant normal load, ``phi`` and the betas are not separately identifiable: the fit
 reports ``phi = 1`` and betas that are ``phi * beta`` (compare to the true products).
 
-Input columns are those :func:`friction_control.simulation.simulate` returns (or a recording's
+Input columns are those :func:`friction_control.sim.simulation.simulate` returns (or a recording's
 columns with the same names): ``t``, ``x_meas``, ``v_meas`` (NaN without a velocity sensor),
 ``applied`` (mean force over the interval ending at ``t``).
 """
@@ -33,8 +34,8 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from .friction import (ConstantLoad, CoulombFriction, FrictionModel, LinearLoad,
-                       StribeckFriction, ViscousFriction)
+from friction_control.physics.friction import (ConstantLoad, CoulombFriction, FrictionModel,
+                                               LinearLoad, StribeckFriction, ViscousFriction)
 
 SHAPES = ('constant', 'linear')
 Z95 = 1.959963984540054

@@ -1,0 +1,1 @@
+"""Processes that ``bench`` and the fault tests start: bare DDS rings and the pipeline rig."""

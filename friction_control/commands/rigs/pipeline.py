@@ -1,0 +1,344 @@
+"""The pipeline as OS processes, one at a time: what the fault tests and ``bench`` start.
+
+:class:`Rig` starts plant, controller, reference (and recorder, relay...) with the runner's
+command lines and environment, so a node behaves as under ``run``; unlike ``run``, each one can
+be killed, paused, restarted or given extra ``--ros-args`` on its own, with an optional
+in-process collector. :func:`recorded` and :func:`proc_stats` read back what a rig produced.
+"""
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+# -- node processes ----------------------------------------------------------------------------
+CLOCK_TICKS = os.sysconf('SC_CLK_TCK')
+
+
+def proc_stats(pid: int) -> dict[str, float]:
+    """CPU time (s, user + system) and resident set (MB) of a live process, from /proc."""
+    with open(f'/proc/{pid}/stat') as f:
+        fields = f.read().rsplit(')', 1)[1].split()
+    cpu = (int(fields[11]) + int(fields[12])) / CLOCK_TICKS  # utime, stime (fields 14, 15)
+    rss_kb = 0
+    with open(f'/proc/{pid}/status') as f:
+        for line in f:
+            if line.startswith('VmRSS:'):
+                rss_kb = int(line.split()[1])
+                break
+    return {'cpu_s': cpu, 'rss_mb': rss_kb / 1024.0}
+
+
+@dataclass
+class NodeSpec:
+    """How to start one process of a :class:`Rig`.
+
+    :param module: Python module run with ``-m`` (a node, or the relay).
+    :param overrides: ``-p name:=value`` after the scenario's ``--params-file``.
+    :param ros_args: more ``--ros-args`` (e.g. ``['-r', '/encoder:=/encoder_raw']``).
+    :param args: arguments before ``--ros-args`` (the relay's options).
+    :param prefix: command prefix (``ip netns exec NS``); empty for none.
+    :param env: environment; default the runner's for the rig's domain.
+    :param profile: write a cProfile of the process to this file.
+    :param params_file: give the scenario as ``--params-file`` (False for the relay).
+    """
+
+    module: str
+    overrides: dict[str, Any] = field(default_factory=dict)
+    ros_args: list[str] = field(default_factory=list)
+    args: list[str] = field(default_factory=list)
+    prefix: list[str] = field(default_factory=list)
+    env: dict[str, str] | None = None
+    profile: str | None = None
+    params_file: bool = True
+
+
+@dataclass
+class Proc:
+    """A started process of a :class:`Rig` and its log."""
+
+    name: str
+    popen: subprocess.Popen
+    log_path: Path
+    log: Any
+
+    def text(self) -> str:
+        self.log.flush()
+        return self.log_path.read_text(errors='replace')
+
+
+class Rig:
+    """Plant, controller, reference (and recorder, relay...) as OS processes, one at a time.
+
+    Command lines and environment are the runner's
+    (:func:`friction_control.commands.run.node_command`
+    and :func:`~friction_control.commands.run.child_environment`), so a node behaves as under
+    ``run``;
+    unlike ``run``, a test may kill, pause, restart a node or add remappings. With
+    ``collect=True`` the runner's collector runs in this process on the rig's domain (it cannot
+    reach other network namespaces) and also notes the wall time each ground-truth sample
+    arrived, for throughput.
+
+    :param scenario_path: scenario file given to every node.
+    :param mode: ``lockstep`` or ``realtime``.
+    :param duration: simulated time (s).
+    :param domain_id: ROS domain of this rig.
+    :param log_dir: node logs go to ``<log_dir>/<name>.log`` (``<name>.<n>.log`` on restart).
+    """
+
+    def __init__(self, scenario_path: str | Path, *, mode: str, duration: float,
+                 domain_id: int, log_dir: str | Path, collect: bool = True) -> None:
+        from friction_control.commands.run import sample_count
+        from friction_control.sim.scenario import Scenario
+        self.scenario_path = str(scenario_path)
+        self.scenario = Scenario.from_file(scenario_path)
+        self.mode = mode
+        self.duration = duration
+        self.samples = sample_count(self.scenario, duration)
+        self.domain_id = domain_id
+        self.log_dir = Path(log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.specs: dict[str, NodeSpec] = {}
+        self.procs: dict[str, Proc] = {}
+        self.finished: dict[str, list[tuple[Proc, int]]] = {}
+        self.arrivals: list[tuple[float, int]] = []
+        self._collect = collect
+        self._context: Any = None
+        self._executor: Any = None
+        self.collector: Any = None
+
+    # -- set-up ------------------------------------------------------------------------------
+    def node(self, name: str, *, recorders: int = 0, **kwargs: Any) -> NodeSpec:
+        """Declare node ``name`` (plant, controller, reference, recorder) with the run's
+        overrides (timing mode, duration, sim time, the ``recorders`` the plant waits for)
+        plus ``kwargs`` for :class:`NodeSpec`."""
+        from friction_control.commands.run import run_overrides
+        overrides = run_overrides(name, self.mode, self.duration, recorders=recorders)
+        overrides.update(kwargs.pop('overrides', {}))
+        spec = NodeSpec(module=kwargs.pop('module', f'friction_control.nodes.{name}_node'),
+                        overrides=overrides, **kwargs)
+        self.specs[name] = spec
+        return spec
+
+    def standard(self, *, record: str | None = None) -> 'Rig':
+        """Declare the run's usual nodes: reference, controller, plant (and the recorder)."""
+        if record:
+            self.node('recorder', overrides={'output': str(record)})
+        self.node('reference')
+        self.node('controller')
+        self.node('plant', recorders=int(self._collect) + bool(record))  # as under ``run``
+        return self
+
+    def env(self) -> dict[str, str]:
+        from friction_control.commands.run import child_environment
+        return child_environment(self.domain_id, self.log_dir)
+
+    def command(self, name: str) -> list[str]:
+        spec = self.specs[name]
+        if spec.profile:
+            cmd = [sys.executable, '-m', 'cProfile', '-o', spec.profile, '-m', spec.module]
+        else:
+            cmd = [sys.executable, '-m', spec.module]
+        cmd += spec.args + ['--ros-args']
+        if spec.params_file:
+            cmd += ['--params-file', self.scenario_path]
+        from friction_control.commands.run import parameter_args
+        return spec.prefix + cmd + parameter_args(spec.overrides) + spec.ros_args
+
+    def __enter__(self) -> 'Rig':
+        if self._collect:
+            import rclpy
+            from rclpy.executors import SingleThreadedExecutor
+            from rclpy.signals import SignalHandlerOptions
+            from sensor_msgs.msg import JointState
+
+            from friction_control.nodes import common
+            from friction_control.commands.run import make_collector
+            self._context = rclpy.Context()
+            rclpy.init(context=self._context, domain_id=self.domain_id,
+                       signal_handler_options=SignalHandlerOptions.NO)
+            self.collector = make_collector(self._context)
+
+            def arrived(msg: JointState) -> None:
+                self.arrivals.append((time.perf_counter(), common.stamp_to_ns(msg.header.stamp)))
+            self.collector.create_subscription(JointState, common.GROUND_TRUTH_TOPIC, arrived,
+                                               common.COLLECTOR_QOS)
+            self._executor = SingleThreadedExecutor(context=self._context)
+            self._executor.add_node(self.collector)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.stop()
+        if self._executor is not None:
+            import rclpy
+            self._executor.shutdown()
+            self.collector.destroy_node()
+            rclpy.try_shutdown(context=self._context)
+            self._executor = None
+
+    # -- processes ---------------------------------------------------------------------------
+    def start(self, *names: str) -> None:
+        """Start the named processes (all declared ones, in declaration order, by default)."""
+        for name in names or tuple(self.specs):
+            if name in self.procs and self.procs[name].popen.poll() is None:
+                raise RuntimeError(f'{name} is already running')
+            runs = len(self.finished.get(name, []))
+            log_path = self.log_dir / (f'{name}.log' if runs == 0 else f'{name}.{runs}.log')
+            log = open(log_path, 'wb')
+            spec = self.specs[name]
+            popen = subprocess.Popen(self.command(name), env=spec.env or self.env(),
+                                     stdout=log, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL)
+            self.procs[name] = Proc(name, popen, log_path, log)
+
+    def pid(self, name: str) -> int:
+        return self.procs[name].popen.pid
+
+    def alive(self, name: str) -> bool:
+        return name in self.procs and self.procs[name].popen.poll() is None
+
+    def signal(self, name: str, sig: int) -> None:
+        """Send ``sig`` (SIGKILL, SIGSTOP, SIGCONT...) to one process."""
+        self.procs[name].popen.send_signal(sig)
+
+    def kill(self, name: str) -> int:
+        """SIGKILL one process and reap it; its exit code."""
+        proc = self.procs.pop(name)
+        proc.popen.kill()
+        code = proc.popen.wait(timeout=30)
+        proc.log.close()
+        self.finished.setdefault(name, []).append((proc, code))
+        return code
+
+    def stop(self, names: Sequence[str] | None = None) -> dict[str, int]:
+        """SIGINT, then SIGTERM, then SIGKILL (10 s apart); exit codes by name (recorder
+        last, so it sees everything the others published)."""
+        names = [n for n in (names or list(self.procs)) if n in self.procs]
+        order = [n for n in names if n != 'recorder'] + [n for n in names if n == 'recorder']
+        codes: dict[str, int] = {}
+        groups = ([n for n in order if n != 'recorder'], [n for n in order if n == 'recorder'])
+        for group in groups:
+            procs = [self.procs[n] for n in group]
+            for p in procs:
+                if p.popen.poll() is None:
+                    p.popen.send_signal(signal.SIGCONT)
+                    p.popen.send_signal(signal.SIGINT)
+            for sig in (signal.SIGTERM, signal.SIGKILL):
+                deadline = time.monotonic() + 10.0
+                while time.monotonic() < deadline and any(p.popen.poll() is None
+                                                          for p in procs):
+                    self.spin(0.05)
+                for p in procs:
+                    if p.popen.poll() is None:
+                        p.popen.send_signal(sig)
+            for p in procs:
+                codes[p.name] = p.popen.wait()
+                p.log.close()
+                self.finished.setdefault(p.name, []).append((p, codes[p.name]))
+                del self.procs[p.name]
+        return codes
+
+    def log(self, name: str) -> str:
+        """Everything process ``name`` printed, over all its runs."""
+        parts = [p.log_path.read_text(errors='replace') for p, _ in self.finished.get(name, [])]
+        if name in self.procs:
+            parts.append(self.procs[name].text())
+        return '\n'.join(parts)
+
+    def exit_codes(self, name: str) -> list[int]:
+        return [code for _, code in self.finished.get(name, [])]
+
+    # -- driving -----------------------------------------------------------------------------
+    def spin(self, seconds: float) -> None:
+        """Let ``seconds`` of wall time pass, serving the collector."""
+        deadline = time.monotonic() + seconds
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return
+            if self._executor is not None:
+                self._executor.spin_once(timeout_sec=min(left, 0.02))
+            else:
+                time.sleep(min(left, 0.05))
+
+    def spin_until(self, predicate: Callable[[], bool], timeout: float) -> bool:
+        """Serve the collector until ``predicate()`` or ``timeout`` wall seconds; whether it
+        held. Raises if a process that should be running died."""
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            if time.monotonic() > deadline:
+                return False
+            for name, proc in self.procs.items():
+                code = proc.popen.poll()
+                if code is not None:
+                    tail = '\n'.join(proc.text().splitlines()[-15:])
+                    raise RuntimeError(f'{name} exited with {code}:\n{tail}')
+            self.spin(0.02)
+        return True
+
+    @property
+    def recording(self) -> Any:
+        return self.collector.decode()
+
+    def sim_time(self) -> float:
+        """Plant time (s) of the newest collected sample, from the first one."""
+        truth = self.recording.truth
+        return (max(truth) - min(truth)) / 1e9 if truth else -1.0
+
+    def plant_done(self) -> bool:
+        """Whether the plant logged ``done``."""
+        return 'plant' in self.procs and ' done: ' in self.procs['plant'].text()
+
+    def wait_stepping(self, timeout: float) -> bool:
+        """Spin until the plant logs that it started stepping (its peers matched)."""
+        return self.spin_until(lambda: ' stepping' in self.log('plant'), timeout)
+
+    def wait_done(self, timeout: float) -> bool:
+        """Wait for the plant's ``done`` and (with a collector) the answer to its last
+        sample."""
+        def done() -> bool:
+            if not self.plant_done():
+                return False
+            if self.collector is None:
+                return True
+            rec = self.recording
+            return bool(rec.truth) and max(rec.truth) in rec.command
+        ok = self.spin_until(done, timeout)
+        if ok or self.plant_done():
+            self.spin(0.3)  # the last messages in flight
+        return ok or self.plant_done()
+
+
+def recorded(path: str | Path) -> dict[str, dict[int, Any]]:
+    """Messages of an MCAP recording by topic and header stamp (ns), decoded.
+
+    ``/clock`` is keyed by its time. A stamp seen twice keeps the first message; how many
+    messages each topic really held is in ``['#count']``.
+    """
+    from friction_control.recording.report import TOPICS, read_messages
+    out: dict[str, dict[int, Any]] = {'#count': {}}
+    for topic, items in read_messages(path, TOPICS).items():
+        by_stamp: dict[int, Any] = {}
+        for item in items:
+            msg = item.msg
+            stamp = msg.clock if topic == '/clock' else msg.header.stamp
+            by_stamp.setdefault(int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec), msg)
+        out[topic] = by_stamp
+        out['#count'][topic] = len(items)
+    return out
+
+
+def named(msg: Any) -> dict[str, float]:
+    """A named-values JointState (ground truth, controller state) as a dict."""
+    return dict(zip(msg.name, (float(v) for v in msg.position)))
+
+
+def log_lines(text: str, pattern: str) -> list[str]:
+    """Lines of a log matching a regular expression."""
+    return [line for line in text.splitlines() if re.search(pattern, line)]

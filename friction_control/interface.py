@@ -1,0 +1,28 @@
+"""The package's ROS interface as plain names: topics, the joint, named-value fields.
+
+Strings only and no rclpy, so the nodes that publish these topics and the recording layer
+that reads them back share one definition.
+"""
+from __future__ import annotations
+
+JOINT = 'stage'
+"""The one joint of the stage, in every JointState and JointTrajectory."""
+
+ENCODER_TOPIC = '/encoder'
+COMMAND_TOPIC = '/force_command'
+REFERENCE_TOPIC = '/reference'
+GROUND_TRUTH_TOPIC = '/plant/ground_truth'
+CONTROLLER_STATE_TOPIC = '/controller/state'
+CLOCK_TOPIC = '/clock'
+DIAGNOSTICS_TOPIC = '/diagnostics'
+
+RECORDED_TOPICS = (ENCODER_TOPIC, COMMAND_TOPIC, REFERENCE_TOPIC, GROUND_TRUTH_TOPIC,
+                   CONTROLLER_STATE_TOPIC, CLOCK_TOPIC)
+"""The topics a run's metrics and figures are made from, as recorded."""
+
+GROUND_TRUTH_NAMES = ('x', 'v', 'friction', 'tau1', 'psi', 'applied_force', 'psi_mean',
+                      'stuck_time')
+"""Quantities of ``/plant/ground_truth``, in ``name`` with their values in ``position``."""
+CONTROLLER_STATE_NAMES = ('psi_hat', 'tracking_error', 'tau2', 'velocity',
+                          'desired_acceleration', 'y')
+"""Quantities of ``/controller/state``, in ``name`` with their values in ``position``."""
