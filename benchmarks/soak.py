@@ -2,12 +2,12 @@
 """Soak: a long realtime run with recording; RSS of every node stays flat, nothing is lost.
 
 Runs plant, controller, reference and recorder (the runner's command lines, via
-:class:`friction_control.testing.faults.Rig`) in realtime for ``--minutes`` (default 10), samples
-each
-node's RSS and CPU from /proc every few seconds, then checks the MCAP file: finished (has a
-summary), every encoder sample from the first recorded one on present once, every sample
-answered. Pass: RSS growth after warm-up (the first 20 %) < 5 MB per node, no sample lost, the
-file complete. Not part of CI.
+:class:`friction_control.commands.rigs.pipeline.Rig`) in realtime for ``--minutes`` (default
+10), samples each node's RSS and CPU from /proc every few seconds, then checks the MCAP file:
+finished (has a summary), every encoder sample from the first recorded one on present once,
+every sample answered. Pass: RSS growth after warm-up (the first 20 %) < 5 MB per node, no
+sample lost, the file complete.
+Not part of CI.
 
 Usage (from the package root)::
 
@@ -27,7 +27,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from friction_control.testing.faults import Rig, proc_stats  # noqa: E402
+from friction_control.commands.rigs.pipeline import Rig, proc_stats  # noqa: E402
 
 NODES = ('plant', 'controller', 'reference', 'recorder')
 RSS_GROWTH_LIMIT_MB = 5.0
@@ -81,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
                 return 1
         rig.spin(1.0)
         codes = rig.stop()
-    from friction_control.testing.faults import recorded
+    from friction_control.commands.rigs.pipeline import recorded
     rec = recorded(out)
     stamps = sorted(rec['/encoder'])
     period = int(round(rig.scenario.sample_period * 1e9))

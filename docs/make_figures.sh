@@ -2,7 +2,7 @@
 # Regenerate the README figures docs/fig2_phase_portrait.png, docs/fig3_tracking.png and
 # docs/fig4_estimate.png from the paper's scenarios (Fig. 2: 1500 s open loop; Figs. 3, 4: 60 s
 # closed loop), with the same plotting code `report` uses on a recording
-# (friction_control.recording.report.figures_from_columns).
+# (friction_control.recording.figures.figures_from_columns).
 #
 # Source of the data:
 #   FIGURES_FROM=simulate (default) - the offline lockstep loop, simulate(); no ROS needed.
@@ -29,7 +29,7 @@ else
   "$PY" - "$TMP" <<'PYEOF'
 import sys
 
-from friction_control.recording.report import figures_from_columns
+from friction_control.recording.figures import figures_from_columns
 from friction_control.sim.scenario import Scenario
 from friction_control.sim.simulation import simulate
 

@@ -2,6 +2,7 @@
 
 Layers, each importing only those before it (``test/test_layers.py`` checks the rule):
 
+``interface``  the topic, joint and field names the nodes and recordings share
 ``physics``    the stage: friction, external forces, plant with exact stick-slip, encoder, y(t)
 ``control``    tracking laws, the force-balance estimator and its successors, identification
 ``sim``        the parameter table, scenario files, the sampled loop, metrics

@@ -12,8 +12,8 @@ import pytest
 
 from friction_control.commands import bench
 from friction_control.commands.rigs.bare_loop import run_bare_loop
-from friction_control.nodes.common import (CLOCK_TOPIC, COMMAND_TOPIC, CONTROLLER_STATE_TOPIC,
-                                           ENCODER_TOPIC, GROUND_TRUTH_TOPIC, REFERENCE_TOPIC)
+from friction_control.interface import (CLOCK_TOPIC, COMMAND_TOPIC, CONTROLLER_STATE_TOPIC,
+                                        ENCODER_TOPIC, GROUND_TRUTH_TOPIC, REFERENCE_TOPIC)
 from friction_control.commands.rigs.pingpong import run_processes, run_ring
 from friction_control.nodes.timing import loop_placement
 

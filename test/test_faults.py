@@ -271,7 +271,7 @@ def _inject(tmp_path: Path, domain_id: int, commands: list, samples: list,
     ``rounds`` times while the loop runs."""
     from sensor_msgs.msg import JointState
 
-    from friction_control.nodes.common import QOS
+    from friction_control.nodes.qos import QOS
 
     duration = 8.0
     rig, out = _recorded_rig(tmp_path, domain_id, duration, collect=True)

@@ -24,8 +24,15 @@ from trajectory_msgs.msg import JointTrajectory
 from friction_control.control.laws import TrackingGains
 from friction_control.physics.encoder import Measurement
 from friction_control.sim.metrics import compute_metrics
-from friction_control.nodes import common
-from friction_control.nodes.common import ConfigurationError
+from friction_control.interface import (CLOCK_TOPIC, COMMAND_TOPIC, CONTROLLER_STATE_TOPIC,
+                                        DIAGNOSTICS_TOPIC, ENCODER_TOPIC, GROUND_TRUTH_TOPIC,
+                                        REFERENCE_TOPIC)
+from friction_control.nodes.messages import (encoder_msg, ns_to_stamp, parse_command,
+                                             parse_named_values, parse_reference, reference_msg,
+                                             stamp_to_ns)
+from friction_control.nodes.node_parameters import ConfigurationError, unknown_overrides
+from friction_control.nodes.process import WATCHDOG_MARKER, spin_until_shutdown
+from friction_control.nodes.qos import COLLECTOR_QOS, QOS, SUBSCRIPTION_QOS
 from friction_control.nodes.controller_node import ControllerNode
 from friction_control.nodes.plant_node import PlantNode
 from friction_control.nodes.reference_node import ReferenceNode
@@ -65,24 +72,24 @@ class FakeController(Node):
         self.answer = answer
         self.period_ns = period_ns
         self.truth: dict[int, dict[str, float]] = {}
-        self.pub = self.create_publisher(JointState, common.COMMAND_TOPIC, common.QOS)
-        self.create_subscription(JointState, common.ENCODER_TOPIC, self._on_encoder,
-                                 common.QOS)
-        self.create_subscription(JointState, common.GROUND_TRUTH_TOPIC, self._on_truth,
-                                 common.QOS)
+        self.pub = self.create_publisher(JointState, COMMAND_TOPIC, QOS)
+        self.create_subscription(JointState, ENCODER_TOPIC, self._on_encoder,
+                                 QOS)
+        self.create_subscription(JointState, GROUND_TRUTH_TOPIC, self._on_truth,
+                                 QOS)
         # The plant waits for a reference too: pretend to be one.
-        self.create_publisher(JointTrajectory, common.REFERENCE_TOPIC, common.QOS)
-        self.create_subscription(ClockMsg, common.CLOCK_TOPIC, lambda _: None, common.QOS)
+        self.create_publisher(JointTrajectory, REFERENCE_TOPIC, QOS)
+        self.create_subscription(ClockMsg, CLOCK_TOPIC, lambda _: None, QOS)
 
     def _on_encoder(self, msg: JointState) -> None:
-        stamp = common.stamp_to_ns(msg.header.stamp)
+        stamp = stamp_to_ns(msg.header.stamp)
         for command in self.answer(stamp // self.period_ns) or []:
-            if common.stamp_to_ns(command.header.stamp) == 0:
+            if stamp_to_ns(command.header.stamp) == 0:
                 command.header.stamp = msg.header.stamp
             self.pub.publish(command)
 
     def _on_truth(self, msg: JointState) -> None:
-        stamp, values = common.parse_named_values(msg)
+        stamp, values = parse_named_values(msg)
         self.truth[stamp // self.period_ns] = values
 
 
@@ -192,7 +199,7 @@ def test_unknown_overrides_are_named_and_known_ones_are_not(
         Parameter('output', value='x.mcap'), Parameter('use_sim_time', value=False),
         Parameter('qos_overrides./encoder.publisher.depth', value=10)])
     try:
-        assert common.unknown_overrides(node) == ['gain_g1', 'mass_kgs']
+        assert unknown_overrides(node) == ['gain_g1', 'mass_kgs']
     finally:
         node.destroy_node()
 
@@ -287,8 +294,8 @@ def test_plant_waits_for_its_recording_readers(ros_context: Any) -> None:
         assert any('1 recording readers of /plant/ground_truth (0 seen)' in m
                    for m in plant._peers())
         recorder = Node('recorder_like', context=ros_context)
-        recorder.create_subscription(JointState, common.GROUND_TRUTH_TOPIC, lambda _: None,
-                                     common.COLLECTOR_QOS)
+        recorder.create_subscription(JointState, GROUND_TRUTH_TOPIC, lambda _: None,
+                                     COLLECTOR_QOS)
         executor.add_node(recorder)
         assert spin_until(executor, lambda: plant.done)
         assert 0 in fake.truth  # nothing was missed
@@ -358,23 +365,23 @@ class Feeder(Node):
 
     def __init__(self, context: Any) -> None:
         super().__init__('feeder', context=context)
-        self.encoder = self.create_publisher(JointState, common.ENCODER_TOPIC, common.QOS)
-        self.reference = self.create_publisher(JointTrajectory, common.REFERENCE_TOPIC,
-                                               common.QOS)
+        self.encoder = self.create_publisher(JointState, ENCODER_TOPIC, QOS)
+        self.reference = self.create_publisher(JointTrajectory, REFERENCE_TOPIC,
+                                               QOS)
         self.commands: list[tuple[int, float]] = []
         self.states: list[tuple[int, dict[str, float]]] = []
-        self.create_subscription(JointState, common.COMMAND_TOPIC,
-                                 lambda m: self.commands.append(common.parse_command(m)),
-                                 common.QOS)
-        self.create_subscription(JointState, common.CONTROLLER_STATE_TOPIC,
-                                 lambda m: self.states.append(common.parse_named_values(m)),
-                                 common.QOS)
+        self.create_subscription(JointState, COMMAND_TOPIC,
+                                 lambda m: self.commands.append(parse_command(m)),
+                                 QOS)
+        self.create_subscription(JointState, CONTROLLER_STATE_TOPIC,
+                                 lambda m: self.states.append(parse_named_values(m)),
+                                 QOS)
 
     def sample(self, stamp_ns: int, x: float, v: float) -> None:
-        self.encoder.publish(common.encoder_msg(stamp_ns, Measurement(0.0, x, v)))
+        self.encoder.publish(encoder_msg(stamp_ns, Measurement(0.0, x, v)))
 
     def ref(self, stamp_ns: int, y: float, yd: float = 0.0, ydd: float = 0.0) -> None:
-        self.reference.publish(common.reference_msg(stamp_ns, ReferenceSample(y, yd, ydd)))
+        self.reference.publish(reference_msg(stamp_ns, ReferenceSample(y, yd, ydd)))
 
 
 def controller_and_feeder(
@@ -387,7 +394,7 @@ def controller_and_feeder(
     executor.add_node(feeder)
     assert spin_until(executor, lambda: feeder.encoder.get_subscription_count() > 0
                       and feeder.reference.get_subscription_count() > 0
-                      and len(feeder.get_publishers_info_by_topic(common.COMMAND_TOPIC)) > 0)
+                      and len(feeder.get_publishers_info_by_topic(COMMAND_TOPIC)) > 0)
     spin_until(executor, lambda: False, 0.3)  # let the reverse matches complete
     return controller, feeder, executor
 
@@ -449,33 +456,33 @@ def test_reference_frequency_change_keeps_the_sine_continuous(ros_context: Any) 
     node = ReferenceNode(context=ros_context, parameter_overrides=[
         Parameter('timing_mode', value='lockstep'), Parameter('amplitude_m', value=2.0)])
     ticker = Node('ticker', context=ros_context)
-    clock = ticker.create_publisher(ClockMsg, common.CLOCK_TOPIC, common.QOS)
+    clock = ticker.create_publisher(ClockMsg, CLOCK_TOPIC, QOS)
     got: dict[int, ReferenceSample] = {}
-    ticker.create_subscription(JointTrajectory, common.REFERENCE_TOPIC,
-                               lambda m: got.__setitem__(*common.parse_reference(m)),
-                               common.QOS)
+    ticker.create_subscription(JointTrajectory, REFERENCE_TOPIC,
+                               lambda m: got.__setitem__(*parse_reference(m)),
+                               QOS)
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(node)
     executor.add_node(ticker)
     ms = 1_000_000
     try:
         assert spin_until(executor, lambda: clock.get_subscription_count() > 0 and len(
-            ticker.get_publishers_info_by_topic(common.REFERENCE_TOPIC)) > 0)
+            ticker.get_publishers_info_by_topic(REFERENCE_TOPIC)) > 0)
         spin_until(executor, lambda: False, 0.3)
-        clock.publish(ClockMsg(clock=common.ns_to_stamp(500 * ms)))
+        clock.publish(ClockMsg(clock=ns_to_stamp(500 * ms)))
         # First tick: y(t_k) and, one sample ahead, y(t_k + Delta).
         assert spin_until(executor, lambda: 510 * ms in got)
         assert got[500 * ms].y == pytest.approx(2.0 * math.sin(0.5), abs=1e-15)
         assert got[510 * ms].y == pytest.approx(2.0 * math.sin(0.51), abs=1e-15)
         assert node.set_parameters([Parameter('frequency_rad_s', value=3.0)])[0].successful
-        clock.publish(ClockMsg(clock=common.ns_to_stamp(500 * ms)))  # repeated tick: ignored
-        clock.publish(ClockMsg(clock=common.ns_to_stamp(510 * ms)))  # the look-ahead: 520 ms
+        clock.publish(ClockMsg(clock=ns_to_stamp(500 * ms)))  # repeated tick: ignored
+        clock.publish(ClockMsg(clock=ns_to_stamp(510 * ms)))  # the look-ahead: 520 ms
         assert spin_until(executor, lambda: 520 * ms in got)
         # Argument continuous at the last published t = 0.51: 0.51 + 3 (t - 0.51).
         arg = 0.51 + 3.0 * 0.01
         assert got[520 * ms].y == pytest.approx(2.0 * math.sin(arg), abs=1e-12)
         assert got[520 * ms].yd == pytest.approx(6.0 * math.cos(arg), abs=1e-12)
-        clock.publish(ClockMsg(clock=common.ns_to_stamp(600 * ms)))  # ticks missed: both
+        clock.publish(ClockMsg(clock=ns_to_stamp(600 * ms)))  # ticks missed: both
         assert spin_until(executor, lambda: 610 * ms in got)
         arg = 0.51 + 3.0 * 0.09
         assert got[600 * ms].y == pytest.approx(2.0 * math.sin(arg), abs=1e-12)
@@ -540,7 +547,8 @@ def test_message_info_callbacks_work_under_both_executors(ros_context: Any,
     from rclpy.experimental import EventsExecutor
     from rclpy.serialization import deserialize_message
 
-    from friction_control.nodes.common import QOS, SUBSCRIPTION_QOS, WithMessageInfo
+    from friction_control.nodes.process import WithMessageInfo
+    from friction_control.nodes.qos import QOS, SUBSCRIPTION_QOS
 
     node = Node('info_probe', context=ros_context)
     got: list[tuple[bytes, dict]] = []
@@ -582,7 +590,7 @@ def test_an_executor_error_is_logged_and_spinning_goes_on(ros_context: Any) -> N
 
     node.create_timer(0.05, tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
     try:
-        common.spin_until_shutdown(node)
+        spin_until_shutdown(node)
     except ExternalShutdownException:
         pass  # how a spin ends on shutdown; main_for catches it the same way
     finally:
@@ -598,9 +606,9 @@ def test_plant_and_controller_publish_diagnostics(ros_context: Any) -> None:
         Parameter('timing_mode', value='lockstep')])
     probe = Node('diagnostics_probe', context=ros_context)
     seen: dict[str, DiagnosticArray] = {}
-    probe.create_subscription(DiagnosticArray, common.DIAGNOSTICS_TOPIC,
+    probe.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC,
                               lambda m: seen.setdefault(m.status[0].name, m),
-                              common.SUBSCRIPTION_QOS)
+                              SUBSCRIPTION_QOS)
     executor = SingleThreadedExecutor(context=ros_context)
     for node in (plant, controller, probe):
         executor.add_node(node)
@@ -647,9 +655,9 @@ def test_a_failing_realtime_sampler_reports_and_ends_the_node(ros_context: Any) 
 
 def test_the_shutdown_watchdog_ends_a_hung_teardown() -> None:
     """A teardown stuck past SHUTDOWN_WATCHDOG_S dumps every stack and exits 1."""
-    code = ('import time; from friction_control.nodes import common; '
-            'common.SHUTDOWN_WATCHDOG_S = 0.3\nwith common.shutdown_watchdog(): time.sleep(30)')
+    code = ('import time; from friction_control.nodes import process; '
+            'process.SHUTDOWN_WATCHDOG_S = 0.3\nwith process.shutdown_watchdog(): time.sleep(30)')
     proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                           timeout=60, cwd=Path(__file__).resolve().parents[1])
     assert proc.returncode == 1
-    assert common.WATCHDOG_MARKER in proc.stderr and 'most recent call first' in proc.stderr
+    assert WATCHDOG_MARKER in proc.stderr and 'most recent call first' in proc.stderr

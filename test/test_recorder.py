@@ -40,15 +40,13 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
 
-from friction_control.recording.bag import (  # noqa: E402
-    BagWriter,
+from friction_control.recording.offered_qos import OfferedQos, qos_profiles_to_yaml  # noqa: E402
+from friction_control.recording.salvage import salvage  # noqa: E402
+from friction_control.recording.schemas import (  # noqa: E402
     MessageDefinitionSource,
-    OfferedQos,
     parse_msg_dependencies,
-    qos_profiles_to_yaml,
-    salvage,
-    SequenceTracker,
 )
+from friction_control.recording.writer import BagWriter, SequenceTracker  # noqa: E402
 from friction_control.nodes.recorder_node import DEFAULT_TOPICS, RecorderNode  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]

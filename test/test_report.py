@@ -2,7 +2,7 @@
 
 The recordings are written without the nodes, with the real message definitions from the
 ament index and real CDR: ``mcap_ros2.writer.Writer`` for bare ``.mcap`` files and the
-project's :class:`friction_control.recording.bag.BagWriter` (rclpy serialisation) for bag
+project's :class:`friction_control.recording.writer.BagWriter` (rclpy serialisation) for bag
 directories.
 """
 from __future__ import annotations
@@ -28,8 +28,10 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
 
-from friction_control.recording import report as rp  # noqa: E402
-from friction_control.recording.bag import BagWriter, MessageDefinitionSource  # noqa: E402
+from friction_control.commands.report import report  # noqa: E402
+from friction_control.recording import figures, reader  # noqa: E402
+from friction_control.recording.schemas import MessageDefinitionSource  # noqa: E402
+from friction_control.recording.writer import BagWriter  # noqa: E402
 from friction_control.sim.metrics import COLUMNS, compute_metrics  # noqa: E402
 from friction_control.sim.scenario import Scenario  # noqa: E402
 from friction_control.sim.simulation import s_to_ns, simulate  # noqa: E402
@@ -200,7 +202,7 @@ def test_open_loop_recording_gives_simulate_metrics_and_fig2(
         tmp_path: Path, open_loop_sim: dict[str, np.ndarray]) -> None:
     path = write_mcap_ros2(tmp_path / 'open.mcap',
                            recording_messages(open_loop_sim, closed_loop=False))
-    metrics = rp.report(path, tmp_path / 'out')
+    metrics = report(path, tmp_path / 'out')
     assert_same_metrics(metrics, compute_metrics(open_loop_sim))
     assert metrics['kind'] == 'open_loop'
     assert metrics['timing']['mode'] == 'lockstep'
@@ -216,7 +218,7 @@ def test_open_loop_recording_gives_simulate_metrics_and_fig2(
 
 def test_closed_loop_columns_are_simulate_columns(
         closed_loop_mcap: Path, closed_loop_sim: dict[str, np.ndarray]) -> None:
-    recording = rp.read_recording(closed_loop_mcap)
+    recording = reader.read_recording(closed_loop_mcap)
     assert recording.timing.has_clock and not recording.timing.realtime
     assert recording.timing.nominal_period_ns == 10_000_000
     assert recording.notes == []
@@ -266,8 +268,8 @@ def test_bag_directory_from_bag_writer(tmp_path: Path,
     bag = tmp_path / 'run_bag'
     write_bag(bag, recording_messages(closed_loop_sim, closed_loop=True))
     assert (bag / 'metadata.yaml').is_file() and (bag / 'run_bag_0.mcap').is_file()
-    assert rp.mcap_files(bag) == [bag / 'run_bag_0.mcap']
-    metrics = rp.report(bag)
+    assert reader.mcap_files(bag) == [bag / 'run_bag_0.mcap']
+    metrics = report(bag)
     assert Path(metrics['figures']['tracking']).parent == tmp_path / 'run_bag_report'
     assert_same_metrics(metrics, compute_metrics(closed_loop_sim))
     assert metrics['topics']['/encoder'] == len(closed_loop_sim['t'])
@@ -296,7 +298,7 @@ def test_realtime_like_recording_gets_timing_histograms(
         latency_ns=lambda k: int(latency[k]), reference_lag_ns=lag,
         reference_at=lambda ns: ref.evaluate((ns - epoch) / 1e9))
     path = write_mcap_ros2(tmp_path / 'rt.mcap', messages)
-    metrics = rp.report(path, tmp_path / 'out')  # the 10 ms period is found from stamps
+    metrics = report(path, tmp_path / 'out')  # the 10 ms period is found from stamps
     timing = metrics['timing']
     assert timing['mode'] == 'realtime' and not timing['clock_recorded']
     assert set(metrics['figures']) == {'tracking', 'estimate', 'jitter', 'latency'}
@@ -313,7 +315,7 @@ def test_realtime_like_recording_gets_timing_histograms(
         np.sqrt(np.mean(np.diff(jitter).astype(float) ** 2)) / 1e7, rel=1e-6)
     assert any('extrapolated' in note for note in metrics['notes'])
     # The 3 ms extrapolation of y = sin t is good to O(dt^3): ~5e-9 m.
-    recording = rp.read_recording(path)
+    recording = reader.read_recording(path)
     t_abs = (recording.timing.stamps_ns - epoch) / 1e9
     y_true = np.array([ref.evaluate(t).y for t in t_abs])
     assert np.max(np.abs(recording.columns['y'] - y_true)) < 1e-8
@@ -325,7 +327,7 @@ def test_realtime_like_recording_gets_timing_histograms(
 
 def test_lockstep_recording_reports_no_timing_figures(closed_loop_mcap: Path,
                                                       tmp_path: Path) -> None:
-    metrics = rp.report(closed_loop_mcap, tmp_path)
+    metrics = report(closed_loop_mcap, tmp_path)
     assert metrics['timing'] == {'mode': 'lockstep', 'clock_recorded': True,
                                  'nominal_period_s': 0.01, 'missed_slots': 0}
     assert not (tmp_path / 'timing_jitter.png').exists()
@@ -336,8 +338,8 @@ def test_dropped_commands_are_held_and_counted(
     messages = recording_messages(closed_loop_sim, closed_loop=True)
     dropped = {s_to_ns(float(closed_loop_sim['t'][k])) for k in (100, 101, 500)}
     kept = [m for m in messages
-            if not (m[0] == '/force_command' and rp._stamp_ns(m[3]) in dropped)]
-    recording = rp.read_recording(write_mcap_ros2(tmp_path / 'drop.mcap', kept))
+            if not (m[0] == '/force_command' and reader._stamp_ns(m[3]) in dropped)]
+    recording = reader.read_recording(write_mcap_ros2(tmp_path / 'drop.mcap', kept))
     tau2 = recording.columns['tau2']
     assert tau2[100] == tau2[101] == closed_loop_sim['tau2'][99]
     assert tau2[500] == closed_loop_sim['tau2'][499]
@@ -356,7 +358,7 @@ def test_unfinished_bag_is_read_up_to_the_cut(
     killed = tmp_path / 'killed.mcap'
     shutil.copyfile(source, killed)  # what a killed recorder leaves: no summary, no footer
     writer.close()
-    recording = rp.read_recording(killed)
+    recording = reader.read_recording(killed)
     assert any('not finished' in n for n in recording.notes)
     assert len(recording.columns['t']) == len(closed_loop_sim['t'])
     np.testing.assert_array_equal(recording.columns['x'], closed_loop_sim['x'])
@@ -365,16 +367,16 @@ def test_unfinished_bag_is_read_up_to_the_cut(
 def test_figures_from_simulated_columns(tmp_path: Path,
                                         open_loop_sim: dict[str, np.ndarray],
                                         closed_loop_sim: dict[str, np.ndarray]) -> None:
-    assert rp.detect_kind(open_loop_sim) == 'open_loop'
-    assert rp.detect_kind(closed_loop_sim) == 'closed_loop'
-    closed = rp.figures_from_columns(closed_loop_sim, tmp_path / 'c')
+    assert reader.detect_kind(open_loop_sim) == 'open_loop'
+    assert reader.detect_kind(closed_loop_sim) == 'closed_loop'
+    closed = figures.figures_from_columns(closed_loop_sim, tmp_path / 'c')
     assert set(closed) == {'tracking', 'estimate'}
-    opened = rp.figures_from_columns(open_loop_sim, tmp_path / 'o', kind='open_loop')
+    opened = figures.figures_from_columns(open_loop_sim, tmp_path / 'o', kind='open_loop')
     assert set(opened) == {'phase_portrait', 'open_loop_time'}
     for figure in [*closed.values(), *opened.values()]:
         assert_png(figure)
     with pytest.raises(ValueError, match='kind'):
-        rp.figures_from_columns(open_loop_sim, tmp_path, kind='fig5')
+        figures.figures_from_columns(open_loop_sim, tmp_path, kind='fig5')
 
 
 def test_missing_recording_and_missing_truth_are_errors(
@@ -417,7 +419,7 @@ def test_lockstep_run_recording_matches_simulate(tmp_path: Path) -> None:
          '--duration', '25', '--out', str(out)],
         cwd=ROOT, capture_output=True, text=True, timeout=500, env=env)
     assert proc.returncode == 0, proc.stderr[-4000:]
-    metrics = rp.report(out, tmp_path / 'report')
+    metrics = report(out, tmp_path / 'report')
     assert metrics['timing']['mode'] == 'lockstep'
     assert_same_metrics(metrics, compute_metrics(
         simulate(Scenario.from_file(CLOSED_LOOP), duration=25.0)))

@@ -20,7 +20,7 @@ import pytest
 
 from friction_control.testing import faults
 from friction_control.commands.rigs.pipeline import Rig, log_lines, named, recorded
-from friction_control.nodes.common import WATCHDOG_MARKER
+from friction_control.nodes.process import WATCHDOG_MARKER
 from friction_control.nodes.recorder_node import SUBSCRIBED_MESSAGE
 
 REPO = Path(__file__).resolve().parents[1]

@@ -251,7 +251,7 @@ def profile_summary(profile_dir: Path, top: int = 12) -> dict[str, list[dict[str
 # -- realtime ----------------------------------------------------------------------------------
 def realtime_figures(mcap: Path, period_ns: int, expected: int) -> dict[str, Any]:
     """Timing figures of a realtime recording (see the module docstring)."""
-    from friction_control.recording.report import read_messages
+    from friction_control.recording.reader import read_messages
     msgs = read_messages(mcap, ('/encoder', '/force_command', '/plant/ground_truth'))
 
     def stamp(m: Any) -> int:
@@ -298,7 +298,7 @@ def bench_realtime(scenario_path: str, *, duration: float, domain_id: int,
     """A realtime run with recording; timing, losses, CPU and RSS per node."""
     from friction_control.commands.rigs.pipeline import Rig, proc_stats
     from friction_control.sim.metrics import compute_metrics
-    from friction_control.recording.report import read_recording
+    from friction_control.recording.reader import read_recording
     rig = Rig(scenario_path, mode='realtime', duration=duration, domain_id=domain_id,
               log_dir=log_dir, collect=False)
     out = log_dir / 'realtime.mcap'

@@ -18,7 +18,7 @@ COMMANDS = {
     'simulate': ('friction_control.commands.simulate', 'run a scenario offline, without ROS'),
     'run': ('friction_control.commands.run', 'run plant, controller and reference as ROS 2 '
             'processes'),
-    'report': ('friction_control.recording.report', 'metrics and figures from an MCAP recording'),
+    'report': ('friction_control.commands.report', 'metrics and figures from an MCAP recording'),
     'compare': ('friction_control.commands.compare', 'compare estimators and baselines offline'),
     'bench': ('friction_control.commands.bench', 'benchmarks: lockstep throughput, realtime '
               'timing, offline speed'),

@@ -124,14 +124,18 @@ def make_collector(context: Any, recording: Recording | None = None) -> Any:
     from sensor_msgs.msg import JointState
     from trajectory_msgs.msg import JointTrajectory
 
-    from friction_control.nodes import common
+    from friction_control.interface import (COMMAND_TOPIC, CONTROLLER_STATE_TOPIC,
+                                            ENCODER_TOPIC, GROUND_TRUTH_TOPIC, REFERENCE_TOPIC)
+    from friction_control.nodes.messages import (parse_command, parse_encoder,
+                                                 parse_named_values, parse_reference)
+    from friction_control.nodes.qos import COLLECTOR_QOS
 
     topics = {
-        common.GROUND_TRUTH_TOPIC: (JointState, common.parse_named_values, 'truth'),
-        common.ENCODER_TOPIC: (JointState, common.parse_encoder, 'encoder'),
-        common.REFERENCE_TOPIC: (JointTrajectory, common.parse_reference, 'reference'),
-        common.COMMAND_TOPIC: (JointState, common.parse_command, 'command'),
-        common.CONTROLLER_STATE_TOPIC: (JointState, common.parse_named_values, 'state'),
+        GROUND_TRUTH_TOPIC: (JointState, parse_named_values, 'truth'),
+        ENCODER_TOPIC: (JointState, parse_encoder, 'encoder'),
+        REFERENCE_TOPIC: (JointTrajectory, parse_reference, 'reference'),
+        COMMAND_TOPIC: (JointState, parse_command, 'command'),
+        CONTROLLER_STATE_TOPIC: (JointState, parse_named_values, 'state'),
     }
 
     class Collector(Node):
@@ -145,7 +149,7 @@ def make_collector(context: Any, recording: Recording | None = None) -> Any:
             self.raw: dict[str, list[bytes]] = {topic: [] for topic in topics}
             self.subscriptions_by_topic = {
                 topic: self.create_subscription(
-                    kind, topic, self._store(topic), common.COLLECTOR_QOS, raw=True)
+                    kind, topic, self._store(topic), COLLECTOR_QOS, raw=True)
                 for topic, (kind, _, _) in topics.items()}
 
         def _store(self, topic: str) -> Any:
@@ -442,8 +446,7 @@ def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: fl
     from rclpy.experimental import EventsExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    from friction_control.nodes.common import (COMMAND_TOPIC, CONTROLLER_STATE_TOPIC,
-                                               REFERENCE_TOPIC)
+    from friction_control.interface import COMMAND_TOPIC, CONTROLLER_STATE_TOPIC, REFERENCE_TOPIC
 
     n = sample_count(scenario, duration)
     period_ns = s_to_ns(scenario.sample_period)

@@ -31,13 +31,15 @@ from friction_control.physics.encoder import Measurement
 from friction_control.physics.reference import ReferenceSample
 from friction_control.sim.scenario import ScenarioError, build_controller
 from friction_control.sim.simulation import ns_to_s, s_to_ns
-from friction_control.nodes.common import (COMMAND_TOPIC, CONTROLLER_STATE_NAMES,
-                                           CONTROLLER_STATE_TOPIC, ENCODER_TOPIC,
-                                           GROUND_TRUTH_TOPIC, QOS, REFERENCE_TOPIC,
-                                           SUBSCRIPTION_QOS, ConfigurationError, ConfiguredNode,
-                                           build_or_raise, command_msg, grown_counts, main_for,
-                                           named_values_msg, parse_encoder, parse_named_values,
-                                           parse_reference)
+from friction_control.interface import (COMMAND_TOPIC, CONTROLLER_STATE_NAMES,
+                                        CONTROLLER_STATE_TOPIC, ENCODER_TOPIC,
+                                        GROUND_TRUTH_TOPIC, REFERENCE_TOPIC)
+from friction_control.nodes.configured_node import ConfiguredNode, grown_counts
+from friction_control.nodes.messages import (command_msg, named_values_msg, parse_encoder,
+                                             parse_named_values, parse_reference)
+from friction_control.nodes.node_parameters import ConfigurationError, build_or_raise
+from friction_control.nodes.process import main_for
+from friction_control.nodes.qos import QOS, SUBSCRIPTION_QOS
 
 MAX_BUFFERED = 10_000
 """Most samples, references or ground truths held while waiting for their partners."""
@@ -46,7 +48,7 @@ MAX_BUFFERED = 10_000
 class ControllerNode(ConfiguredNode):
     """The estimator and tracking law as a ROS 2 node.
 
-    Constructor arguments as :class:`~friction_control.nodes.common.ConfiguredNode`; the
+    Constructor arguments as :class:`~friction_control.nodes.configured_node.ConfiguredNode`; the
     scenario file's section for it is ``controller``.
     """
 

@@ -44,11 +44,14 @@ from sensor_msgs.msg import JointState
 from friction_control.sim.scenario import ScenarioError
 from friction_control.sim.simulation import SampledPlant, last_sample_index, s_to_ns
 from friction_control.nodes.timing import LatenessStats, tighten_timer_slack
-from friction_control.nodes.common import (CLOCK_TOPIC, COMMAND_TOPIC, ENCODER_TOPIC,
-                                           GROUND_TRUTH_TOPIC, QOS, REFERENCE_TOPIC,
-                                           SUBSCRIPTION_QOS, ConfigurationError, ConfiguredNode,
-                                           build_or_raise, encoder_msg, ground_truth_msg,
-                                           grown_counts, main_for, ns_to_stamp, parse_command)
+from friction_control.interface import (CLOCK_TOPIC, COMMAND_TOPIC, ENCODER_TOPIC,
+                                        GROUND_TRUTH_TOPIC, REFERENCE_TOPIC)
+from friction_control.nodes.configured_node import ConfiguredNode, grown_counts
+from friction_control.nodes.messages import (encoder_msg, ground_truth_msg, ns_to_stamp,
+                                             parse_command)
+from friction_control.nodes.node_parameters import ConfigurationError, build_or_raise
+from friction_control.nodes.process import main_for
+from friction_control.nodes.qos import QOS, SUBSCRIPTION_QOS
 
 STARTUP_POLL_S = 0.05
 """How often the graph is checked for peers before the start (steady time, s)."""
@@ -75,7 +78,7 @@ WAKEUP_MESSAGE = 'wake-up lateness against t0 + k Delta (fraction of Delta): '
 class PlantNode(ConfiguredNode):
     """The simulated stage as a ROS 2 node.
 
-    Constructor arguments as :class:`~friction_control.nodes.common.ConfiguredNode`; the
+    Constructor arguments as :class:`~friction_control.nodes.configured_node.ConfiguredNode`; the
     scenario file's section for it is ``plant``.
     """
 

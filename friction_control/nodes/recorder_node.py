@@ -5,7 +5,7 @@ subscriptions, log time = the node clock at reception (sim time under ``use_sim_
 publish time = the publisher's source timestamp, offered QoS and type hash per channel, a flush
 at least every ``flush_period_s`` so a killed recorder loses at most that much, and a finished
 file with a summary on SIGINT or SIGTERM. The file format lives in
-:mod:`friction_control.recording.bag`.
+:mod:`friction_control.recording.writer`.
 """
 
 from __future__ import annotations
@@ -23,10 +23,12 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 
-from friction_control.recording.bag import BagWriter, COMPRESSIONS, OfferedQos, TopicStats
-from friction_control.nodes.common import (ConfigurationError, WithMessageInfo, apply_cpu_affinity,
-                                           declared_default, descriptor, main_for,
-                                           warn_unknown_overrides)
+from friction_control.recording.offered_qos import OfferedQos
+from friction_control.recording.writer import BagWriter, COMPRESSIONS, TopicStats
+from friction_control.nodes.configured_node import apply_cpu_affinity
+from friction_control.nodes.node_parameters import (ConfigurationError, declared_default,
+                                                    descriptor, warn_unknown_overrides)
+from friction_control.nodes.process import WithMessageInfo, main_for
 from friction_control.sim.parameters import spec
 
 #: Topics recorded by default and their types (``/rosout`` is left out on purpose).
@@ -90,7 +92,7 @@ def subscription_qos(publishers: Sequence[TopicEndpointInfo] = ()) -> QoSProfile
     (the adaptation rosbag2 makes).
 
     :param publishers: The publishers known when subscribing. The package's own are reliable
-        and transient local (``nodes.common.QOS``), so the recorder receives their stored
+        and transient local (``nodes.qos.QOS``), so the recorder receives their stored
         samples and misses none even when it matches late.
     """
     reliability = ReliabilityPolicy.RELIABLE
@@ -335,7 +337,7 @@ class RecorderNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run the recorder until SIGINT or SIGTERM, then finish the bag (as every node's main,
-    :func:`~friction_control.nodes.common.main_for`).
+    :func:`~friction_control.nodes.process.main_for`).
 
     Both signals shut the context down (rclpy's handlers and the ``EventsExecutor``'s own),
     which ends the spin between callbacks, so that the node's destruction closes the file

@@ -31,16 +31,19 @@ from trajectory_msgs.msg import JointTrajectory
 from friction_control.physics.reference import Reference, SineReference
 from friction_control.sim.scenario import ScenarioError, build_reference
 from friction_control.sim.simulation import last_sample_index, ns_to_s, s_to_ns
-from friction_control.nodes.common import (CLOCK_TOPIC, ENCODER_TOPIC, QOS, REFERENCE_TOPIC,
-                                           SUBSCRIPTION_QOS, ConfigurationError, ConfiguredNode,
-                                           build_or_raise, check_combination, main_for,
-                                           reference_msg, stamp_to_ns)
+from friction_control.interface import CLOCK_TOPIC, ENCODER_TOPIC, REFERENCE_TOPIC
+from friction_control.nodes.configured_node import ConfiguredNode
+from friction_control.nodes.messages import reference_msg, stamp_to_ns
+from friction_control.nodes.node_parameters import (ConfigurationError, build_or_raise,
+                                                    check_combination)
+from friction_control.nodes.process import main_for
+from friction_control.nodes.qos import QOS, SUBSCRIPTION_QOS
 
 
 class ReferenceNode(ConfiguredNode):
     """The reference generator as a ROS 2 node.
 
-    Constructor arguments as :class:`~friction_control.nodes.common.ConfiguredNode`; the
+    Constructor arguments as :class:`~friction_control.nodes.configured_node.ConfiguredNode`; the
     scenario file's section for it is ``reference``.
     """
 

@@ -296,13 +296,13 @@ def defaults(section: str) -> dict[str, Any]:
 
 
 def markdown_table() -> str:
-    """Every parameter as a Markdown table per section (the README's parameter reference)."""
+    """Every parameter as a Markdown table per section (the reference in docs/parameters.md)."""
     titles = {'shared': '`/**` (shared physics and timing; every node reads what it needs)',
               'plant': '`plant`', 'controller': '`controller`', 'reference': '`reference`',
               'recorder': '`recorder`'}
     out: list[str] = []
     for section in SECTIONS:
-        out.append(f'#### {titles[section]}\n')
+        out.append(f'## {titles[section]}\n')
         out.append('| name | type | default | range / choices | live | description |')
         out.append('|---|---|---|---|---|---|')
         for s in SPECS[section]:
@@ -326,23 +326,31 @@ def markdown_table() -> str:
     return '\n'.join(out)
 
 
-README_BEGIN = '<!-- parameters:begin -->'
-README_END = '<!-- parameters:end -->'
+DOCS_PAGE = 'docs/parameters.md'
+"""The page holding the generated reference, relative to the repository root."""
+TABLE_BEGIN = '<!-- parameters:begin -->'
+TABLE_END = '<!-- parameters:end -->'
 
 
-def readme_with_table(readme: str) -> str:
-    """``readme`` with the text between the parameter markers replaced by the table."""
-    head, rest = readme.split(README_BEGIN, 1)
-    _, tail = rest.split(README_END, 1)
-    return f'{head}{README_BEGIN}\n{markdown_table()}{README_END}{tail}'
+def page_with_table(page: str) -> str:
+    """``page`` with the text between the parameter markers replaced by the current table.
+
+    The reference is generated, never edited by hand, so that the docs cannot drift from the
+    table the code reads; test/test_docs.py checks that the page is current.
+    """
+    head, rest = page.split(TABLE_BEGIN, 1)
+    _, tail = rest.split(TABLE_END, 1)
+    return f'{head}{TABLE_BEGIN}\n{markdown_table()}{TABLE_END}{tail}'
 
 
 if __name__ == '__main__':
+    # From the repository root: --update-docs rewrites the table in DOCS_PAGE; no argument
+    # prints the table.
     import sys
-    if sys.argv[1:] == ['--update-readme']:
-        with open('README.md') as f:
+    if sys.argv[1:] == ['--update-docs']:
+        with open(DOCS_PAGE) as f:
             text = f.read()
-        with open('README.md', 'w') as f:
-            f.write(readme_with_table(text))
+        with open(DOCS_PAGE, 'w') as f:
+            f.write(page_with_table(text))
     else:
         print(markdown_table())

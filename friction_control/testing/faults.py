@@ -270,7 +270,7 @@ def relay_main(argv: list[str] | None = None) -> int:
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
-    from friction_control.nodes.common import QOS, SUBSCRIPTION_QOS
+    from friction_control.nodes.qos import QOS, SUBSCRIPTION_QOS
 
     rclpy.init(args=ros_args)
     node = Node('encoder_relay')

@@ -36,7 +36,7 @@ def scenario_overrides(path: str | Path, node_name: str,
     one raises :class:`~friction_control.sim.scenario.ScenarioError` naming the key). ``extra``
     plays the role of ``-p name:=value``.
     """
-    from friction_control.nodes.common import overrides_from_mapping
+    from friction_control.nodes.node_parameters import overrides_from_mapping
 
     Scenario.from_file(path)
     data = yaml.safe_load(Path(path).read_text()) or {}

@@ -55,13 +55,13 @@ def member(role: str, count: int, warmup: int, timeout_s: float,
     from sensor_msgs.msg import JointState
     from trajectory_msgs.msg import JointTrajectory
 
-    from friction_control.nodes.common import (CLOCK_TOPIC, COLLECTOR_QOS, COMMAND_TOPIC,
-                                               CONTROLLER_STATE_NAMES, CONTROLLER_STATE_TOPIC,
-                                               ENCODER_TOPIC, GROUND_TRUTH_NAMES,
-                                               GROUND_TRUTH_TOPIC, QOS, REFERENCE_TOPIC,
-                                               SUBSCRIPTION_QOS, command_msg, encoder_msg,
-                                               named_values_msg, ns_to_stamp, reference_msg,
-                                               stamp_to_ns)
+    from friction_control.interface import (CLOCK_TOPIC, COMMAND_TOPIC, CONTROLLER_STATE_NAMES,
+                                            CONTROLLER_STATE_TOPIC, ENCODER_TOPIC,
+                                            GROUND_TRUTH_NAMES, GROUND_TRUTH_TOPIC,
+                                            REFERENCE_TOPIC)
+    from friction_control.nodes.messages import (command_msg, encoder_msg, named_values_msg,
+                                                 ns_to_stamp, reference_msg, stamp_to_ns)
+    from friction_control.nodes.qos import COLLECTOR_QOS, QOS, SUBSCRIPTION_QOS
     from friction_control.physics.encoder import Measurement
     from friction_control.physics.reference import ReferenceSample
 

@@ -2,7 +2,7 @@
 
 Two (or more) OS processes pass one ``sensor_msgs/JointState`` around a ring of topics with the
 nodes' QoS (publishers reliable, keep_last 1000, transient local; subscriptions the same but
-volatile, :mod:`friction_control.nodes.common`): member 0 publishes on ``/ring_0``, member
+volatile, :mod:`friction_control.nodes.qos`): member 0 publishes on ``/ring_0``, member
 ``i`` echoes ``/ring_{i-1}`` to ``/ring_i`` and member 0 answers ``/ring_{n-1}`` by sending the
 next message. With ``hops=2`` that is a ping-pong, the least a lockstep sample can cost (the
 plant's sample out, the command back: the pipeline's critical path).
@@ -109,7 +109,7 @@ def member(index: int, hops: int, count: int, warmup: int, executor_kind: str,
     node, executor = measuring_node(f'ring_{index}', executor_kind, cpus)
     from sensor_msgs.msg import JointState
 
-    from friction_control.nodes.common import QOS, SUBSCRIPTION_QOS
+    from friction_control.nodes.qos import QOS, SUBSCRIPTION_QOS
 
     pub = node.create_publisher(JointState, f'/ring_{index}', QOS)
     state = {'done': False, 'rtt': [], 'sent_at': 0.0, 'next': 0, 'started': 0.0,

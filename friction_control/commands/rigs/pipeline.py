@@ -158,17 +158,19 @@ class Rig:
             from rclpy.signals import SignalHandlerOptions
             from sensor_msgs.msg import JointState
 
-            from friction_control.nodes import common
             from friction_control.commands.run import make_collector
+            from friction_control.interface import GROUND_TRUTH_TOPIC
+            from friction_control.nodes.messages import stamp_to_ns
+            from friction_control.nodes.qos import COLLECTOR_QOS
             self._context = rclpy.Context()
             rclpy.init(context=self._context, domain_id=self.domain_id,
                        signal_handler_options=SignalHandlerOptions.NO)
             self.collector = make_collector(self._context)
 
             def arrived(msg: JointState) -> None:
-                self.arrivals.append((time.perf_counter(), common.stamp_to_ns(msg.header.stamp)))
-            self.collector.create_subscription(JointState, common.GROUND_TRUTH_TOPIC, arrived,
-                                               common.COLLECTOR_QOS)
+                self.arrivals.append((time.perf_counter(), stamp_to_ns(msg.header.stamp)))
+            self.collector.create_subscription(JointState, GROUND_TRUTH_TOPIC, arrived,
+                                               COLLECTOR_QOS)
             self._executor = SingleThreadedExecutor(context=self._context)
             self._executor.add_node(self.collector)
         return self
@@ -321,7 +323,7 @@ def recorded(path: str | Path) -> dict[str, dict[int, Any]]:
     ``/clock`` is keyed by its time. A stamp seen twice keeps the first message; how many
     messages each topic really held is in ``['#count']``.
     """
-    from friction_control.recording.report import TOPICS, read_messages
+    from friction_control.recording.reader import TOPICS, read_messages
     out: dict[str, dict[int, Any]] = {'#count': {}}
     for topic, items in read_messages(path, TOPICS).items():
         by_stamp: dict[int, Any] = {}

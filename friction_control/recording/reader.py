@@ -1,4 +1,4 @@
-"""``report``: metrics and figures from an MCAP recording, or from simulated columns.
+"""Reading a recording back: MCAP decoding and the join by header stamp into columns.
 
 A recording (a bare ``.mcap`` file or a rosbag2 directory with ``metadata.yaml``) is decoded
 with the MCAP reader and mcap-ros2-support's CDR decoder, using the message definitions stored
@@ -18,50 +18,42 @@ in the file, and joined by header stamp into one row per encoder sample, with th
   ``t_k`` with constant acceleration. In lockstep the reference is stamped ``t_k`` and this is
   exact; in realtime it may be older, and the notes say for how many samples and by how much.
 
-The metrics are :func:`friction_control.sim.metrics.compute_metrics` of those columns, so a
-lockstep recording gives the numbers ``simulate`` gives. The figures come from
-:func:`figures_from_columns`, which serves a recording and an offline simulation alike.
-Heavy imports (mcap, matplotlib) happen inside the functions, so the CLI stays fast.
+The metrics of these columns are :func:`friction_control.sim.metrics.compute_metrics`, so a
+lockstep recording gives the numbers ``simulate`` gives; the figures are drawn by
+:mod:`friction_control.recording.figures`. mcap is imported inside the functions, so the CLI
+stays fast.
 """
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import struct
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 
-from friction_control.sim.metrics import COLUMNS, compute_metrics, format_metrics
-
 from friction_control.interface import (CLOCK_TOPIC, COMMAND_TOPIC, ENCODER_TOPIC,
                                         REFERENCE_TOPIC)
 from friction_control.interface import CONTROLLER_STATE_TOPIC as STATE_TOPIC
 from friction_control.interface import GROUND_TRUTH_TOPIC as TRUTH_TOPIC
 from friction_control.interface import RECORDED_TOPICS as TOPICS
+from friction_control.sim.metrics import COLUMNS
 
 TRUTH_FIELDS = {'x': 'x', 'v': 'v', 'friction': 'friction', 'tau1': 'tau1', 'psi': 'psi',
                 'applied': 'applied_force', 'psi_mean': 'psi_mean',
                 'stuck_time': 'stuck_time'}
 """Column name -> joint name in ``/plant/ground_truth``."""
 
-KINDS = ('auto', 'open_loop', 'closed_loop')
-FIGURE_DPI = 110
-FIGURE_SIZE = (6.0, 4.0)
 MCAP_MAGIC = b'\x89MCAP0\r\n'
 JITTER_TOLERANCE_NS = 1000
 """Stamps deviating from a regular grid by more than this (1 us) make a run realtime."""
 
 
-class ReportError(RuntimeError):
-    """A recording that cannot be reported on; the message says why."""
+class RecordingError(RuntimeError):
+    """A recording that cannot be read or joined; the message says why."""
 
 
-# -- reading ------------------------------------------------------------------------------
 @dataclass
 class Timing:
     """Sample timing of a recording, for the realtime histograms.
@@ -207,27 +199,27 @@ def mcap_files(path: str | Path) -> list[Path]:
     if path.is_file():
         return [path]
     if not path.is_dir():
-        raise ReportError(f'{path}: no such recording (expected a .mcap file or a bag '
-                          f'directory)')
+        raise RecordingError(f'{path}: no such recording (expected a .mcap file or a bag '
+                             f'directory)')
     meta = path / 'metadata.yaml'
     if meta.is_file():
         import yaml
         try:
             info = (yaml.safe_load(meta.read_text()) or {})['rosbag2_bagfile_information']
         except (yaml.YAMLError, KeyError, TypeError) as exc:
-            raise ReportError(f'{meta}: not a rosbag2 metadata file: {exc}') from None
+            raise RecordingError(f'{meta}: not a rosbag2 metadata file: {exc}') from None
         storage = info.get('storage_identifier', 'mcap')
         if storage != 'mcap':
-            raise ReportError(f'{path}: storage {storage!r}; only MCAP bags can be reported')
+            raise RecordingError(f'{path}: storage {storage!r}; only MCAP bags can be reported')
         files = [path / p for p in info.get('relative_file_paths') or []]
         missing = [str(f) for f in files if not f.is_file()]
         if missing:
-            raise ReportError(f'{path}: metadata.yaml lists missing files {missing}')
+            raise RecordingError(f'{path}: metadata.yaml lists missing files {missing}')
         if files:
             return files
     files = sorted(path.glob('*.mcap'))
     if not files:
-        raise ReportError(f'{path}: bag directory without .mcap files')
+        raise RecordingError(f'{path}: bag directory without .mcap files')
     return files
 
 
@@ -239,7 +231,7 @@ def _iter_file(path: Path, topics: Sequence[str], notes: list[str]) -> Iterator[
 
     with open(path, 'rb') as stream:
         if stream.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
-            raise ReportError(f'{path}: not an MCAP file (no MCAP magic at its start)')
+            raise RecordingError(f'{path}: not an MCAP file (no MCAP magic at its start)')
         stream.seek(0)
         try:
             reader = SeekingReader(stream, decoder_factories=[DecoderFactory()])
@@ -249,7 +241,7 @@ def _iter_file(path: Path, topics: Sequence[str], notes: list[str]) -> Iterator[
             stream.seek(0)
             reader = NonSeekingReader(stream, decoder_factories=[DecoderFactory()])
             notes.append(f'{path.name} was not finished (no summary): read up to where it '
-                         f'ends; bag.salvage() can repair it')
+                         f'ends; friction_control.recording.salvage.salvage() can repair it')
         count = 0
         try:
             for _schema, channel, message, decoded in reader.iter_decoded_messages(
@@ -258,7 +250,7 @@ def _iter_file(path: Path, topics: Sequence[str], notes: list[str]) -> Iterator[
                 yield channel.topic, _Msg(message.log_time, message.publish_time, decoded)
         except (McapError, EOFError, ValueError, struct.error) as exc:
             if isinstance(reader, SeekingReader):
-                raise ReportError(f'{path}: cannot read: {exc}') from exc
+                raise RecordingError(f'{path}: cannot read: {exc}') from exc
             notes.append(f'{path.name}: stopped at a truncated record after {count} messages')
 
 
@@ -400,17 +392,17 @@ def join(messages: Mapping[str, list[_Msg]], source: str = '<messages>',
         notes.append(f'{dup} {ENCODER_TOPIC} messages repeated a stamp and were ignored')
     truth, _ = _by_stamp(messages.get(TRUTH_TOPIC, []))
     if not encoder:
-        raise ReportError(f'{source}: no {ENCODER_TOPIC} messages: nothing to report on')
+        raise RecordingError(f'{source}: no {ENCODER_TOPIC} messages: nothing to report on')
     if not truth:
-        raise ReportError(f'{source}: no {TRUTH_TOPIC} messages: the report needs the '
-                          f"plant's ground truth")
+        raise RecordingError(f'{source}: no {TRUTH_TOPIC} messages: the report needs the '
+                             f"plant's ground truth")
     stamps = sorted(encoder)
     no_truth = [s for s in stamps if s not in truth]
     if no_truth:
         notes.append(f'{len(no_truth)} encoder samples without ground truth were left out')
         stamps = [s for s in stamps if s in truth]
     if not stamps:
-        raise ReportError(f'{source}: no encoder sample has ground truth with the same stamp')
+        raise RecordingError(f'{source}: no encoder sample has ground truth with the same stamp')
     stamps_ns = np.array(stamps, dtype=np.int64)
     n = len(stamps)
     has_clock = bool(messages.get(CLOCK_TOPIC))
@@ -470,7 +462,7 @@ def join(messages: Mapping[str, list[_Msg]], source: str = '<messages>',
     else:
         period = nominal_period_ns(stamps_ns)
     if period <= 0:
-        raise ReportError(f'{source}: encoder stamps do not advance')
+        raise RecordingError(f'{source}: encoder stamps do not advance')
     timing = Timing(stamps_ns=stamps_ns, encoder_publish_ns=pub_ns, encoder_log_ns=log_ns,
                     command_latency_ns=latency,
                     has_clock=has_clock, nominal_period_ns=period)
@@ -489,7 +481,6 @@ def read_recording(path: str | Path, nominal_period_s: float | None = None) -> R
     return recording
 
 
-# -- figures ------------------------------------------------------------------------------
 def detect_kind(columns: Mapping[str, np.ndarray]) -> str:
     """``closed_loop`` when a controller acted (a finite estimate or a nonzero command)."""
     psi_hat = np.asarray(columns['psi_hat'], dtype=float)
@@ -497,325 +488,3 @@ def detect_kind(columns: Mapping[str, np.ndarray]) -> str:
     if np.any(np.isfinite(psi_hat)) or np.any(np.nan_to_num(tau2) != 0.0):
         return 'closed_loop'
     return 'open_loop'
-
-
-def _pyplot() -> Any:
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    return plt
-
-
-def _save(fig: Any, path: Path, dpi: int) -> Path:
-    """Write a PNG quantised to a 256-colour palette: same look, a fraction of the bytes."""
-    import io
-
-    from PIL import Image
-
-    fig.tight_layout()
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format='png', dpi=dpi)
-    _pyplot().close(fig)
-    buffer.seek(0)
-    with Image.open(buffer) as image:
-        image.convert('RGB').quantize(colors=256).save(path, format='PNG', optimize=True)
-    return path
-
-
-def plot_phase_portrait(columns: Mapping[str, np.ndarray], path: Path,
-                        dpi: int = FIGURE_DPI, title: str | None = None) -> Path:
-    """Fig. 2: the (x, x') portrait, with the paper's sets on x' = 0 marked from the data.
-
-    Sticking samples (stuck_time > 0) lie on the sticking set R = {x' = 0, x > gamma*};
-    gamma* is estimated as the leftmost sticking position, and left of it lies the switching
-    set S, which trajectories cross. The sliding band B is the fan of slow arcs below R along
-    which the stage slips towards lower normal load between stiction periods.
-    """
-    plt = _pyplot()
-    x, v = np.asarray(columns['x']), np.asarray(columns['v'])
-    t = np.asarray(columns['t'])
-    stuck = np.asarray(columns['stuck_time']) > 0.0
-    fig, ax = plt.subplots(figsize=FIGURE_SIZE)
-    ax.plot(x, v, color='tab:blue', lw=0.35, label="trajectory (x, x')")
-    ax.axhline(0.0, color='0.5', lw=0.6, zorder=1)
-    if np.any(stuck):
-        xs = np.unique(np.round(x[stuck], 3))
-        gamma = float(xs.min())
-        ax.plot(xs, np.zeros_like(xs), ls='none', marker='|', ms=6, mew=0.7,
-                color='tab:red', zorder=3,
-                label=f'sticking set R (stuck samples, {np.mean(stuck):.0%} of all)')
-        ax.axvline(gamma, color='tab:red', ls=':', lw=1.0, zorder=2,
-                   label=rf'$\gamma^* \approx {gamma:.2f}$ m (R right, S left)')
-        left = float(np.min(x))
-        ax.plot([left, gamma], [0.0, 0.0], color='tab:green', lw=2.5, zorder=2,
-                solid_capstyle='butt', label="switching set S (crossed, x' = 0)")
-        # Sliding band: slow negative arcs above R, between stiction periods.
-        band = (~stuck) & (v < 0.0) & (v > -0.25) & (x > gamma)
-        if np.any(band):
-            bx, bv = float(np.median(x[band])), float(np.median(v[band]))
-            ax.annotate('sliding band B', xy=(bx, bv), xytext=(bx - 0.15, -0.75 * abs(
-                float(np.min(v)))), fontsize=9, ha='center',
-                arrowprops={'arrowstyle': '->', 'color': 'k', 'lw': 0.8})
-    ax.set_xlabel('position x (m)')
-    ax.set_ylabel("velocity x' (m/s)")
-    ax.set_title(title or rf'Phase portrait, open loop ($\tau_2 = 0$), {t[-1] - t[0]:.0f} s')
-    ax.legend(loc='upper left', fontsize=7.5, framealpha=0.9)
-    ax.grid(True, lw=0.3, alpha=0.5)
-    return _save(fig, path, dpi)
-
-
-def plot_open_loop_time(columns: Mapping[str, np.ndarray], path: Path,
-                        dpi: int = FIGURE_DPI, span_s: float = 60.0) -> Path:
-    """Open loop over the last ``span_s``: x, x' and tau1, stuck intervals shaded."""
-    plt = _pyplot()
-    t = np.asarray(columns['t'])
-    sel = t >= t[-1] - span_s
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=FIGURE_SIZE, sharex=True)
-    ax1.plot(t[sel], columns['x'][sel], lw=0.9, label='x (m)')
-    ax1.plot(t[sel], columns['v'][sel], lw=0.9, label="x' (m/s)")
-    stuck = np.asarray(columns['stuck_time'])[sel] > 0.0
-    ax1.fill_between(t[sel], 0, 1, where=stuck, transform=ax1.get_xaxis_transform(),
-                     color='tab:red', alpha=0.15, lw=0, label='stuck')
-    ax1.set_ylabel("x (m), x' (m/s)")
-    ax1.set_title('Open loop: stick-slip motion')
-    ax1.legend(loc='upper right', fontsize=8, ncol=3)
-    ax2.plot(t[sel], columns['tau1'][sel], lw=0.9, color='tab:green',
-             label=r'external $\tau_1$')
-    ax2.plot(t[sel], columns['friction'][sel], lw=0.9, color='tab:purple',
-             label=r'friction $\mathcal{F}$')
-    ax2.set_xlabel('time t (s)')
-    ax2.set_ylabel('force (N)')
-    ax2.legend(loc='upper right', fontsize=8, ncol=2)
-    for ax in (ax1, ax2):
-        ax.grid(True, lw=0.3, alpha=0.5)
-    return _save(fig, path, dpi)
-
-
-def plot_tracking(columns: Mapping[str, np.ndarray], path: Path, dpi: int = FIGURE_DPI,
-                  title: str | None = None) -> Path:
-    """Fig. 3: the controlled position x1 against y(t), and the tracking error."""
-    plt = _pyplot()
-    t = np.asarray(columns['t'])
-    x, y = np.asarray(columns['x']), np.asarray(columns['y'])
-    err = x - y
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=FIGURE_SIZE, sharex=True,
-                                   gridspec_kw={'height_ratios': [3, 2]})
-    ax1.plot(t, y, color='k', lw=1.6, ls='--', label='reference $y(t)$', zorder=3)
-    ax1.plot(t, x, color='tab:blue', lw=1.0, label='controlled $x_1(t)$')
-    ax1.set_ylabel('position (m)')
-    ax1.set_title(title or 'Controlled position and tracking error')
-    ax1.legend(loc='upper right', fontsize=8, ncol=2, framealpha=0.9)
-    lo, hi = ax1.get_ylim()
-    ax1.set_ylim(lo, hi + 0.3 * (hi - lo))
-    mag = np.abs(err)
-    floor = max(float(np.nanmax(mag)) * 1e-9, 1e-15) if mag.size else 1e-15
-    ax2.semilogy(t, np.maximum(mag, floor), color='tab:red', lw=0.8, label='$|x_1 - y|$')
-    ax2.set_xlabel('time t (s)')
-    ax2.set_ylabel('|error| (m)')
-    ax2.legend(loc='upper right', fontsize=8)
-    for ax in (ax1, ax2):
-        ax.grid(True, lw=0.3, alpha=0.5)
-    return _save(fig, path, dpi)
-
-
-def plot_estimate(columns: Mapping[str, np.ndarray], path: Path, dpi: int = FIGURE_DPI,
-                  title: str | None = None) -> Path:
-    """Fig. 4: the estimate psi_hat against the true psi, and the applied force tau2.
-
-    Top: psi_hat follows psi after a transient (eq. 11). Bottom: tau2 against -psi, since
-    tau2 = -psi_hat + alpha x1 + v and, once x1 = y, alpha x1 + v = alpha y + y'' (zero for
-    the paper's y = sin t with alpha = 1): tau2 counteracts psi.
-    """
-    plt = _pyplot()
-    t = np.asarray(columns['t'])
-    psi, psi_hat = np.asarray(columns['psi']), np.asarray(columns['psi_hat'])
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=FIGURE_SIZE, sharex=True)
-    ax1.plot(t, psi, color='0.6', lw=2.4, label=r'true $\psi = \tau_1 - \mathcal{F}$')
-    if np.any(np.isfinite(psi_hat)):
-        ax1.plot(t, psi_hat, color='tab:orange', lw=0.9,
-                 label=r'estimate $\bar\psi_k$ (eq. 10)')
-    ax1.set_ylabel('force (N)')
-    ax1.set_title(title or r'Estimated friction $\bar\psi_k$ and applied force $\tau_2$')
-    ax2.plot(t, -psi, color='0.6', lw=2.4, label=r'$-\psi$ (true)')
-    ax2.plot(t, columns['tau2'], color='tab:blue', lw=0.9, label=r'applied force $\tau_2$')
-    ax2.set_xlabel('time t (s)')
-    ax2.set_ylabel('force (N)')
-    for ax in (ax1, ax2):
-        ax.legend(loc='upper right', fontsize=7.5, ncol=2, framealpha=0.9)
-        ax.grid(True, lw=0.3, alpha=0.5)
-        lo, hi = ax.get_ylim()
-        ax.set_ylim(lo, hi + 0.35 * (hi - lo))  # room for the legend
-    return _save(fig, path, dpi)
-
-
-def plot_jitter(timing: Timing, path: Path, dpi: int = FIGURE_DPI) -> Path:
-    """Sample-period jitter and lateness against t_0 + k Delta, in fractions of the period.
-
-    ``p_k`` is when sample k was really published (see :class:`Timing`).
-    """
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=FIGURE_SIZE)
-    per, sched = timing.period_jitter, timing.schedule_deviation
-    both = np.concatenate([per, sched]) if per.size else sched
-    lim = max(float(np.max(np.abs(both))) if both.size else 0.0, 1e-6)
-    bins = np.linspace(-lim, lim, 81)
-    ax.hist(per, bins=bins, alpha=0.6, label=r'period: $p_k - p_{k-1} - \Delta$')
-    ax.hist(sched, bins=bins, alpha=0.6, label=r'schedule: $p_k - (t_0 + k\Delta)$')
-    ax.set_yscale('log')
-    ax.set_xlabel(rf'deviation / $\Delta$ ($\Delta$ = {timing.nominal_period_ns / 1e6:g} ms;'
-                  r' $p_k$ = encoder publish time)')
-    ax.set_ylabel('samples')
-    ax.set_title(f'Sample timing jitter ({len(timing.stamps_ns)} samples, '
-                 f'{timing.missed_slots} missed slots)')
-    ax.legend(loc='upper right', fontsize=8)
-    ax.grid(True, lw=0.3, alpha=0.5)
-    return _save(fig, path, dpi)
-
-
-def plot_latency(timing: Timing, path: Path, dpi: int = FIGURE_DPI) -> Path:
-    """Command latency: force_command receive time minus the stamp of the sample answered."""
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=FIGURE_SIZE)
-    ms = timing.command_latency_ns / 1e6
-    ax.hist(ms, bins=80, color='tab:purple', alpha=0.8, label='command latency')
-    if ms.size:
-        for q, ls in ((50, '--'), (99, ':')):
-            value = float(np.percentile(ms, q))
-            ax.axvline(value, color='k', ls=ls, lw=1.0, label=f'p{q} = {value:.3g} ms')
-    ax.axvline(timing.nominal_period_ns / 1e6, color='tab:red', lw=1.0,
-               label=rf'$\Delta$ = {timing.nominal_period_ns / 1e6:g} ms')
-    ax.set_yscale('log')
-    ax.set_xlabel('latency (ms): command log time - encoder stamp')
-    ax.set_ylabel('commands')
-    ax.set_title(f'Command latency ({ms.size} commands)')
-    ax.legend(loc='upper right', fontsize=8)
-    ax.grid(True, lw=0.3, alpha=0.5)
-    return _save(fig, path, dpi)
-
-
-FIGURE_NAMES = {
-    'phase_portrait': 'fig2_phase_portrait.png',
-    'open_loop_time': 'open_loop_time.png',
-    'tracking': 'fig3_tracking.png',
-    'estimate': 'fig4_estimate.png',
-    'jitter': 'timing_jitter.png',
-    'latency': 'command_latency.png',
-}
-
-
-def figures_from_columns(columns: Mapping[str, np.ndarray], out_dir: str | Path,
-                         kind: str = 'auto', timing: Timing | None = None, *,
-                         dpi: int = FIGURE_DPI) -> dict[str, Path]:
-    """Write the figures of a run given as columns (a recording's or ``simulate()``'s).
-
-    Open loop: the phase portrait (Fig. 2) and a time series; closed loop: tracking (Fig. 3)
-    and estimate (Fig. 4). With the timing of a realtime recording, the jitter and latency
-    histograms too. Returns figure name -> file.
-    """
-    if kind not in KINDS:
-        raise ValueError(f'kind must be one of {KINDS}, got {kind!r}')
-    if kind == 'auto':
-        kind = detect_kind(columns)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    cols = {k: np.asarray(v, dtype=float) for k, v in columns.items()}
-    written: dict[str, Path] = {}
-
-    def target(name: str) -> Path:
-        return out / FIGURE_NAMES[name]
-
-    if kind == 'open_loop':
-        written['phase_portrait'] = plot_phase_portrait(cols, target('phase_portrait'), dpi)
-        written['open_loop_time'] = plot_open_loop_time(cols, target('open_loop_time'), dpi)
-    else:
-        written['tracking'] = plot_tracking(cols, target('tracking'), dpi)
-        written['estimate'] = plot_estimate(cols, target('estimate'), dpi)
-    if timing is not None and timing.realtime and len(timing.stamps_ns) > 2:
-        written['jitter'] = plot_jitter(timing, target('jitter'), dpi)
-        if timing.command_latency_ns.size:
-            written['latency'] = plot_latency(timing, target('latency'), dpi)
-    return written
-
-
-# -- the command --------------------------------------------------------------------------
-def _json_safe(value: Any) -> Any:
-    """NaN/inf -> None, so the file is strict JSON."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    return value
-
-
-def default_out_dir(path: str | Path) -> Path:
-    """``runs/NAME.mcap`` -> ``runs/NAME_report``; a bag directory ``D`` -> ``D_report``."""
-    path = Path(path)
-    stem = path.stem if path.suffix == '.mcap' else path.name
-    return path.parent / f'{stem}_report'
-
-
-def report(path: str | Path, out_dir: str | Path | None = None,
-           window_start: float | None = None, kind: str = 'auto',
-           nominal_period_s: float | None = None, dpi: int = FIGURE_DPI) -> dict[str, Any]:
-    """Read a recording, write ``metrics.json`` and the figures; return the metrics dict.
-
-    The top-level metric keys are exactly those of :func:`compute_metrics`, so they compare
-    one to one with ``simulate --json``; ``timing``, ``topics``, ``notes`` and ``figures``
-    say how the recording was read.
-    """
-    recording = read_recording(path, nominal_period_s=nominal_period_s)
-    out = Path(out_dir) if out_dir is not None else default_out_dir(path)
-    metrics: dict[str, Any] = compute_metrics(recording.columns, window_start)
-    kind = detect_kind(recording.columns) if kind == 'auto' else kind
-    figures = figures_from_columns(recording.plot_columns(), out, kind, recording.timing,
-                                   dpi=dpi)
-    metrics.update({
-        'recording': str(path),
-        'kind': kind,
-        'timing': recording.timing.stats(),
-        'topics': recording.topics,
-        'notes': recording.notes,
-        'figures': {name: str(p) for name, p in figures.items()},
-        'metrics_file': str(out / 'metrics.json'),
-    })
-    (out / 'metrics.json').write_text(json.dumps(_json_safe(metrics), indent=2) + '\n')
-    return metrics
-
-
-def configure_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument('recording', help='MCAP recording: runs/NAME.mcap or a bag directory '
-                        'with metadata.yaml')
-    parser.add_argument('--out', metavar='DIR', default=None,
-                        help='where metrics.json and the PNG figures go; default '
-                        'NAME_report beside the recording')
-    parser.add_argument('--window-start', type=float, default=None,
-                        help='start of the metric window (s); default 20 s')
-    parser.add_argument('--kind', choices=KINDS, default='auto',
-                        help='which figures: open_loop (Fig. 2) or closed_loop (Figs. 3, 4); '
-                        'default from the data')
-    parser.add_argument('--period', type=float, default=None, metavar='S',
-                        help='nominal sample period for the jitter histogram; default '
-                        'fitted to the encoder stamps (to 1 us)')
-    parser.add_argument('--json', action='store_true', help='print the metrics as JSON')
-
-
-def execute(args: argparse.Namespace) -> int:
-    try:
-        metrics = report(args.recording, args.out, args.window_start, args.kind, args.period)
-    except (ReportError, ValueError) as exc:
-        print(f'error: {exc}', file=sys.stderr)
-        return 2
-    if args.json:
-        print(json.dumps(_json_safe(metrics), indent=2))
-        return 0
-    shown = {k: v for k, v in metrics.items()
-             if k not in ('timing', 'topics', 'notes', 'figures', 'metrics_file')}
-    print(format_metrics(shown))
-    print(format_metrics({f'timing.{k}': v for k, v in metrics['timing'].items()}))
-    for note in metrics['notes']:
-        print(f'note: {note}')
-    for path in [*metrics['figures'].values(), metrics['metrics_file']]:
-        print(f'wrote {path}')
-    return 0

@@ -1,0 +1,216 @@
+"""A node's parameters declared from the table, validated on every change, applied after.
+
+The table itself is :mod:`friction_control.sim.parameters`; this module turns its entries into
+ROS parameters (descriptors, defaults, checks), so a scenario file means the same to a node as
+to ``simulate``, and reports what a node cannot start with as :class:`ConfigurationError`.
+"""
+from __future__ import annotations
+
+import array
+import math
+from typing import Any, Callable, Iterable, Mapping, Sequence, TypeVar
+
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
+                              ParameterException)
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from friction_control.sim.parameters import SPECS, ParameterSpec, defaults
+from friction_control.sim.scenario import Scenario, ScenarioError
+
+T = TypeVar('T')
+
+
+class ConfigurationError(RuntimeError):
+    """A node cannot start with the parameters it was given; the message says which and why."""
+
+
+ROS_PARAMETERS = ('use_sim_time', 'start_type_description_service')
+"""Parameters rclpy itself declares on every node."""
+
+
+def unknown_overrides(node: Node) -> list[str]:
+    """Names the parameter file or ``-p`` set for ``node`` that no friction_control node and
+    not ROS itself declares, sorted: most likely typos.
+
+    ROS ignores an override nobody declares (a ``/**`` section may serve other packages' nodes
+    too), so the value silently does nothing; a name the table knows for another node is
+    expected in a shared file and not reported. ``simulate`` and ``run`` refuse these files.
+    """
+    known = {s.name for section in SPECS.values() for s in section}
+    # rclpy keeps the overrides of this node (its own section and /**) in this attribute; no
+    # public accessor exists.
+    overrides = getattr(node, '_parameter_overrides', {})
+    return sorted(n for n in overrides
+                  if n not in known and n not in ROS_PARAMETERS
+                  and not n.startswith('qos_overrides.'))
+
+
+def warn_unknown_overrides(node: Node) -> None:
+    """Log :func:`unknown_overrides` as one warning, if there are any."""
+    names = unknown_overrides(node)
+    if names:
+        node.get_logger().warning(
+            f'ignoring parameter(s) no friction_control node declares: {", ".join(names)} '
+            f'(a typo? the README lists every parameter)')
+
+
+def descriptor(spec: ParameterSpec) -> ParameterDescriptor:
+    """The ``ParameterDescriptor`` of one table entry: description, range, choices, read-only."""
+    d = ParameterDescriptor(name=spec.name, description=spec.description,
+                            read_only=spec.read_only)
+    low = -math.inf if spec.low is None else spec.low
+    high = math.inf if spec.high is None else spec.high
+    if spec.kind is float and (spec.low is not None or spec.high is not None):
+        d.floating_point_range = [FloatingPointRange(from_value=float(low),
+                                                     to_value=float(high), step=0.0)]
+    elif spec.kind is int and (spec.low is not None or spec.high is not None):
+        d.integer_range = [IntegerRange(
+            from_value=int(spec.low) if spec.low is not None else -2 ** 63,
+            to_value=int(spec.high) if spec.high is not None else 2 ** 63 - 1, step=0)]
+    if spec.kind is str and spec.choices:
+        d.additional_constraints = f'one of: {", ".join(spec.choices)}'
+    elif spec.kind is list:
+        d.additional_constraints = {str: 'list of strings', int: 'list of integers'}.get(
+            spec.element, 'list of numbers')
+        if spec.low is not None:
+            d.additional_constraints += f', each >= {spec.low:g}'
+    return d
+
+
+def _python_value(value: Any) -> Any:
+    """rclpy's parameter value as the table's Python value (arrays become lists)."""
+    if isinstance(value, (array.array, tuple)):
+        return list(value)
+    return value
+
+
+def declared_default(spec: ParameterSpec) -> Any:
+    """The default to declare with; an empty list needs its element type spelled out."""
+    if spec.kind is list and not spec.default:
+        return {str: Parameter.Type.STRING_ARRAY, int: Parameter.Type.INTEGER_ARRAY}.get(
+            spec.element, Parameter.Type.DOUBLE_ARRAY)
+    return spec.default
+
+
+class NodeParameters:
+    """Declares a node's parameters from the table, validates every change, applies it after.
+
+    Each node declares the ``shared`` section (the ``/**`` part of a scenario file) and its
+    own, so ``--params-file`` gives it exactly what the scenario says about it and nothing
+    else. Changes are checked with :meth:`ParameterSpec.check` and by ``check`` (which may
+    build core objects to test combinations) before rclpy stores them; ``apply`` runs after.
+
+    :param node: the node to declare on.
+    :param sections: table sections to declare.
+    :param check: given the candidate values after a change, return a reason to reject it or
+        None.
+    :param apply: called with the changed names after a successful change.
+    :raises ConfigurationError: if a given value has the wrong type or is out of range.
+    """
+
+    def __init__(self, node: Node, sections: Iterable[str], *,
+                 check: Callable[[dict[str, Any]], str | None] | None = None,
+                 apply: Callable[[set[str]], None] | None = None) -> None:
+        self._node = node
+        self.specs: dict[str, ParameterSpec] = {}
+        self.sections: dict[str, str] = {}
+        for section in sections:
+            for s in SPECS[section]:
+                self.specs.setdefault(s.name, s)
+                self.sections.setdefault(s.name, section)
+        self.values: dict[str, Any] = {}
+        for name, s in self.specs.items():
+            try:
+                param = node.declare_parameter(name, declared_default(s), descriptor(s))
+            except (InvalidParameterTypeException, InvalidParameterValueException,
+                    ParameterException) as exc:
+                raise ConfigurationError(f'parameter {name}: {exc}') from None
+            value = _python_value(param.value)
+            if value is None:  # an empty list left unset
+                value = list(s.default)
+            try:
+                self.values[name] = s.check(value)
+            except ValueError as exc:
+                raise ConfigurationError(str(exc)) from None
+        self._check = check
+        self._apply = apply
+        node.add_on_set_parameters_callback(self._on_set)
+        node.add_post_set_parameters_callback(self._on_post_set)
+
+    def section(self, section: str) -> dict[str, Any]:
+        """The current values of one table section (defaults for what is not declared)."""
+        values = defaults(section)
+        values.update({n: v for n, v in self.values.items() if self.sections[n] == section})
+        return values
+
+    def scenario(self) -> Scenario:
+        """A :class:`Scenario` holding these values, to build core objects from."""
+        scenario = Scenario(source=f'node {self._node.get_name()}')
+        for section in set(self.sections.values()):
+            scenario.values[section] = self.section(section)
+        return scenario
+
+    def _candidate(self, parameters: Sequence[Parameter]) -> tuple[dict[str, Any], str | None]:
+        candidate = dict(self.values)
+        for p in parameters:
+            s = self.specs.get(p.name)
+            if s is None:
+                continue  # use_sim_time and other names this table does not own
+            try:
+                candidate[p.name] = s.check(_python_value(p.value))
+            except ValueError as exc:
+                return candidate, str(exc)
+        return candidate, None
+
+    def _on_set(self, parameters: list[Parameter]) -> SetParametersResult:
+        candidate, reason = self._candidate(parameters)
+        if reason is None and self._check is not None:
+            try:
+                reason = self._check(candidate)
+            except (ValueError, TypeError) as exc:
+                reason = str(exc)
+        if reason is not None:
+            return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    def _on_post_set(self, parameters: list[Parameter]) -> None:
+        candidate, _ = self._candidate(parameters)
+        changed = {p.name for p in parameters if p.name in self.specs}
+        self.values.update({n: candidate[n] for n in changed})
+        if changed and self._apply is not None:
+            self._apply(changed)
+
+
+def _reason(exc: Exception) -> str:
+    """A builder's error as a reason (a scenario error without its ``node <name>:`` prefix)."""
+    text = str(exc)
+    if isinstance(exc, ScenarioError) and text.startswith('node ') and ': ' in text:
+        return text.split(': ', 1)[1]
+    return text
+
+
+def check_combination(build: Callable[[], Any]) -> str | None:
+    """Run a builder of core objects; its error message, or None when it succeeds."""
+    try:
+        build()
+    except (ScenarioError, ConfigurationError, ValueError, TypeError) as exc:
+        return _reason(exc)
+    return None
+
+
+def build_or_raise(build: Callable[[], T]) -> T:
+    """Run a builder of core objects once: its result, or :class:`ConfigurationError` with
+    the reason :func:`check_combination` would give."""
+    try:
+        return build()
+    except (ScenarioError, ValueError, TypeError) as exc:
+        raise ConfigurationError(_reason(exc)) from None
+
+
+def overrides_from_mapping(values: Mapping[str, Any]) -> list[Parameter]:
+    """rclpy ``Parameter`` overrides from plain values (empty lists left to the defaults)."""
+    return [Parameter(name, value=value) for name, value in values.items()
+            if not (isinstance(value, (list, tuple)) and len(value) == 0)]

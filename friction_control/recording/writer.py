@@ -1,0 +1,472 @@
+"""MCAP bag writer that readers take for a ``ros2 bag record -s mcap`` bag (Jazzy).
+
+This module does not import rclpy, so bags can be written and checked offline. It reproduces
+what rosbag2's MCAP storage plugin writes (see ``ROSBAG2_MCAP.md``):
+
+* header profile ``ros2``; one schema per type, as :mod:`friction_control.recording.schemas`
+  builds it;
+* channels with message encoding ``cdr`` and exactly the metadata keys
+  ``offered_qos_profiles`` (rosbag2's YAML list, :mod:`friction_control.recording.offered_qos`) and
+  ``topic_type_hash`` (``RIHS01_...``);
+* messages with log time = receive time, publish time = source timestamp, sequence 0;
+* a ``rosbag2`` metadata record (``serialized_metadata``) at open and again at close, and, for a
+  bag directory, a version-9 ``metadata.yaml`` beside ``<name>_0.mcap``;
+* chunked, indexed files with a summary, chunks uncompressed or zstd, and a periodic flush so a
+  killed recorder loses at most one flush period (:mod:`friction_control.recording.salvage`
+  finishes such a truncated file).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import threading
+import time
+from pathlib import Path
+from typing import Any, BinaryIO, Callable, Mapping, Sequence
+
+import mcap
+import yaml
+from mcap.records import Attachment
+from mcap.writer import CompressionType, IndexType, Writer
+
+from friction_control.recording.offered_qos import dump_yaml, OfferedQos, qos_profiles_to_yaml
+from friction_control.recording.schemas import MessageDefinition, MessageDefinitionSource
+
+__all__ = [
+    'BAG_METADATA_VERSION',
+    'BagWriter',
+    'COMPRESSIONS',
+    'DEFAULT_CHUNK_SIZE',
+    'SequenceTracker',
+    'TopicStats',
+]
+
+#: ``metadata.yaml`` version written by rosbag2 on Jazzy.
+BAG_METADATA_VERSION = 9
+#: rosbag2's default MCAP chunk size in bytes.
+DEFAULT_CHUNK_SIZE = 786432
+#: Supported chunk compressions (parameter values).
+COMPRESSIONS = ('none', 'zstd')
+#: Free-form library string of the MCAP header (no reader checks it).
+LIBRARY = f'friction_control bag writer (mcap-python {mcap.__version__})'
+
+# rmw reports this when the middleware has no publication sequence numbers.
+_SEQUENCE_UNSUPPORTED = 2 ** 64 - 1
+
+
+class SequenceTracker:
+    """Counts messages lost on one topic from ``publication_sequence_number`` per publisher.
+
+    Each publisher (DDS writer, i.e. gid) numbers its messages 1, 2, 3, ...; a jump means lost
+    messages. rclpy's message info carries the sequence number but not the publisher gid, so the
+    publishers are inferred: a number continues the stream whose last number is the largest one
+    below it, and a number no stream precedes starts a new stream (a new publisher). With one
+    publisher per topic the count is exact; with several it is exact unless messages are lost
+    while their numbers cross. Messages sent before the first one received are not counted
+    (volatile subscribers never see them, as with rosbag2).
+    """
+
+    def __init__(self) -> None:
+        """Start with no publishers and no gaps."""
+        self._last: list[int] = []
+        self.missing = 0
+        self.gap_events = 0
+
+    @property
+    def publishers(self) -> int:
+        """Number of publisher streams seen so far."""
+        return len(self._last)
+
+    def observe(self, sequence_number: int | None) -> int:
+        """Account for one received message and return how many were missed just before it.
+
+        :param sequence_number: The message's publication sequence number; ``None`` (or rmw's
+            "unsupported" value) is ignored.
+        """
+        if sequence_number is None or sequence_number >= _SEQUENCE_UNSUPPORTED:
+            return 0
+        best = -1
+        for index, last in enumerate(self._last):
+            if last < sequence_number and (best < 0 or last > self._last[best]):
+                best = index
+        if best < 0:
+            self._last.append(sequence_number)
+            return 0
+        missed = sequence_number - self._last[best] - 1
+        self._last[best] = sequence_number
+        if missed > 0:
+            self.missing += missed
+            self.gap_events += 1
+        return missed
+
+
+@dataclasses.dataclass
+class TopicStats:
+    """Per-topic counters for tests and logging."""
+
+    type_name: str
+    message_count: int = 0
+    missing: int = 0
+    gap_events: int = 0
+    publishers: int = 0
+
+
+@dataclasses.dataclass
+class _Topic:
+    """What the writer keeps per topic: channel, metadata and counters."""
+
+    name: str
+    type_name: str
+    channel_id: int
+    qos_yaml: str
+    qos_list: list[Any]
+    type_hash: str
+    tracker: SequenceTracker = dataclasses.field(default_factory=SequenceTracker)
+    message_count: int = 0
+
+
+def _resolve_output(output: Path, file_name: str | None) -> tuple[Path, Path | None]:
+    """Return (mcap file, bag directory or None) for an output path."""
+    if output.suffix == '.mcap' and not output.is_dir():
+        return output, None
+    return output / (file_name or f'{output.name}_0.mcap'), output
+
+
+def _write_text_atomically(path: Path, text: str) -> None:
+    """Replace ``path`` with ``text`` so a crash leaves either the old or the new file."""
+    temporary = path.with_name(path.name + '.tmp')
+    temporary.write_text(text, encoding='utf-8')
+    os.replace(temporary, path)
+
+
+class BagWriter:
+    """Writes one rosbag2-compatible MCAP file (bare ``.mcap`` or a bag directory).
+
+    Thread-safe. Topics are added with :meth:`add_topic` (schema and channel), messages with
+    :meth:`write`; :meth:`close` writes the summary, the final ``rosbag2`` metadata record and
+    ``metadata.yaml``. Everything written is flushed to the operating system at least every
+    ``flush_period_s`` (checked on each write; a timer should call :meth:`flush` or
+    :meth:`flush_if_due` to cover quiet periods), so a killed process leaves a readable prefix
+    that :func:`friction_control.recording.salvage.salvage` can finish.
+    """
+
+    def __init__(
+        self,
+        output: str | os.PathLike[str],
+        *,
+        compression: str = 'none',
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+        flush_period_s: float | None = 1.0,
+        definitions: MessageDefinitionSource | None = None,
+        ros_distro: str | None = None,
+        overwrite: bool = False,
+        file_name: str | None = None,
+        monotonic: Callable[[], float] = time.monotonic,
+    ) -> None:
+        """Open the output and write the header and the opening metadata record.
+
+        :param output: A path ending in ``.mcap`` for a bare file; any other path is a bag
+            directory holding ``<name>_0.mcap`` and ``metadata.yaml``.
+        :param compression: ``'none'`` or ``'zstd'`` (per chunk).
+        :param chunk_size: Uncompressed bytes after which a chunk is closed.
+        :param flush_period_s: Longest time data stays buffered in this process; ``None`` or 0
+            flushes only on close.
+        :param definitions: Where schemas and type hashes come from (default: ament index).
+        :param ros_distro: Recorded in the bag metadata (default ``$ROS_DISTRO`` or ``jazzy``).
+        :param overwrite: Replace an existing file instead of raising ``FileExistsError``.
+        :param file_name: MCAP file name inside a bag directory (default ``<name>_0.mcap``).
+        :param monotonic: Clock for the flush period, injectable for tests.
+        """
+        if compression not in COMPRESSIONS:
+            raise ValueError(f'compression must be one of {COMPRESSIONS}, got {compression!r}')
+        if not hasattr(Writer, 'flush'):
+            raise ImportError('the periodic flush needs mcap >= 1.6 (mcap.writer.Writer.flush)')
+        self._mcap_path, self._bag_directory = _resolve_output(Path(output), file_name)
+        if not overwrite:
+            for existing in (self._mcap_path, self._metadata_path):
+                if existing is not None and existing.exists():
+                    raise FileExistsError(f'{existing} exists')
+        self._mcap_path.parent.mkdir(parents=True, exist_ok=True)
+        self._compression = compression
+        self._definitions = definitions or MessageDefinitionSource()
+        self._ros_distro = ros_distro or os.environ.get('ROS_DISTRO') or 'jazzy'
+        self._flush_period_s = flush_period_s or 0.0
+        self._monotonic = monotonic
+        self._lock = threading.RLock()
+        self._topics: dict[str, _Topic] = {}
+        self._schemas: dict[str, int] = {}
+        self._start_ns: int | None = None
+        self._end_ns: int | None = None
+        self._message_count = 0
+        self._closed = False
+        self._stream: BinaryIO = open(self._mcap_path, 'wb')
+        self._writer = Writer(
+            self._stream,
+            chunk_size=chunk_size,
+            compression=CompressionType.ZSTD if compression == 'zstd' else CompressionType.NONE,
+            index_types=IndexType.ALL,
+            repeat_channels=True,
+            repeat_schemas=True,
+            use_chunking=True,
+            use_statistics=True,
+            use_summary_offsets=True,
+        )
+        self._writer.start(profile='ros2', library=LIBRARY)
+        self._add_bag_metadata_record()
+        if self._bag_directory is not None:
+            self._write_metadata_yaml()
+        self._flush_locked()
+
+    @property
+    def _metadata_path(self) -> Path | None:
+        return None if self._bag_directory is None else self._bag_directory / 'metadata.yaml'
+
+    @property
+    def mcap_path(self) -> Path:
+        """The MCAP file being written."""
+        return self._mcap_path
+
+    @property
+    def bag_directory(self) -> Path | None:
+        """The bag directory, or ``None`` for a bare ``.mcap`` file."""
+        return self._bag_directory
+
+    @property
+    def compression(self) -> str:
+        """Chunk compression, ``'none'`` or ``'zstd'``."""
+        return self._compression
+
+    @property
+    def closed(self) -> bool:
+        """Whether :meth:`close` has finished the file."""
+        return self._closed
+
+    @property
+    def message_count(self) -> int:
+        """Messages written so far, all topics."""
+        return self._message_count
+
+    def has_topic(self, topic: str) -> bool:
+        """Whether ``topic`` has a channel."""
+        return topic in self._topics
+
+    def stats(self) -> dict[str, TopicStats]:
+        """Return a snapshot of the per-topic message and gap counters."""
+        with self._lock:
+            return {
+                name: TopicStats(
+                    type_name=topic.type_name,
+                    message_count=topic.message_count,
+                    missing=topic.tracker.missing,
+                    gap_events=topic.tracker.gap_events,
+                    publishers=topic.tracker.publishers,
+                )
+                for name, topic in self._topics.items()
+            }
+
+    def add_topic(
+        self,
+        topic: str,
+        type_name: str,
+        *,
+        offered_qos_profiles: Sequence[OfferedQos] | str = (),
+        type_hash: str | None = None,
+        definition: MessageDefinition | None = None,
+    ) -> None:
+        """Register a topic's schema (once per type) and channel; a repeated call is a no-op.
+
+        :param topic: Fully qualified topic name.
+        :param type_name: ``pkg/msg/Type``.
+        :param offered_qos_profiles: The publishers' QoS, or an already serialized YAML list.
+        :param type_hash: ``RIHS01_...``; ``None`` looks it up in ``share/<pkg>/msg/<T>.json``.
+        :param definition: Schema to store; ``None`` builds it from the interface files.
+        :raises ValueError: If the topic is already registered with another type.
+        """
+        with self._lock:
+            self._check_open()
+            existing = self._topics.get(topic)
+            if existing is not None:
+                if existing.type_name != type_name:
+                    raise ValueError(
+                        f'{topic} is recorded as {existing.type_name}, not {type_name}')
+                return
+            if isinstance(offered_qos_profiles, str):
+                qos_yaml = offered_qos_profiles
+                qos_list = yaml.safe_load(qos_yaml) or []
+            else:
+                qos_yaml = qos_profiles_to_yaml(offered_qos_profiles)
+                qos_list = [profile.to_dict() for profile in offered_qos_profiles]
+            if type_hash is None:
+                type_hash = self._definitions.type_hash(type_name)
+            schema_id = self._schemas.get(type_name)
+            if schema_id is None:
+                if definition is None:
+                    definition = self._definitions.definition(type_name)
+                schema_id = self._writer.register_schema(
+                    name=type_name, encoding=definition.encoding,
+                    data=definition.text.encode('utf-8'))
+                self._schemas[type_name] = schema_id
+            channel_id = self._writer.register_channel(
+                topic=topic, message_encoding='cdr', schema_id=schema_id,
+                metadata={'offered_qos_profiles': qos_yaml, 'topic_type_hash': type_hash})
+            self._topics[topic] = _Topic(
+                name=topic, type_name=type_name, channel_id=channel_id, qos_yaml=qos_yaml,
+                qos_list=qos_list, type_hash=type_hash)
+
+    def write(
+        self,
+        topic: str,
+        data: bytes,
+        *,
+        log_time_ns: int,
+        publish_time_ns: int,
+        publication_sequence_number: int | None = None,
+    ) -> None:
+        """Append one serialized (CDR) message.
+
+        :param topic: A topic registered with :meth:`add_topic`.
+        :param data: The CDR bytes exactly as received.
+        :param log_time_ns: Receive time (the recorder's clock, sim time under use_sim_time).
+        :param publish_time_ns: The publisher's source timestamp.
+        :param publication_sequence_number: For gap detection; ``None`` skips it.
+        :raises KeyError: If the topic has no channel.
+        """
+        with self._lock:
+            self._check_open()
+            entry = self._topics[topic]
+            self._writer.add_message(
+                channel_id=entry.channel_id, log_time=int(log_time_ns), data=bytes(data),
+                publish_time=int(publish_time_ns), sequence=0)
+            entry.message_count += 1
+            entry.tracker.observe(publication_sequence_number)
+            self._message_count += 1
+            log_time_ns = int(log_time_ns)
+            self._start_ns = log_time_ns if self._start_ns is None else min(
+                self._start_ns, log_time_ns)
+            self._end_ns = log_time_ns if self._end_ns is None else max(self._end_ns, log_time_ns)
+            self._flush_if_due_locked()
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        """Write a Metadata record; the name ``rosbag2`` is reserved for the bag metadata.
+
+        :param name: Record name.
+        :param data: String key-value pairs.
+        """
+        if name == 'rosbag2':
+            raise ValueError('the rosbag2 metadata record is written by the bag writer')
+        with self._lock:
+            self._check_open()
+            self._writer.add_metadata(name, dict(data))
+
+    def add_attachment(self, attachment: Attachment) -> None:
+        """Write an Attachment record (e.g. one that :func:`salvage` carries over from a bag).
+
+        :param attachment: The record to copy.
+        """
+        with self._lock:
+            self._check_open()
+            self._writer.add_attachment(
+                attachment.create_time, attachment.log_time, attachment.name,
+                attachment.media_type, attachment.data)
+
+    def flush(self) -> None:
+        """Close the current chunk and hand everything written so far to the operating system."""
+        with self._lock:
+            if not self._closed:
+                self._flush_locked()
+
+    def flush_if_due(self) -> bool:
+        """Flush when the flush period has elapsed since the last flush; return whether it did."""
+        with self._lock:
+            if self._closed:
+                return False
+            return self._flush_if_due_locked()
+
+    def close(self) -> None:
+        """Finish the file: final metadata record, summary, footer; then ``metadata.yaml``.
+
+        Idempotent.
+        """
+        with self._lock:
+            if self._closed:
+                return
+            try:
+                self._add_bag_metadata_record()
+                self._writer.finish()
+                self._stream.flush()
+                os.fsync(self._stream.fileno())
+            finally:
+                self._stream.close()
+                self._closed = True
+            if self._bag_directory is not None:
+                self._write_metadata_yaml()
+
+    def __enter__(self) -> 'BagWriter':
+        """Use as a context manager that closes the bag."""
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        """Close the bag, also on errors."""
+        self.close()
+
+    def metadata(self) -> dict[str, Any]:
+        """Build the bag information rosbag2 stores (``rosbag2_bagfile_information``) now."""
+        with self._lock:
+            start = self._start_ns or 0
+            duration = 0 if self._start_ns is None else self._end_ns - self._start_ns
+            file_name = self._mcap_path.name
+            return {'rosbag2_bagfile_information': {
+                'version': BAG_METADATA_VERSION,
+                'storage_identifier': 'mcap',
+                'duration': {'nanoseconds': duration},
+                'starting_time': {'nanoseconds_since_epoch': start},
+                'message_count': self._message_count,
+                'topics_with_message_count': [
+                    {
+                        'topic_metadata': {
+                            'name': topic.name,
+                            'type': topic.type_name,
+                            'serialization_format': 'cdr',
+                            'offered_qos_profiles': topic.qos_list,
+                            'type_description_hash': topic.type_hash,
+                        },
+                        'message_count': topic.message_count,
+                    }
+                    for topic in self._topics.values()
+                ],
+                # rosbag2's own (file/message) compression; MCAP chunk compression is not it.
+                'compression_format': '',
+                'compression_mode': '',
+                'relative_file_paths': [file_name],
+                'files': [{
+                    'path': file_name,
+                    'starting_time': {'nanoseconds_since_epoch': start},
+                    'duration': {'nanoseconds': duration},
+                    'message_count': self._message_count,
+                }],
+                'custom_data': {},
+                'ros_distro': self._ros_distro,
+            }}
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise ValueError(f'bag {self._mcap_path} is closed')
+
+    def _add_bag_metadata_record(self) -> None:
+        self._writer.add_metadata(
+            'rosbag2', {'serialized_metadata': dump_yaml(self.metadata())})
+
+    def _write_metadata_yaml(self) -> None:
+        _write_text_atomically(self._metadata_path, dump_yaml(self.metadata()))
+
+    def _flush_locked(self) -> None:
+        self._writer.flush()
+        self._last_flush = self._monotonic()
+
+    def _flush_if_due_locked(self) -> bool:
+        if self._flush_period_s > 0 and (
+                self._monotonic() - self._last_flush >= self._flush_period_s):
+            self._flush_locked()
+            return True
+        return False
