@@ -1,4 +1,4 @@
-"""Shared fixtures: one ROS domain id per test, localhost-only discovery, node subprocess env.
+"""Shared fixtures: ROS domain ids, localhost-only discovery, node env, the colcon build.
 
 Domain ids come from 30..99 (the recorder tests use 120 and up, ``run`` picks 100..200 unless
 ``ROS_DOMAIN_ID`` is set), starting at an offset derived from the process id and going round
@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import fcntl
 import os
+import shutil
+import subprocess
 import sys
 from pathlib import Path
 from typing import IO, Iterator
@@ -56,6 +58,16 @@ def domain_id() -> Iterator[int]:
         handle.close()  # releases the lock
 
 
+@pytest.fixture(scope='module')
+def module_domain_id() -> Iterator[int]:
+    """A ROS domain id of this test module alone, for nodes its tests share (locked)."""
+    domain, handle = _claim_domain()
+    try:
+        yield domain
+    finally:
+        handle.close()
+
+
 @pytest.fixture
 def node_env(domain_id: int, tmp_path: Path) -> dict[str, str]:
     """Environment for node subprocesses: this test's domain, localhost, logs in tmp_path."""
@@ -81,6 +93,38 @@ def ros_context(domain_id: int) -> Iterator[object]:
         yield context
     finally:
         rclpy.try_shutdown(context=context)
+
+
+COLCON = Path(sys.executable).with_name('colcon')
+PACKAGE_FILES = ('setup.py', 'setup.cfg', 'package.xml')
+PACKAGE_DIRS = ('resource', 'config', 'launch', 'friction_control')
+"""What ``colcon build`` gets of the repository: the package without tests and run output."""
+
+
+@pytest.fixture(scope='session')
+def install(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``colcon build`` of a copy of the package in a temporary workspace; its install base.
+
+    Built once per session for every test of the installed layout and the ``ros2`` command
+    line; skips when colcon is not installed beside this Python.
+    """
+    if not COLCON.exists():
+        pytest.skip(f'colcon not installed next to {sys.executable}')
+    base = tmp_path_factory.mktemp('colcon')
+    src = base / 'src' / 'friction_control'
+    ignore = shutil.ignore_patterns('__pycache__', '*.pyc', '.git', 'runs', 'build', 'install',
+                                    'log', '.pytest_cache', 'test')
+    src.mkdir(parents=True)
+    for name in PACKAGE_FILES:
+        shutil.copy2(REPO / name, src / name)
+    for name in PACKAGE_DIRS:
+        shutil.copytree(REPO / name, src / name, ignore=ignore)
+    proc = subprocess.run(
+        [str(COLCON), '--log-base', str(base / 'log'), 'build', '--base-paths', str(base / 'src'),
+         '--build-base', str(base / 'build'), '--install-base', str(base / 'install')],
+        cwd=base, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return base / 'install'
 
 
 def scenario_path(name: str) -> Path:

@@ -8,5 +8,6 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_flake8_is_clean():
     proc = subprocess.run([sys.executable, '-m', 'flake8', 'friction_control', 'test',
-                           'benchmarks'], cwd=ROOT, capture_output=True, text=True)
+                           'benchmarks', 'launch', 'setup.py'], cwd=ROOT, capture_output=True,
+                          text=True)
     assert proc.returncode == 0, f'flake8 found problems:\n{proc.stdout}{proc.stderr}'

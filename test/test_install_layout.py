@@ -1,13 +1,14 @@
 """The package as ``colcon build`` installs it: ament index, share/, lib/<pkg>/ executables.
 
-Builds a copy of the package with the venv's colcon, then starts each installed executable
-the way ``ros2 run friction_control <x> --ros-args --params-file <scenario>`` does, from the
-install prefix only (not the source tree), and stops it with SIGINT.
+Uses the copy of the package that conftest's ``install`` fixture builds with the venv's colcon
+(once per session, shared with ``test_ros2_cli.py``), checks share/ (configs, launch files),
+then starts each installed executable the way ``ros2 run friction_control <x> --ros-args
+--params-file <scenario>`` does, from the install prefix only (not the source tree), and stops
+it with SIGINT.
 """
 from __future__ import annotations
 
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -18,32 +19,10 @@ import pytest
 
 from conftest import REPO
 
-COLCON = Path(sys.executable).with_name('colcon')
 EXECUTABLES = ('plant', 'controller', 'reference')
 STARTED = {'plant': 'waiting for controller and reference', 'controller': 'controller: law',
            'reference': 'reference: sine', 'recorder': ''}
 WAIT_S = 60.0  # bound on start-up, never a timing assertion
-
-
-@pytest.fixture(scope='module')
-def install(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    if not COLCON.exists():
-        pytest.skip(f'colcon not installed next to {sys.executable}')
-    base = tmp_path_factory.mktemp('colcon')
-    src = base / 'src' / 'friction_control'
-    ignore = shutil.ignore_patterns('__pycache__', '*.pyc', '.git', 'runs', 'build', 'install',
-                                    'log', '.pytest_cache', 'test')
-    src.mkdir(parents=True)
-    for name in ('setup.py', 'setup.cfg', 'package.xml'):
-        shutil.copy2(REPO / name, src / name)
-    for name in ('resource', 'config', 'friction_control'):
-        shutil.copytree(REPO / name, src / name, ignore=ignore)
-    proc = subprocess.run(
-        [str(COLCON), '--log-base', str(base / 'log'), 'build', '--base-paths', str(base / 'src'),
-         '--build-base', str(base / 'build'), '--install-base', str(base / 'install')],
-        cwd=base, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    return base / 'install'
 
 
 def installed_env(install: Path, node_env: dict[str, str]) -> dict[str, str]:
@@ -69,6 +48,9 @@ def test_share_and_index(install: Path, node_env: dict[str, str]) -> None:
     configs = {p.name for p in (share / 'config').glob('*.yaml')}
     assert configs == {p.name for p in (REPO / 'config').glob('*.yaml')}
     assert 'paper_fig3_full_state.yaml' in configs
+    launches = {p.name for p in (share / 'launch').glob('*.launch.py')}
+    assert launches == {p.name for p in (REPO / 'launch').glob('*.launch.py')}
+    assert {'paper_fig3.launch.py', 'pipeline.launch.py'} <= launches
     lib = install / 'friction_control' / 'lib' / 'friction_control'
     for name in EXECUTABLES:
         assert os.access(lib / name, os.X_OK), name

@@ -1,0 +1,73 @@
+"""Launch the friction_control pipeline on any scenario: plant, controller, reference, recorder.
+
+``ros2 launch friction_control pipeline.launch.py [scenario:=FILE] [timing_mode:=realtime|lockstep]
+[record:=true|false] [output:=BAG]``
+
+Each node is started as ``python -m friction_control run`` starts it (``run_overrides`` in
+``friction_control/commands/run.py``): ``<node> --ros-args --params-file <scenario>``, exactly
+the file ``ros2 run`` would be given, then ``-p`` overrides: ``timing_mode`` and
+``use_sim_time:=false`` on the loop's nodes (they act on message stamps, never on their
+clocks), ``wait_for_recorders:=1`` on the plant when recording (so the recorder misses no
+sample beyond the publishers' history), and ``use_sim_time`` on the recorder in lockstep only
+(the bag's log times are then simulation time). The overrides follow the file, so they win.
+The plant stops stepping after the scenario's ``duration_s``; Ctrl-C ends the launch and the
+recorder finishes the bag.
+"""
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument
+from launch.conditions import IfCondition
+from launch.substitutions import LaunchConfiguration, PathJoinSubstitution, PythonExpression
+from launch_ros.actions import Node
+from launch_ros.substitutions import FindPackageShare
+
+PACKAGE = 'friction_control'
+LOOP_NODES = ('reference', 'controller', 'plant')
+"""Started in this order, as ``run`` starts them; the plant waits for its peers anyway."""
+
+
+def generate_launch_description() -> LaunchDescription:
+    """The launch arguments, the three loop nodes and the recorder (when ``record``)."""
+    scenario = LaunchConfiguration('scenario')
+    timing_mode = LaunchConfiguration('timing_mode')
+    record = LaunchConfiguration('record')
+    output = LaunchConfiguration('output')
+    recording = PythonExpression(["'", record, "' == 'true'"])
+    arguments = [
+        DeclareLaunchArgument(
+            'scenario',
+            default_value=PathJoinSubstitution(
+                [FindPackageShare(PACKAGE), 'config', 'paper_fig3_full_state.yaml']),
+            description='Scenario file (a ROS 2 parameter file), given to every node as '
+                        '--params-file; default: the installed paper_fig3_full_state.yaml'),
+        DeclareLaunchArgument(
+            'timing_mode', default_value='realtime', choices=['realtime', 'lockstep'],
+            description='realtime: wall-clock sampling; lockstep: the plant owns time and '
+                        'waits for each command (deterministic, as fast as DDS allows)'),
+        DeclareLaunchArgument(
+            'record', default_value='true', choices=['true', 'false'],
+            description='Whether to start the recorder (MCAP, laid out as rosbag2 lays it out)'),
+        DeclareLaunchArgument(
+            'output', default_value='',
+            description='Bag the recorder writes: a path ending in .mcap is a bare MCAP file, '
+                        'any other path a bag directory; empty: friction_control_<date-time> '
+                        'in the working directory'),
+    ]
+    loop_overrides = ['-p', ['timing_mode:=', timing_mode], '-p', 'use_sim_time:=false']
+    nodes = []
+    for name in LOOP_NODES:
+        overrides = list(loop_overrides)
+        if name == 'plant':
+            overrides += ['-p', ['wait_for_recorders:=',
+                                 PythonExpression(['1 if ', recording, ' else 0'])]]
+        nodes.append(Node(package=PACKAGE, executable=name, output='screen',
+                          ros_arguments=['--params-file', scenario] + overrides))
+    recorder = Node(
+        package=PACKAGE, executable='recorder', output='screen', condition=IfCondition(record),
+        ros_arguments=[
+            '--params-file', scenario,
+            '-p', ['use_sim_time:=',
+                   PythonExpression(["'true' if '", timing_mode, "' == 'lockstep' else 'false'"])],
+            # Quoted: an empty output stays the empty string (the recorder's default name).
+            '-p', ["output:='", output, "'"],
+        ])
+    return LaunchDescription(arguments + [recorder] + nodes)
