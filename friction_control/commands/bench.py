@@ -22,6 +22,10 @@ ratio, because absolute numbers on a shared 2-core machine mean little:
   RSS per node from /proc. Jitter is given as a fraction of the period, like ros2/demos
   pendulum_control (bar: mean < 3 %).
 * **offline**: simulation steps/s at 1x and 10x the scenario's duration (cost growth).
+* **sweep**: points/s of a small study (:mod:`friction_control.commands.sweep`) on a local
+  Dask cluster of 1 and of 2 workers against a plain serial loop of the same points in the
+  same run: parallel efficiency and the per-point overhead against the point's own
+  ``simulate`` time.
 
 ``--profile DIR`` also runs the lockstep pipeline with cProfile in every node and prints where
 their time goes. Prints a table, or JSON with ``--json``.
@@ -334,6 +338,121 @@ def bench_realtime(scenario_path: str, *, duration: float, domain_id: int,
     return figures
 
 
+# -- sweep -------------------------------------------------------------------------------------
+SWEEP_WORKERS = (1, 2)
+SWEEP_ROUNDS = 3
+"""Full bench: serial loop, 1 and 2 workers, serial loop again, this many times; the round
+with the median parallel efficiency is reported (as the lockstep rounds, for the drift)."""
+
+
+def run_points(tasks: list[Any]) -> tuple[float, float]:
+    """Run points one after the other (a worker of the plain parallel baseline); its wall and
+    CPU seconds."""
+    from friction_control.sim.study import run_point
+    started, cpu = time.perf_counter(), time.process_time()
+    for task in tasks:
+        run_point(task)
+    return time.perf_counter() - started, time.process_time() - cpu
+
+
+def plain_parallel(tasks: list[Any], processes: int) -> dict[str, Any]:
+    """The points split over ``processes`` plain processes (multiprocessing, no Dask): what
+    this machine's cores give in parallel at all, with nothing between the points."""
+    import multiprocessing
+    with multiprocessing.get_context('spawn').Pool(processes) as pool:
+        pool.map(run_points, [tasks[:1]] * processes)  # imports and first point: not timed
+        started = time.perf_counter()
+        parts = pool.map(run_points, [tasks[i::processes] for i in range(processes)])
+        wall = time.perf_counter() - started
+    return {'wall_s': wall, 'points_per_s': len(tasks) / wall,
+            'cpu_s_per_point': sum(cpu for _, cpu in parts) / len(tasks)}
+
+
+def sweep_round(study: Any, log_dir: Path) -> dict[str, Any]:
+    """One round of :func:`bench_sweep`: the serial loop, ``sweep`` on a local cluster of 1 and
+    of 2 workers, the same points on 2 plain processes, the serial loop again; rates against
+    the two loops' mean."""
+    from friction_control.commands.sweep import run_sweep
+    from friction_control.sim.study import code_version, run_point
+    code = code_version()
+    tasks = [study.task(p, code) for p in study.points()]
+    count = len(tasks)
+
+    def serial_loop() -> dict[str, Any]:
+        started, cpu = time.perf_counter(), time.process_time()
+        rows = [run_point(t) for t in tasks]
+        wall, cpu = time.perf_counter() - started, time.process_time() - cpu
+        if any(r['status'] != 'ok' for r in rows):
+            raise RuntimeError(f'sweep bench: a point failed: {rows}')
+        own = sum(r['wall_time_s'] for r in rows)
+        return {'wall_s': wall, 'points_per_s': count / wall, 'cpu_s_per_point': cpu / count,
+                'simulate_s_per_point': own / count, 'overhead_frac': (wall - own) / own}
+
+    out: dict[str, Any] = {'load_average': os.getloadavg()[0], 'serial': [serial_loop()]}
+    for workers in SWEEP_WORKERS:
+        target = log_dir / f'workers_{workers}'
+        if (target / 'points.jsonl').exists():  # the journal of the round before
+            (target / 'points.jsonl').unlink()
+        outcome = run_sweep(study, target, workers=workers, progress=False,
+                            log=lambda _: None)
+        if not outcome.complete or outcome.count('ok') != count:
+            raise RuntimeError(f'sweep bench: {workers} workers computed '
+                               f'{outcome.count("ok")} of {count} points')
+        own = sum(r['wall_time_s'] for r in outcome.rows)
+        out[f'workers_{workers}'] = {
+            'points_per_s': count / outcome.compute_s, 'compute_s': outcome.compute_s,
+            'startup_s': outcome.wall_s - outcome.compute_s,
+            'simulate_s_per_point': own / count,
+            # the workers' time per point beyond simulate, against simulate's own time
+            'overhead_frac': (workers * outcome.compute_s - own) / own,
+            'cpu_s_per_point': (outcome.cpu_s / count if outcome.cpu_s is not None
+                                else float('nan'))}
+    out['plain_2'] = plain_parallel(tasks, 2)
+    out['serial'].append(serial_loop())
+    serial = sum(s['points_per_s'] for s in out['serial']) / len(out['serial'])
+    out['serial_points_per_s'] = serial
+    serial_cpu = sum(s['cpu_s_per_point'] for s in out['serial']) / len(out['serial'])
+    for workers in SWEEP_WORKERS:
+        run = out[f'workers_{workers}']
+        run['speed_up'] = run['points_per_s'] / serial
+        run['parallel_efficiency'] = run['points_per_s'] / (workers * serial)
+        # CPU (driver, scheduler, workers) per point beyond the serial loop's: what Dask costs,
+        # whatever else the machine runs; on idle cores the efficiency is about 1 / (1 + it)
+        run['cpu_overhead_frac'] = run['cpu_s_per_point'] / serial_cpu - 1.0
+    plain = out['plain_2']
+    plain['parallel_efficiency'] = plain['points_per_s'] / (2 * serial)
+    plain['cpu_overhead_frac'] = plain['cpu_s_per_point'] / serial_cpu - 1.0
+    out['workers_2']['ratio_to_plain_2'] = out['workers_2']['points_per_s'] / plain['points_per_s']
+    return out
+
+
+def bench_sweep(scenario_path: str, *, quick: bool, log_dir: Path) -> dict[str, Any]:
+    """Points/s of one small study on a local Dask cluster of 1 and of 2 workers against a
+    plain serial loop of :func:`~friction_control.sim.study.run_point` in the same run
+    (:func:`sweep_round`, :data:`SWEEP_ROUNDS` times). The points are alike (the friction
+    level varies a little): 32 of 30 s (quick: 8 of 10 s, one round)."""
+    from friction_control.sim.study import Study
+    count, duration = (8, 10.0) if quick else (32, 30.0)
+    study = Study.from_dict({
+        'name': 'bench_sweep', 'scenario': str(Path(scenario_path).resolve()),
+        'set': {'shared.duration_s': duration},
+        'axes': [{'parameter': 'shared.friction.beta1_n',
+                  'grid': {'start': 0.9, 'stop': 1.1, 'num': count}}],
+        'metrics': ['rms_tracking_error_m', 'wall_time_s']}, source='bench')
+    rounds = [sweep_round(study, log_dir) for _ in range(1 if quick else SWEEP_ROUNDS)]
+    ranked = sorted(rounds, key=lambda r: r['workers_2']['parallel_efficiency'])
+    out = dict(ranked[len(ranked) // 2], points=count, duration_s=duration)
+    out['rounds'] = [{'load_average': r['load_average'],
+                      'serial_points_per_s': r['serial_points_per_s'],
+                      **{f'{k}_{w}': r[f'workers_{w}'][k] for w in SWEEP_WORKERS
+                         for k in ('parallel_efficiency', 'overhead_frac',
+                                   'cpu_overhead_frac')},
+                      'plain_2_parallel_efficiency': r['plain_2']['parallel_efficiency'],
+                      'ratio_to_plain_2': r['workers_2']['ratio_to_plain_2']}
+                     for r in rounds]
+    return out
+
+
 # -- command -----------------------------------------------------------------------------------
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--quick', action='store_true',
@@ -341,7 +460,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         'trips) instead of 60 s each')
     parser.add_argument('--json', action='store_true', help='print the figures as JSON')
     parser.add_argument('--scenario', default=DEFAULT_SCENARIO)
-    parser.add_argument('--only', choices=('offline', 'lockstep', 'realtime'), action='append',
+    parser.add_argument('--only', choices=('offline', 'lockstep', 'realtime', 'sweep'),
+                        action='append',
                         help='run only these parts (repeatable)')
     parser.add_argument('--profile', metavar='DIR', default=None,
                         help='cProfile the lockstep plant, controller and reference into DIR')
@@ -349,7 +469,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
-    parts = set(args.only or ('offline', 'lockstep', 'realtime'))
+    parts = set(args.only or ('offline', 'lockstep', 'realtime', 'sweep'))
     log_dir = Path(args.log_dir or tempfile.mkdtemp(prefix='friction_control_bench_'))
     domain = int(os.environ.get('ROS_DOMAIN_ID', random.randint(201, 230)))
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
@@ -384,6 +504,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if 'realtime' in parts:
         result['realtime'] = bench_realtime(args.scenario, duration=duration,
                                             domain_id=domain, log_dir=log_dir / 'realtime')
+    if 'sweep' in parts:
+        result['sweep'] = bench_sweep(args.scenario, quick=args.quick, log_dir=log_dir / 'sweep')
     return result
 
 
@@ -517,6 +639,43 @@ def table(result: dict[str, Any]) -> str:
         lines.append(f'| RSS per node (MB) | {rss} | | |')
         lines.append(f'| realtime RMS tracking error (m) | {_f(rt.get("rms_tracking_error_m"))} '
                      f'| | |')
+    sw = result.get('sweep')
+    if sw:
+        runs = ', '.join(_f(s['points_per_s'], '.3g') for s in sw['serial'])
+        one, two = sw['workers_1'], sw['workers_2']
+        lines.append(f'| sweep points/s, plain serial loop ({sw["points"]} points of '
+                     f'{sw["duration_s"]:g} s, simulate {_f(1e3 * one["simulate_s_per_point"])}'
+                     f' ms each; load average {_f(sw["load_average"], ".2f")}) | '
+                     f'{_f(sw["serial_points_per_s"])} | before and after: {runs} | |')
+        lines.append(f'| sweep points/s, local Dask cluster, 1 worker | '
+                     f'{_f(one["points_per_s"])} | serial loop | {_f(one["speed_up"], ".2f")}; '
+                     f'overhead {_f(100 * one["overhead_frac"], ".1f")} % of simulate per '
+                     f'point, CPU {_f(100 * one["cpu_overhead_frac"], ".1f")} % |')
+        lines.append(f'| sweep points/s, local Dask cluster, 2 workers | '
+                     f'{_f(two["points_per_s"])} | 2 x serial loop | efficiency '
+                     f'{_f(two["parallel_efficiency"], ".2f")}; overhead '
+                     f'{_f(100 * two["overhead_frac"], ".1f")} %, CPU '
+                     f'{_f(100 * two["cpu_overhead_frac"], ".1f")} % |')
+        plain = sw['plain_2']
+        lines.append(f'| same points on 2 plain processes (multiprocessing, no Dask): what the '
+                     f'cores give | {_f(plain["points_per_s"])} | 2 x serial loop | efficiency '
+                     f'{_f(plain["parallel_efficiency"], ".2f")}; CPU '
+                     f'{_f(100 * plain["cpu_overhead_frac"], ".1f")} %; Dask 2 workers / '
+                     f'this: {_f(two["ratio_to_plain_2"], ".2f")} |')
+        lines.append(f'| local cluster start-up (s), 1 and 2 workers | '
+                     f'{_f(one["startup_s"])}, {_f(two["startup_s"])} | not in the rates | |')
+        if len(sw.get('rounds', ())) > 1:
+            rounds = sw['rounds']
+
+            def each(key: str, scale: float = 1.0, fmt: str = '.2f', unit: str = '') -> str:
+                return ', '.join(f'{_f(scale * r[key], fmt)}{unit}' for r in rounds)
+
+            lines.append(f'| sweep rounds (median shown): efficiency with 2 workers; 2 plain '
+                         f'processes | {each("parallel_efficiency_2")}; '
+                         f'{each("plain_2_parallel_efficiency")} | overhead with 1 worker: '
+                         f'{each("overhead_frac_1", 100, ".1f", " %")}; CPU overhead with 2: '
+                         f'{each("cpu_overhead_frac_2", 100, ".1f", " %")} | load average: '
+                         f'{each("load_average")} |')
     prof = result.get('profile')
     if prof:
         lines.append('')

@@ -22,6 +22,8 @@ COMMANDS = {
     'compare': ('friction_control.commands.compare', 'compare estimators and baselines offline'),
     'bench': ('friction_control.commands.bench', 'benchmarks: lockstep throughput, realtime '
               'timing, offline speed'),
+    'sweep': ('friction_control.commands.sweep', 'a parameter study on Dask: resumable, '
+              'results table, summary, figures'),
 }
 
 
