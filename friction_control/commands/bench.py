@@ -7,13 +7,12 @@ ratio, because absolute numbers on a shared 2-core machine mean little:
   separate processes, the runner's command lines, no other reader) on the paper scenario,
   against a bare rclpy ping-pong between two processes with the same message type and QoS
   (:mod:`friction_control.commands.rigs.pingpong`), under rclpy's default
-  ``SingleThreadedExecutor`` and
-  under the ``EventsExecutor`` the nodes use. The rate is the plant's own (its ``done`` line:
-  steps over steady time). The lockstep critical path plant -> /encoder -> controller ->
-  /force_command -> plant is the ping-pong's (the reference publishes one tick ahead), but a
-  sample also carries ``/clock``, ``/reference``, ground truth and controller state, and the
-  recorder takes all six: so the CPU time every process spends per sample (from /proc, while
-  stepping) is set against the ping-pong's CPU per round trip, and ``nproc`` over the
+  ``SingleThreadedExecutor`` and under the ``EventsExecutor`` the nodes use. The rate is the
+  plant's own (its ``done`` line: steps over steady time). The lockstep critical path plant ->
+  /encoder -> controller -> /force_command -> plant is the ping-pong's (the reference publishes one
+  tick ahead), but a sample also carries ``/clock``, ``/reference``, ground truth and controller
+  state, and the recorder takes all six: so the CPU time every process spends per sample (from
+  /proc, while stepping) is set against the ping-pong's CPU per round trip, and ``nproc`` over the
   pipeline's CPU per sample is the rate the machine's cores allow at all.
 * **realtime**: the plant's sampler wake-ups against the absolute schedule t0 + k Delta (as
   rttest measures them; from the plant's ``done`` line), the samples' departure against the
@@ -99,9 +98,8 @@ def bench_ceiling(*, quick: bool, domain_id: int,
     """The baselines of a lockstep round: round trips/s and CPU per round trip of the
     ping-pong under both executors and, given the pinned ``placement``, under the
     EventsExecutor pinned to the loop's CPU; samples/s and CPU per sample of the bare loop
-    (:mod:`friction_control.commands.rigs.bare_loop`: the pipeline's traffic without its nodes),
-    as the
-    scheduler places it and, given ``placement``, pinned as the pipeline is."""
+    (:mod:`friction_control.commands.rigs.bare_loop`: the pipeline's traffic without its nodes), as
+    the scheduler places it and, given ``placement``, pinned as the pipeline is."""
     from friction_control.commands.rigs.bare_loop import run_bare_loop
     from friction_control.commands.rigs.pingpong import run_ring
     count = 1000 if quick else 4000

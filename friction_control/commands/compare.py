@@ -5,8 +5,7 @@ encoder noise seed and reference; only the controller differs. Estimator tuning 
 scenario's ``controller`` section (defaults from :mod:`friction_control.sim.parameters`), so a
 scenario file can tune what it compares. The model-plus-residual compensator needs a friction
 model: by default it is identified (:func:`friction_control.control.identification.identify`) from
-a
-calibration run of the paper's estimator on the same scenario, the way one would commission a
+a calibration run of the paper's estimator on the same scenario, the way one would commission a
 real stage; ``--model scenario`` uses the ``model.*`` parameters instead.
 
 Figures of merit are :func:`friction_control.sim.metrics.compute_metrics`, plus

@@ -3,8 +3,7 @@
 Every class here implements :class:`friction_control.control.laws.DisturbanceEstimator`
 (``update(meas, applied_force) -> Estimate``, ``reset()``) and plugs into
 :class:`friction_control.control.laws.ForceBalanceController` through ``estimator=``, offline and
-in
-the controller node alike. They all estimate ``psi = tau1 - F`` of ``m a = -alpha x + psi +
+in the controller node alike. They all estimate ``psi = tau1 - F`` of ``m a = -alpha x + psi +
 tau2`` with the known ``m`` and ``alpha``.
 
 Why the paper's estimate lags: the exact force balance over ``[t_{k-1}, t_k]`` gives the *mean*

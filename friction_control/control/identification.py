@@ -10,14 +10,13 @@ one way (no reversal, no rest) the friction law of eqs. (2)-(4) is smooth, and
 is linear in ``beta1, beta2, beta3`` and in the external-load terms, nonlinear only in ``mu``
 and in the load slope ``k`` of ``phi(x) = 1 + k x`` (clipped at 0 as
 :class:`friction_control.physics.friction.LinearLoad` is). The external load ``tau1`` is unknown;
-it is
-modelled as a constant ``c0`` plus, optionally, sinusoids of *given* frequencies whose
+it is modelled as a constant ``c0`` plus, optionally, sinusoids of *given* frequencies whose
 amplitudes and phases are fitted (the frequencies of a known vibration source, say). The fit is
-separable least squares: a grid over the nonlinear parameters with the linear ones solved
-exactly, then Gauss-Newton (Levenberg-Marquardt) on all of them jointly. Confidence intervals
-come from the Jacobian at the optimum, ``cov = s^2 (J^T J)^-1``, with the residual variance
-inflated by ``(1 + rho) / (1 - rho)`` for the lag-one autocorrelation ``rho`` of the residuals
-(consecutive windows are not independent); they are asymptotic, normal-theory intervals.
+separable least squares: a grid over the nonlinear parameters with the linear ones solved exactly,
+then Gauss-Newton (Levenberg-Marquardt) on all of them jointly. Confidence intervals come from the
+Jacobian at the optimum, ``cov = s^2 (J^T J)^-1``, with the residual variance inflated by ``(1 +
+rho) / (1 - rho)`` for the lag-one autocorrelation ``rho`` of the residuals (consecutive windows
+are not independent); they are asymptotic, normal-theory intervals.
 
 With a constant normal load, ``phi`` and the betas are not separately identifiable: the fit
 reports ``phi = 1`` and betas that are ``phi * beta`` (compare to the true products).

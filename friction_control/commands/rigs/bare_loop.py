@@ -1,11 +1,10 @@
 """Bare rclpy processes exchanging exactly the lockstep pipeline's messages, with no node logic.
 
 The ping-pong (:mod:`friction_control.commands.rigs.pingpong`) is the least a lockstep sample can
-cost: two
-messages. A lockstep sample of the package is six messages and eleven deliveries; this is
+cost: two messages. A lockstep sample of the package is six messages and eleven deliveries; this is
 the like-for-like ceiling for that traffic: four processes, as the pipeline's, pass the same
-message types with the same QoS on the same topics, in the same order, under the
-``EventsExecutor`` the nodes use, and do nothing else:
+message types with the same QoS on the same topics, in the same order, under the ``EventsExecutor``
+the nodes use, and do nothing else:
 
 * ``plant`` publishes ``/encoder``, ``/clock`` and ``/plant/ground_truth`` of sample k and
   sends sample k + 1 when ``/force_command`` k arrives;
