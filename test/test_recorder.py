@@ -1,15 +1,19 @@
 """Tests of the MCAP bag writer and the recorder node, read back by two independent libraries.
 
 Recordings are decoded with ``mcap`` + ``mcap_ros2`` (the schema text) and with ``rosbags``
-(which also checks the schema text against the recorded RIHS01 type hash). Each ROS test uses its
-own Context and domain id; the recorder also runs as a separate process to be killed or stopped.
+(which also checks the schema text against the recorded RIHS01 type hash), and a recording is
+compared, field by field, with the bag ``rosbags``' own rosbag2 writer makes of the same topics.
+Each ROS test uses its own Context and domain id; the recorder also runs as a separate process
+to be killed or stopped.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -28,12 +32,24 @@ os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
 import rclpy  # noqa: E402
 from builtin_interfaces.msg import Duration, Time  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
 from mcap.reader import make_reader, NonSeekingReader  # noqa: E402
 from mcap_ros2.decoder import DecoderFactory  # noqa: E402
 from rclpy.context import Context  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.qos import QoSProfile  # noqa: E402
+from rclpy.time import Time as RclpyTime  # noqa: E402
 from rosbags.highlevel import AnyReader  # noqa: E402
+from rosbags.interfaces import (  # noqa: E402
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
+from rosbags.rosbag2 import StoragePlugin, Writer as RosbagsWriter  # noqa: E402
 from rosbags.typesys import get_typestore, Stores  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
@@ -46,8 +62,17 @@ from friction_control.recording.schemas import (  # noqa: E402
     MessageDefinitionSource,
     parse_msg_dependencies,
 )
-from friction_control.recording.writer import BagWriter, SequenceTracker  # noqa: E402
-from friction_control.nodes.recorder_node import DEFAULT_TOPICS, RecorderNode  # noqa: E402
+from friction_control.recording.writer import (  # noqa: E402
+    BagWriter,
+    METADATA_YAML_KEY,
+    NO_START_NS,
+    SequenceTracker,
+)
+from friction_control.nodes.recorder_node import (  # noqa: E402
+    DEFAULT_TOPICS,
+    reception_time_ns,
+    RecorderNode,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 DELIMITER = '\n' + '=' * 80 + '\n'
@@ -182,7 +207,7 @@ def read_prefix(path: Path) -> list[tuple[str, Any]]:
 
 
 def metadata_records(path: Path) -> list[dict[str, Any]]:
-    """Parse every ``rosbag2`` metadata record of a finished file, in file order."""
+    """Parse every ``rosbag2`` metadata record of a file, in file order."""
     with open(path, 'rb') as stream:
         records = [record for record in NonSeekingReader(stream).iter_metadata()
                    if record.name == 'rosbag2']
@@ -190,14 +215,19 @@ def metadata_records(path: Path) -> list[dict[str, Any]]:
 
 
 @contextlib.contextmanager
-def ros_context(domain_offset: int) -> Iterator[Context]:
-    """Yield an initialized Context on this test's own domain."""
+def ros_domain(domain_id: int) -> Iterator[Context]:
+    """Yield an initialized Context on the given domain."""
     context = Context()
-    rclpy.init(context=context, domain_id=DOMAIN_BASE + domain_offset)
+    rclpy.init(context=context, domain_id=domain_id)
     try:
         yield context
     finally:
         rclpy.try_shutdown(context=context)
+
+
+def ros_context(domain_offset: int) -> contextlib.AbstractContextManager[Context]:
+    """An initialized Context on this test's own domain (of this module's range)."""
+    return ros_domain(DOMAIN_BASE + domain_offset)
 
 
 def spin_until(executor: SingleThreadedExecutor, done: Callable[[], bool],
@@ -247,10 +277,10 @@ class Talker:
         self.executor = executor or SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
 
-    def wait_for_subscribers(self, *topics: str) -> None:
-        """Spin until every given topic has a matched subscription."""
+    def wait_for_subscribers(self, *topics: str, count: int = 1) -> None:
+        """Spin until every given topic has ``count`` matched subscriptions."""
         assert spin_until(self.executor, lambda: all(
-            self.publishers[t].get_subscription_count() > 0 for t in topics)), topics
+            self.publishers[t].get_subscription_count() >= count for t in topics)), topics
 
     def publish(self, topic: str, message: Any) -> None:
         """Publish and give the executor a turn."""
@@ -263,6 +293,86 @@ class Talker:
         if self._own_executor:
             self.executor.shutdown()
         self.node.destroy_node()
+
+
+class FrozenClock:
+    """A node clock (no sim time) that reads one fixed time: a callback run arbitrarily late."""
+
+    ros_time_is_active = False
+
+    def __init__(self, nanoseconds: int) -> None:
+        self._now = RclpyTime(nanoseconds=nanoseconds)
+
+    def now(self) -> RclpyTime:
+        return self._now
+
+
+def rosbags_qos(info: Any) -> Qos:
+    """One publisher's discovered QoS (a ``TopicEndpointInfo``) as rosbags' writer takes it."""
+    profile = info.qos_profile
+
+    def duration(value: Any) -> QosTime:
+        return QosTime(*divmod(value.nanoseconds, 10 ** 9))
+
+    return Qos(QosHistory[profile.history.name], profile.depth,
+               QosReliability[profile.reliability.name], QosDurability[profile.durability.name],
+               duration(profile.deadline), duration(profile.lifespan),
+               QosLiveliness[profile.liveliness.name],
+               duration(profile.liveliness_lease_duration),
+               profile.avoid_ros_namespace_conventions)
+
+
+MSG_PRIMITIVES = frozenset({
+    'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16', 'uint16', 'int32',
+    'uint32', 'int64', 'uint64', 'string', 'wstring'})
+
+
+def schema_definitions(text: str, root: str) -> dict[str, list[str]]:
+    """A ``ros2msg`` schema's definitions by type, in file order: every field or constant with
+    comments and spacing dropped and its type package-qualified (``Foo`` -> ``pkg/Foo``), so two
+    writers' texts compare by what they define.
+
+    :param root: The schema's type, ``pkg/msg/Type``.
+    """
+    definitions: dict[str, list[str]] = {}
+    for index, section in enumerate(text.split('=' * 80 + '\n')):
+        lines = section.split('\n')
+        if index == 0:
+            name = root.replace('/msg/', '/')
+        else:
+            assert lines[0].startswith('MSG: '), lines[0]
+            name = lines.pop(0)[len('MSG: '):]
+        fields = []
+        for line in lines:
+            words = line.split('#')[0].split()
+            if not words:
+                continue
+            base = re.match(r'[A-Za-z0-9_/]+', words[0]).group(0)
+            if base not in MSG_PRIMITIVES and '/' not in base:
+                words[0] = name.split('/')[0] + '/' + words[0]
+            fields.append(' '.join(words))
+        assert name not in definitions, f'{name} defined twice'
+        definitions[name] = fields
+    return definitions
+
+
+def yaml_shape(value: Any) -> Any:
+    """The structure of parsed YAML: mappings by key, lists item by item, scalars by kind."""
+    if isinstance(value, dict):
+        return {key: yaml_shape(item) for key, item in value.items()}
+    if isinstance(value, list):
+        return [yaml_shape(item) for item in value]
+    return type(value).__name__
+
+
+def topics_by_name(bag_metadata: dict[str, Any]) -> dict[str, Any]:
+    """A bag metadata map with ``topics_with_message_count`` keyed by topic name (the two
+    writers list the topics in different orders; rosbag2 reads them into a list either way)."""
+    keyed = dict(bag_metadata)
+    keyed['topics_with_message_count'] = {
+        entry['topic_metadata']['name']: entry
+        for entry in bag_metadata['topics_with_message_count']}
+    return keyed
 
 
 # ---------------------------------------------------------------------------------------------
@@ -347,6 +457,13 @@ def test_sequence_tracker_counts_gaps_per_publisher():
     assert two.missing == 2
 
 
+def test_reception_time_is_the_message_infos_received_timestamp():
+    info = {'source_timestamp': 5, 'received_timestamp': 7, 'publication_sequence_number': 1}
+    assert reception_time_ns(info) == 7
+    assert reception_time_ns({'source_timestamp': 5, 'received_timestamp': 0}) is None
+    assert reception_time_ns({}) is None  # a middleware without reception times
+
+
 # ---------------------------------------------------------------------------------------------
 # BagWriter read back by both libraries
 
@@ -409,8 +526,9 @@ def test_writer_bag_directory_is_read_by_mcap_and_rosbags(tmp_path, compression)
 
     records = metadata_records(mcap_file)
     assert len(records) == 2  # at open and at close
-    assert records[0]['rosbag2_bagfile_information']['message_count'] == 0
-    assert records[-1] == {'rosbag2_bagfile_information': info}
+    assert records[0]['message_count'] == 0  # the map itself, as rosbag2's decoder reads it
+    assert records[0]['starting_time']['nanoseconds_since_epoch'] == NO_START_NS
+    assert records[-1] == info  # metadata.yaml nests the same map, the record does not
 
     by_topic = read_with_mcap(mcap_file)
     assert len(by_topic['/encoder']) == 40 and len(by_topic['/reference']) == 10
@@ -457,7 +575,7 @@ def test_writer_refuses_to_overwrite_and_salvage_finishes_a_cut_file(tmp_path):
     assert report.bytes_dropped == 40 and report.output == cut
     assert [joint_state_index(m[3]) for m in read_with_mcap(cut)['/encoder']] == list(range(10))
     assert len(read_with_rosbags(cut)['/encoder']) == 10
-    assert metadata_records(cut)[-1]['rosbag2_bagfile_information']['message_count'] == 10
+    assert metadata_records(cut)[-1]['message_count'] == 10
 
 
 def test_salvage_rewrites_a_cut_bag_directory_in_place(tmp_path):
@@ -491,6 +609,56 @@ def test_salvage_rewrites_a_cut_bag_directory_in_place(tmp_path):
         operator = [m.metadata for m in reader.iter_metadata() if m.name == 'operator']
     assert {c.compression for c in summary.chunk_indexes} == {'zstd'}
     assert operator == [{'note': 'kept'}]
+
+
+def test_metadata_yaml_of_a_crashed_bag_directory_tells_what_its_file_holds(tmp_path):
+    """metadata.yaml is replaced at every flush, never ahead of the file: a recorder killed
+    mid-recording leaves one that describes the flushed file. (It was written at open and at
+    close only, and a crashed bag claimed 0 messages and no topics until salvage() ran.)"""
+    now = [0.0]
+    bag = tmp_path / 'live'
+    writer = BagWriter(bag, flush_period_s=1.0, monotonic=lambda: now[0])
+
+    def info(directory: Path) -> dict[str, Any]:
+        text = (directory / 'metadata.yaml').read_text()
+        return yaml.safe_load(text)[METADATA_YAML_KEY]
+
+    assert info(bag)['message_count'] == 0 and info(bag)['topics_with_message_count'] == []
+    writer.add_topic('/encoder', JOINT_STATE)
+    writer.add_topic('/reference', JOINT_TRAJECTORY)
+    for index in range(5):
+        writer.write('/encoder', to_cdr(joint_state(index)), log_time_ns=1000 + index,
+                     publish_time_ns=index)
+    assert info(bag)['message_count'] == 0  # nothing flushed yet: it does not run ahead
+    now[0] = 1.0  # the flush period has passed: this write flushes
+    writer.write('/reference', to_cdr(trajectory(0)), log_time_ns=1005, publish_time_ns=5)
+    for index in range(5, 8):  # buffered when the recorder is killed
+        writer.write('/encoder', to_cdr(joint_state(index)), log_time_ns=1001 + index,
+                     publish_time_ns=index)
+    crashed = tmp_path / 'crashed'
+    shutil.copytree(bag, crashed)  # what SIGKILL would leave now
+
+    expected = {'/encoder': 5, '/reference': 1}
+    left = info(crashed)
+    assert left['message_count'] == 6 == left['files'][0]['message_count']
+    assert {t['topic_metadata']['name']: t['message_count']
+            for t in left['topics_with_message_count']} == expected
+    assert left['starting_time']['nanoseconds_since_epoch'] == 1000
+    assert left['duration']['nanoseconds'] == 5
+    assert left['relative_file_paths'] == ['live_0.mcap']
+    prefix = read_prefix(crashed / 'live_0.mcap')
+    assert len(prefix) == 6  # exactly what metadata.yaml says the file holds
+    assert not (crashed / 'metadata.yaml.tmp').exists()  # replaced by renaming
+
+    (crashed / 'metadata.yaml.tmp').write_text('rosbag2_bagfile_info')  # killed mid-replace
+    report = salvage(crashed)  # still needed: it makes the MCAP file itself finished
+    assert (report.message_count, report.topics) == (6, expected)
+    assert info(crashed)['message_count'] == 6
+    assert sorted(p.name for p in crashed.iterdir()) == ['live_0.mcap', 'metadata.yaml']
+    assert {t: len(m) for t, m in read_with_rosbags(crashed).items()} == expected
+
+    writer.close()
+    assert info(bag)['message_count'] == 9
 
 
 # ---------------------------------------------------------------------------------------------
@@ -639,6 +807,149 @@ def test_recorder_log_time_is_sim_time_under_use_sim_time(tmp_path):
     assert all(m[2].publish_time > sim_ns * 10 for m in encoder)  # wall-clock source stamps
 
 
+def test_recorder_log_time_is_the_dds_reception_time(tmp_path, domain_id):
+    """Without sim time the log time is when DDS received the message (rosbag2 takes the
+    message info's received_timestamp), not the node clock read in the callback: here that
+    clock is frozen at 1 s after the epoch, as if every callback had run arbitrarily late."""
+    path = tmp_path / 'received.mcap'
+    frozen_ns = 10 ** 9
+    with ros_domain(domain_id) as context:
+        recorder = RecorderNode(context=context, parameter_overrides=[
+            Parameter('output', value=str(path)), Parameter('topics', value=['/encoder'])])
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(recorder)
+        talker = Talker(context, {'/encoder': JointState}, executor)
+        try:
+            talker.wait_for_subscribers('/encoder')
+            recorder.get_clock = lambda: FrozenClock(frozen_ns)
+            before_ns = time.time_ns()
+            for index in range(5):
+                talker.publish('/encoder', joint_state(index))
+            assert spin_until(executor, lambda: '/encoder' in recorder.stats()
+                              and recorder.stats()['/encoder'].message_count == 5)
+            after_ns = time.time_ns()
+            recorder.destroy_node()
+        finally:
+            talker.close()
+            executor.shutdown()
+    encoder = read_with_mcap(path)['/encoder']
+    assert [joint_state_index(m[3]) for m in encoder] == list(range(5))
+    for _, _, message, _ in encoder:  # DDS stamps both on the system clock, time.time_ns()'s
+        assert message.log_time != frozen_ns
+        assert before_ns <= message.publish_time <= message.log_time <= after_ns
+
+
+def test_recorder_bag_matches_the_bag_rosbags_writes_of_the_same_topics(tmp_path, domain_id):
+    """A second rosbag2 writer as the oracle: the same topics, received by a second raw
+    subscription, are written by rosbags' own MCAP storage (version 9), and what rosbag2 reads
+    is compared field by field: the rosbag2 metadata record (top-level keys, nesting, values),
+    schemas, channels and their QoS, metadata.yaml. The differences that remain are asserted as
+    such and named in docs/recording.md."""
+    topics = {'/encoder': JointState, '/reference': JointTrajectory,
+              '/diagnostics': DiagnosticArray}
+    type_names = {'/encoder': JOINT_STATE, '/reference': JOINT_TRAJECTORY,
+                  '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray'}
+    expected = {'/encoder': 12, '/reference': 4, '/diagnostics': 2}
+    ours, theirs = tmp_path / 'ours', tmp_path / 'theirs'
+    received: dict[str, list[tuple[bytes, dict[str, Any]]]] = {topic: [] for topic in topics}
+
+    def on_raw(topic: str, data: bytes, info: dict[str, Any]) -> None:
+        received[topic].append((data, info))
+
+    with ros_domain(domain_id) as context:
+        recorder = RecorderNode(context=context, parameter_overrides=[
+            Parameter('output', value=str(ours)), Parameter('topics', value=list(topics))])
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(recorder)
+        talker = Talker(context, topics, executor)
+        for topic, msg_type in topics.items():  # the second recorder's subscriptions
+            talker.node.create_subscription(msg_type, topic, functools.partial(on_raw, topic),
+                                            QoSProfile(depth=1000), raw=True)
+        try:
+            talker.wait_for_subscribers(*topics, count=2)
+            for index in range(12):
+                talker.publish('/encoder', joint_state(index))
+                if index % 3 == 0:
+                    talker.publish('/reference', trajectory(index // 3))
+                if index % 6 == 0:
+                    talker.publish('/diagnostics', DiagnosticArray(status=[DiagnosticStatus(
+                        level=DiagnosticStatus.WARN, name='plant', message=f'sample {index}',
+                        values=[KeyValue(key='index', value=str(index))])]))
+            assert spin_until(executor, lambda: {
+                t: s.message_count for t, s in recorder.stats().items()} == expected
+                and {t: len(m) for t, m in received.items()} == expected)
+            offered = {topic: [rosbags_qos(info)
+                               for info in recorder.get_publishers_info_by_topic(topic)]
+                       for topic in topics}
+            recorder.destroy_node()
+        finally:
+            talker.close()
+            executor.shutdown()
+    with RosbagsWriter(theirs, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        for topic in topics:
+            connection = writer.add_connection(topic, type_names[topic], typestore=JAZZY_TYPES,
+                                               offered_qos_profiles=offered[topic])
+            for data, info in received[topic]:
+                writer.write(connection, info['received_timestamp'], data)
+    ours_file, theirs_file = ours / 'ours_0.mcap', theirs / 'theirs.mcap'
+
+    # The rosbag2 record: rosbag2's decoder reads node['version'] ... at the top level.
+    ours_record, theirs_record = metadata_records(ours_file)[-1], metadata_records(theirs_file)[-1]
+    assert 'version' in theirs_record and 'version' in ours_record, list(ours_record)
+    ours_map, theirs_map = topics_by_name(ours_record), topics_by_name(theirs_record)
+    assert (ours_map.pop('custom_data'), theirs_map.pop('custom_data')) == ({}, None)
+    assert theirs_map.pop('ros_distro') == 'rosbags' and ours_map.pop('ros_distro')
+    assert ours_map.pop('relative_file_paths') == ['ours_0.mcap']  # rosbag2's file name
+    assert theirs_map.pop('relative_file_paths') == ['theirs.mcap']
+    assert yaml_shape(ours_map) == yaml_shape(theirs_map)
+    for key in ('version', 'storage_identifier', 'message_count', 'compression_format',
+                'compression_mode'):
+        assert ours_map[key] == theirs_map[key], key
+    # Name, type, serialization format, offered QoS, type hash and count of every topic.
+    assert ours_map['topics_with_message_count'] == theirs_map['topics_with_message_count']
+
+    # metadata.yaml: the same map, under its one top key.
+    ours_yaml = yaml.safe_load((ours / 'metadata.yaml').read_text())
+    theirs_yaml = yaml.safe_load((theirs / 'metadata.yaml').read_text())
+    assert list(ours_yaml) == list(theirs_yaml) == [METADATA_YAML_KEY]
+    assert ours_yaml[METADATA_YAML_KEY] == ours_record
+    assert theirs_yaml[METADATA_YAML_KEY] == theirs_record
+
+    summaries = {}
+    for name, path in (('ours', ours_file), ('theirs', theirs_file)):
+        with open(path, 'rb') as stream:
+            reader = make_reader(stream)
+            assert reader.get_header().profile == 'ros2'
+            summaries[name] = reader.get_summary()
+    # Schemas: one per type, the same name, encoding and definitions (comments aside).
+    ours_schemas = {s.name: s for s in summaries['ours'].schemas.values()}
+    theirs_schemas = {s.name: s for s in summaries['theirs'].schemas.values()}
+    assert sorted(ours_schemas) == sorted(theirs_schemas) == sorted(type_names.values())
+    for name, schema in ours_schemas.items():
+        assert schema.encoding == theirs_schemas[name].encoding == 'ros2msg'
+        assert schema_definitions(schema.data.decode(), name) == schema_definitions(
+            theirs_schemas[name].data.decode(), name)
+    # Channels: cdr, the same schema, the same offered QoS; rosbag2 adds topic_type_hash.
+    ours_channels = {c.topic: c for c in summaries['ours'].channels.values()}
+    theirs_channels = {c.topic: c for c in summaries['theirs'].channels.values()}
+    assert sorted(ours_channels) == sorted(theirs_channels) == sorted(topics)
+    for topic, channel in ours_channels.items():
+        other = theirs_channels[topic]
+        assert channel.message_encoding == other.message_encoding == 'cdr'
+        assert (summaries['ours'].schemas[channel.schema_id].name
+                == summaries['theirs'].schemas[other.schema_id].name == type_names[topic])
+        assert set(other.metadata) == {'offered_qos_profiles'}
+        assert set(channel.metadata) == {'offered_qos_profiles', 'topic_type_hash'}
+        assert yaml.safe_load(channel.metadata['offered_qos_profiles']) == yaml.safe_load(
+            other.metadata['offered_qos_profiles'])
+        assert channel.metadata['topic_type_hash'] == theirs_map['topics_with_message_count'][
+            topic]['topic_metadata']['type_description_hash']
+    # The messages: the same CDR bytes, exactly as DDS delivered them.
+    ours_data = {t: [m[2].data for m in ms] for t, ms in read_with_mcap(ours_file).items()}
+    theirs_data = {t: [m[2].data for m in ms] for t, ms in read_with_mcap(theirs_file).items()}
+    assert ours_data == theirs_data
+
+
 # ---------------------------------------------------------------------------------------------
 # The recorder as a separate process: SIGKILL, SIGINT, SIGTERM
 
@@ -708,7 +1019,7 @@ def test_signal_finishes_the_bag_with_a_summary(tmp_path, signal_number, compres
         'zstd' if compression == 'zstd' else ''}
     info = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
     assert info['message_count'] == 25
-    assert metadata_records(mcap_file)[-1]['rosbag2_bagfile_information'] == info
+    assert metadata_records(mcap_file)[-1] == info
     by_topic = read_with_rosbags(bag)
     assert [joint_state_index(m[2]) for m in by_topic['/encoder']] == list(range(20))
     for index, (_, _, decoded) in enumerate(by_topic['/reference']):

@@ -22,6 +22,10 @@ __all__ = [
 #: rmw's infinite duration split as rosbag2 writes it: (sec, nsec).
 INFINITE_DURATION = (9223372036, 854775807)
 
+# libyaml's emitter when PyYAML has it: the same text, in half the time (the bag writer dumps
+# its metadata at every flush of a bag directory).
+_SAFE_DUMPER = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)
+
 
 @dataclasses.dataclass(frozen=True)
 class OfferedQos:
@@ -61,7 +65,7 @@ class OfferedQos:
 
 def dump_yaml(data: Any) -> str:
     """Block-style YAML with keys in insertion order (as yaml-cpp emits rosbag2's nodes)."""
-    return yaml.safe_dump(data, sort_keys=False, default_flow_style=False)
+    return yaml.dump(data, Dumper=_SAFE_DUMPER, sort_keys=False, default_flow_style=False)
 
 
 def qos_profiles_to_yaml(profiles: Sequence[OfferedQos]) -> str:

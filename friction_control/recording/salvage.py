@@ -244,6 +244,8 @@ def salvage(
             os.replace(staging / source_file.name, source_file)
             os.replace(staging / 'metadata.yaml', source / 'metadata.yaml')
             shutil.rmtree(staging)
+            # A crash while the writer replaced metadata.yaml can leave its temporary file.
+            (source / 'metadata.yaml.tmp').unlink(missing_ok=True)
         else:
             os.replace(target, source)
         result_path = source

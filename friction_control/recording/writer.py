@@ -9,11 +9,15 @@ what rosbag2's MCAP storage plugin writes (see ``ROSBAG2_MCAP.md``):
   ``offered_qos_profiles`` (rosbag2's YAML list, :mod:`friction_control.recording.offered_qos`) and
   ``topic_type_hash`` (``RIHS01_...``);
 * messages with log time = receive time, publish time = source timestamp, sequence 0;
-* a ``rosbag2`` metadata record (``serialized_metadata``) at open and again at close, and, for a
-  bag directory, a version-9 ``metadata.yaml`` beside ``<name>_0.mcap``;
+* a ``rosbag2`` metadata record (``serialized_metadata``: the bag metadata map itself, keys
+  ``version`` ... ``ros_distro`` at the top level, as rosbag2's decoder reads it) at open and
+  again at close, and, for a bag directory, a version-9 ``metadata.yaml`` beside
+  ``<name>_0.mcap`` (the same map under ``rosbag2_bagfile_information``);
 * chunked, indexed files with a summary, chunks uncompressed or zstd, and a periodic flush so a
   killed recorder loses at most one flush period (:mod:`friction_control.recording.salvage`
-  finishes such a truncated file).
+  finishes such a truncated file); ``metadata.yaml`` is rewritten, atomically, at every flush,
+  so after a crash it describes what the file held at the last flush instead of an empty bag
+  (rosbag2 writes it only at close).
 """
 
 from __future__ import annotations
@@ -38,6 +42,8 @@ __all__ = [
     'BagWriter',
     'COMPRESSIONS',
     'DEFAULT_CHUNK_SIZE',
+    'METADATA_YAML_KEY',
+    'NO_START_NS',
     'SequenceTracker',
     'TopicStats',
 ]
@@ -50,6 +56,10 @@ DEFAULT_CHUNK_SIZE = 786432
 COMPRESSIONS = ('none', 'zstd')
 #: Free-form library string of the MCAP header (no reader checks it).
 LIBRARY = f'friction_control bag writer (mcap-python {mcap.__version__})'
+#: Top key of ``metadata.yaml``; the MCAP ``rosbag2`` record holds the map without it.
+METADATA_YAML_KEY = 'rosbag2_bagfile_information'
+#: ``starting_time`` of a bag without messages (rosbag2's ``time_point::max()``).
+NO_START_NS = 2 ** 63 - 1
 
 # rmw reports this when the middleware has no publication sequence numbers.
 _SEQUENCE_UNSUPPORTED = 2 ** 64 - 1
@@ -148,7 +158,9 @@ class BagWriter:
     ``metadata.yaml``. Everything written is flushed to the operating system at least every
     ``flush_period_s`` (checked on each write; a timer should call :meth:`flush` or
     :meth:`flush_if_due` to cover quiet periods), so a killed process leaves a readable prefix
-    that :func:`friction_control.recording.salvage.salvage` can finish.
+    that :func:`friction_control.recording.salvage.salvage` can finish. Each flush of a bag
+    directory also replaces ``metadata.yaml`` (when its content changed) with what the flushed
+    file holds, so a crash never leaves it claiming an empty bag, nor more than the file has.
     """
 
     def __init__(
@@ -200,6 +212,8 @@ class BagWriter:
         self._end_ns: int | None = None
         self._message_count = 0
         self._closed = False
+        # (messages, topics) that metadata.yaml describes; None before it is first written.
+        self._metadata_yaml_state: tuple[int, int] | None = None
         self._stream: BinaryIO = open(self._mcap_path, 'wb')
         self._writer = Writer(
             self._stream,
@@ -214,9 +228,7 @@ class BagWriter:
         )
         self._writer.start(profile='ros2', library=LIBRARY)
         self._add_bag_metadata_record()
-        if self._bag_directory is not None:
-            self._write_metadata_yaml()
-        self._flush_locked()
+        self._flush_locked()  # also writes metadata.yaml: a bag of no messages, for now
 
     @property
     def _metadata_path(self) -> Path | None:
@@ -327,7 +339,7 @@ class BagWriter:
 
         :param topic: A topic registered with :meth:`add_topic`.
         :param data: The CDR bytes exactly as received.
-        :param log_time_ns: Receive time (the recorder's clock, sim time under use_sim_time).
+        :param log_time_ns: Receive time (DDS reception time; sim time under use_sim_time).
         :param publish_time_ns: The publisher's source timestamp.
         :param publication_sequence_number: For gap detection; ``None`` skips it.
         :raises KeyError: If the topic has no channel.
@@ -399,8 +411,7 @@ class BagWriter:
             finally:
                 self._stream.close()
                 self._closed = True
-            if self._bag_directory is not None:
-                self._write_metadata_yaml()
+            self._write_metadata_yaml()
 
     def __enter__(self) -> 'BagWriter':
         """Use as a context manager that closes the bag."""
@@ -411,12 +422,18 @@ class BagWriter:
         self.close()
 
     def metadata(self) -> dict[str, Any]:
-        """Build the bag information rosbag2 stores (``rosbag2_bagfile_information``) now."""
+        """Build rosbag2's bag metadata map (``BagMetadata``) as it stands now.
+
+        This map itself, keys at the top level, is the ``serialized_metadata`` of the MCAP
+        ``rosbag2`` record (rosbag2's decoder starts at ``node["version"]``); ``metadata.yaml``
+        nests it under :data:`METADATA_YAML_KEY`. Without messages ``starting_time`` is
+        :data:`NO_START_NS`, as in rosbag2's record at open.
+        """
         with self._lock:
-            start = self._start_ns or 0
+            start = NO_START_NS if self._start_ns is None else self._start_ns
             duration = 0 if self._start_ns is None else self._end_ns - self._start_ns
             file_name = self._mcap_path.name
-            return {'rosbag2_bagfile_information': {
+            return {
                 'version': BAG_METADATA_VERSION,
                 'storage_identifier': 'mcap',
                 'duration': {'nanoseconds': duration},
@@ -447,7 +464,7 @@ class BagWriter:
                 }],
                 'custom_data': {},
                 'ros_distro': self._ros_distro,
-            }}
+            }
 
     def _check_open(self) -> None:
         if self._closed:
@@ -458,10 +475,18 @@ class BagWriter:
             'rosbag2', {'serialized_metadata': dump_yaml(self.metadata())})
 
     def _write_metadata_yaml(self) -> None:
-        _write_text_atomically(self._metadata_path, dump_yaml(self.metadata()))
+        """Replace ``metadata.yaml`` with the metadata now, unless it says that already."""
+        state = (self._message_count, len(self._topics))
+        if self._metadata_path is None or state == self._metadata_yaml_state:
+            return
+        text = dump_yaml({METADATA_YAML_KEY: self.metadata()})
+        _write_text_atomically(self._metadata_path, text)
+        self._metadata_yaml_state = state
 
     def _flush_locked(self) -> None:
+        """Hand the file to the OS, then describe it in ``metadata.yaml`` (never ahead of it)."""
         self._writer.flush()
+        self._write_metadata_yaml()
         self._last_flush = self._monotonic()
 
     def _flush_if_due_locked(self) -> bool:
