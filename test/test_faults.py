@@ -2,9 +2,8 @@
 malformed messages and malformed parameter files.
 
 Every node runs as its own OS process (:class:`friction_control.commands.rigs.pipeline.Rig`, the
-runner's
-command lines), in realtime mode where the fault is about time, with the recorder writing an
-MCAP file; the assertions read the recording (ground truth, commands, controller state), the
+runner's command lines), in realtime mode where the fault is about time, with the recorder writing
+an MCAP file; the assertions read the recording (ground truth, commands, controller state), the
 node logs and the exit codes. Durations are short; nothing asserts wall time.
 """
 from __future__ import annotations
@@ -91,13 +90,29 @@ def _run_realtime(tmp_path: Path, domain_id: int, duration: float, name: str,
 
 # -- a killed controller -----------------------------------------------------------------------
 def _recorded_rig(tmp_path: Path, domain_id: int, duration: float,
-                  collect: bool = False) -> tuple[Rig, Path]:
-    """A realtime rig of the standard nodes plus a recorder writing ``tmp_path/run.mcap``."""
+                  collect: bool = False, exit_at_end: bool | None = False) -> tuple[Rig, Path]:
+    """A realtime rig of the standard nodes plus a recorder writing ``tmp_path/run.mcap``
+    (``exit_at_end`` None: the nodes exit by themselves at the end, as under ``run``)."""
     out = tmp_path / 'run.mcap'
     rig = Rig(SCENARIO, mode='realtime', duration=duration, domain_id=domain_id,
-              log_dir=tmp_path, collect=collect)
+              log_dir=tmp_path, collect=collect, exit_at_end=exit_at_end)
     rig.standard(record=out)
     return rig, out
+
+
+EXIT_S = 90.0
+"""Bound on the nodes exiting by themselves after the plant's end (the recorder waits for a
+SIGKILLed node's DDS lease to run out): never a timing assertion."""
+
+
+def _exited_by_themselves(rig: Rig) -> dict[str, int]:
+    """Wait (bounded) for every node to exit without a signal; their codes, asserted 0."""
+    codes = rig.exited(EXIT_S)
+    running = [name for name in rig.procs if name not in codes]
+    assert not running, f'not exited {EXIT_S:g} s after the end: {running}\n' + ''.join(
+        f'--- {name}:\n{rig.log(name)[-2000:]}\n' for name in running)
+    assert all(code == 0 for code in codes.values()), _unclean(rig, codes)
+    return codes
 
 
 RECOVERY_S = 6.0
@@ -109,19 +124,25 @@ def test_controller_killed_and_restarted(tmp_path: Path, domain_id: int) -> None
     """Kill -9 the controller mid-run: the plant zeroes the force within its command timeout
     and keeps publishing, the recorder keeps recording; a restarted controller starts from
     fresh samples (estimate right from its first differences, no force spike) and tracking
-    recovers."""
+    recovers. No node ends early for it (``exit_at_end``): each exits 0 by itself after the
+    plant's end, the restarted controller, which never saw the plant's first sample, by its
+    fallback (the plant gone from the graph)."""
     duration = 30.0
-    rig, out = _recorded_rig(tmp_path, domain_id, duration)
+    rig, out = _recorded_rig(tmp_path, domain_id, duration, exit_at_end=None)
     with rig:
         rig.start()
         assert rig.wait_stepping(STARTUP_S)
         rig.spin(3.0)
         assert rig.kill('controller') == -signal.SIGKILL
         rig.spin(2.0)  # > command_timeout_s: the plant must have zeroed the force
+        assert all(rig.alive(name) for name in ('plant', 'reference', 'recorder'))
         rig.start('controller')
+        # (spin_until fails should a node exit before the plant is done.)
         assert rig.wait_done(STARTUP_S + 3 * duration), rig.log('plant')[-2000:]
-        codes = rig.stop()
+        codes = _exited_by_themselves(rig)
+        codes.update(rig.stop())
     assert _clean(codes), _unclean(rig, codes)
+    assert log_lines(rig.log('controller'), r'run over: no node has published /encoder')
     rec = recorded(out)
     stamps, truth = _series(rec, '/plant/ground_truth')
     # The plant never stopped publishing and the recorder never stopped recording (it may
@@ -170,6 +191,36 @@ def test_controller_killed_and_restarted(tmp_path: Path, domain_id: int) -> None
     errs = [abs(named(rec['/controller/state'][s])['tracking_error']) for s in after]
     assert _tracking_rms(rec, t_back + RECOVERY_S) < min(0.2, 0.1 * max(errs[:20]))
     assert _truth_finite(rec)
+
+
+def test_plant_killed_and_restarted_the_others_wait_for_its_end(tmp_path: Path,
+                                                                domain_id: int) -> None:
+    """Kill -9 the plant mid-run and start it again: controller, reference and recorder do not
+    take the killed plant's unfinished run for the end (``exit_at_end``); they follow the
+    restarted plant, which runs its whole scenario again, answered and recorded, and exit 0
+    by themselves after its end."""
+    duration = 6.0
+    rig, out = _recorded_rig(tmp_path, domain_id, duration, exit_at_end=None)
+    with rig:
+        rig.start()
+        assert rig.wait_stepping(STARTUP_S)
+        rig.spin(2.0)
+        assert rig.kill('plant') == -signal.SIGKILL
+        rig.spin(1.0)
+        assert all(rig.alive(name) for name in ('controller', 'reference', 'recorder'))
+        rig.start('plant')
+        # (spin_until fails should a node exit before the restarted plant is done.)
+        assert rig.wait_done(STARTUP_S + 3 * duration), rig.log('plant')[-2000:]
+        codes = _exited_by_themselves(rig)
+    assert set(codes) == {'plant', 'controller', 'reference', 'recorder'}, codes
+    assert log_lines(rig.log('controller'), r'run over: answered the last sample')
+    assert log_lines(rig.log('reference'), r"run over: the plant's last sample")
+    rec = recorded(out)
+    stamps = np.array(sorted(rec['/plant/ground_truth']), dtype=np.int64)
+    restarted = stamps[int(np.argmax(np.diff(stamps))) + 1:]  # after the outage
+    n = int(round(duration * 1e9 / PERIOD_NS))
+    assert len(restarted) == n + 1 and _contiguous(restarted), len(restarted)
+    assert all(int(s) in rec['/force_command'] for s in restarted), 'unanswered samples'
 
 
 # -- a lossy encoder link ----------------------------------------------------------------------
@@ -269,6 +320,7 @@ def _inject(tmp_path: Path, domain_id: int, commands: list, samples: list,
             rounds: int = 5) -> tuple[Rig, dict[str, int], dict]:
     """A realtime run into which ``commands`` and encoder ``samples`` are published
     ``rounds`` times while the loop runs."""
+    from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
     from friction_control.nodes.qos import QOS
@@ -276,24 +328,31 @@ def _inject(tmp_path: Path, domain_id: int, commands: list, samples: list,
     duration = 8.0
     rig, out = _recorded_rig(tmp_path, domain_id, duration, collect=True)
     with rig:
-        cmd_pub = rig.collector.create_publisher(JointState, '/force_command', QOS)
-        enc_pub = rig.collector.create_publisher(JointState, '/encoder', QOS)
-        rig.start()
-        assert rig.wait_stepping(STARTUP_S)
-        # Inject only once DDS has matched the injectors with the plant (commands), the
-        # controller (samples), the recorder and the collector itself: a volatile topic drops
-        # what is sent before.
-        assert rig.spin_until(lambda: cmd_pub.get_subscription_count() >= 3
-                              and enc_pub.get_subscription_count() >= 3, STARTUP_S)
-        for _ in range(rounds):
-            for _, make in commands:
-                cmd_pub.publish(make())
-                rig.spin(0.02)
-            for _, make in samples:
-                enc_pub.publish(make())
-                rig.spin(0.02)
-        assert rig.wait_done(STARTUP_S + 3 * duration), rig.log('plant')[-2000:]
-        codes = rig.stop()
+        # The injectors are a node of their own: the plant takes a node publishing
+        # /force_command for a controller, not for one of the recording readers it waits for.
+        injector = Node('injector', context=rig.context)
+        try:
+            cmd_pub = injector.create_publisher(JointState, '/force_command', QOS)
+            enc_pub = injector.create_publisher(JointState, '/encoder', QOS)
+            rig.start()
+            assert rig.wait_stepping(STARTUP_S)
+            # Inject only once DDS has matched the injectors with the plant (commands), the
+            # controller (samples), the recorder and the collector: a volatile topic drops
+            # what is sent before.
+            assert rig.spin_until(lambda: cmd_pub.get_subscription_count() >= 3
+                                  and enc_pub.get_subscription_count() >= 3, STARTUP_S)
+            for _ in range(rounds):
+                for _, make in commands:
+                    cmd_pub.publish(make())
+                    rig.spin(0.02)
+                for _, make in samples:
+                    enc_pub.publish(make())
+                    rig.spin(0.02)
+            assert rig.wait_done(STARTUP_S + 3 * duration), rig.log('plant')[-2000:]
+            codes = rig.stop()
+        finally:
+            injector.destroy_node()
+    assert 'started after' not in rig.log('plant'), 'the plant missed a recording reader'
     return rig, codes, recorded(out)
 
 

@@ -134,3 +134,18 @@ def test_a_module_outside_every_layer_is_reported(tmp_path: Path):
     (pkg / '__init__.py').write_text('')
     (pkg / 'helpers.py').write_text('import os\n')
     assert any('in no layer' in p for p in violations(tmp_path))
+
+
+def test_run_children_import_this_package_from_any_directory(tmp_path: Path):
+    """``run`` puts the folder that holds the package on its nodes' PYTHONPATH; after the move
+    into layer folders a path computed from the module's own place must still name it."""
+    import subprocess
+    import sys
+
+    from friction_control.commands.run import child_environment
+    env = child_environment(domain_id=0, log_dir=tmp_path)
+    proc = subprocess.run([sys.executable, '-c', 'import friction_control; '
+                           'print(friction_control.__file__)'], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert Path(proc.stdout.strip()).resolve() == REPO / PACKAGE / '__init__.py'

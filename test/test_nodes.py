@@ -172,7 +172,7 @@ def test_stability_is_checked_by_the_core(ros_context: Any) -> None:
 
 
 @pytest.mark.parametrize('overrides, words', [
-    ({'g1': 2}, ('g1', 'type')),               # a YAML int for a float
+    ({'g1': True}, ('g1', 'number')),          # a bool for a float
     ({'g1': -1.0}, ('g1',)),                   # out of range
     ({'law': 'bogus'}, ('law', 'one of')),     # not a choice
     ({'measure_velocity': False}, ('position_only',)),  # full_state needs a velocity sensor
@@ -206,7 +206,7 @@ def test_unknown_overrides_are_named_and_known_ones_are_not(
 
 @pytest.mark.parametrize('text, words', [
     ('/**:\n  ros__parameters:\n    mass_kg: [1.0\n', ('params',)),        # not YAML
-    ('controller:\n  ros__parameters:\n    g1: 2\n', ('g1',)),             # int for float
+    ('controller:\n  ros__parameters:\n    g1: fast\n', ('g1', 'number')),  # not a number
     ('/**:\n  ros__parameters:\n    mass_kg: -1.0\n', ('mass_kg',)),       # out of range
     ('controller:\n  ros__parameters:\n    law: bogus\n', ('law', 'one of')),
 ])

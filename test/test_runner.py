@@ -62,15 +62,17 @@ def test_run_as_processes_equals_simulate(tmp_path: Path, node_env: dict[str, st
 
 
 def test_a_node_that_dies_fails_the_run(tmp_path: Path, node_env: dict[str, str]) -> None:
-    """A YAML int for a float passes the offline check but rclpy rejects it in the node."""
-    text = scenario_path('paper_fig3_full_state').read_text().replace('g1: 2.0', 'g1: 2')
-    assert 'g1: 2\n' in text
-    path = tmp_path / 'int_gain.yaml'
+    """A CPU this machine lacks passes the offline check (a list of CPU numbers) but the node
+    refuses it when it pins itself."""
+    text = scenario_path('paper_fig3_full_state').read_text().replace(
+        '    g1: 2.0\n', '    g1: 2.0\n    cpu_affinity: [999]\n')
+    assert 'cpu_affinity: [999]' in text
+    path = tmp_path / 'missing_cpu.yaml'
     path.write_text(text)
     proc = run([str(path), '--duration', '2', '--log-dir', str(tmp_path / 'logs')], node_env)
     assert proc.returncode == 1, proc.stderr
     assert 'node controller exited with code 2' in proc.stderr, proc.stderr
-    assert "parameter g1: Trying to set parameter 'g1'" in proc.stderr  # tail of its log
+    assert 'cpu_affinity [999]: CPU [999] not available' in proc.stderr  # tail of its log
 
 
 def test_a_bad_scenario_is_rejected_before_starting(tmp_path: Path,
@@ -87,9 +89,14 @@ def test_out_starts_the_recorder(tmp_path: Path, node_env: dict[str, str]) -> No
     proc = run([str(scenario_path('paper_fig3_full_state')), '--duration', '1', '--json',
                 '--out', str(out)], node_env)
     assert proc.returncode == 0, proc.stderr
-    assert json.loads(proc.stdout)['output'] == str(out)
+    metrics = json.loads(proc.stdout)
+    assert metrics['output'] == str(out)
     assert out.stat().st_size > 0
     assert (tmp_path / 'runs' / 'short.logs' / 'recorder.log').exists()
+    # Issue 13, item 7: every node, the recorder too, exited 0 by itself (exit_at_end).
+    assert metrics['exit_codes'] == {'recorder': 0, 'reference': 0, 'controller': 0,
+                                     'plant': 0}, proc.stderr
+    assert metrics['stopped_by_signal'] == [], proc.stderr
 
 
 @pytest.mark.skipif(len(__import__('os').sched_getaffinity(0)) < 2

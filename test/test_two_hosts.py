@@ -4,10 +4,9 @@ namespace dropped at random (nftables ``numgen random mod 100 < 5 drop``).
 
 DDS must really cross the veth (Fast DDS restricted to UDPv4, so no shared-memory shortcut;
 the drop rule's counters prove the traffic and the loss), reliable topics must repair every
-loss (a short heartbeat period, :func:`friction_control.testing.faults.write_fastdds_profile`),
-and a
-lockstep run must then be what the offline simulation is, sample for sample. Needs root,
-``ip`` and ``nft``; elsewhere it skips and says why. Namespaces are removed in ``finally``.
+loss (a short heartbeat period, :func:`friction_control.testing.faults.write_fastdds_profile`), and
+a lockstep run must then be what the offline simulation is, sample for sample. Needs root, ``ip``
+and ``nft``; elsewhere it skips and says why. Namespaces are removed in ``finally``.
 """
 from __future__ import annotations
 

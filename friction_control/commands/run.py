@@ -5,10 +5,12 @@
 exactly as ``ros2 run`` would (``python -m friction_control.nodes.<x>_node --ros-args
 --params-file <scenario> -p timing_mode:=... -p use_sim_time:=...``) in an isolated domain with
 localhost-only discovery, collects what they publish with a small node of its own
-(:class:`Collector`), stops them with SIGINT once the plant has done ``duration_s``, and prints
-the same metrics as ``simulate``. With ``--out`` and the recorder installed, a fourth process
-records the run into that file. Node output goes to ``<log dir>/<node>.log``; the log directory
-is printed (``<out>.logs/`` with ``--out``, else a fresh temporary directory).
+(:class:`Collector`), waits for them to exit by themselves once the plant has done
+``duration_s`` (``exit_at_end``; SIGINT after a bound, or at once when the scenario sets it
+false), reports their exit codes and prints the same metrics as ``simulate``. With ``--out``
+and the recorder installed, a fourth process records the run into that file. Node output goes
+to ``<log dir>/<node>.log``; the log directory is printed (``<out>.logs/`` with ``--out``, else
+a fresh temporary directory).
 """
 from __future__ import annotations
 
@@ -42,6 +44,15 @@ NODES = ('reference', 'controller', 'plant')
 """Started in this order; the plant waits for the others anyway."""
 SIGINT_WAIT_S = 10.0
 """Wall time a node gets to stop after SIGINT before SIGTERM, then as long before SIGKILL."""
+EXIT_WAIT_S = 30.0
+"""Wall time, beyond the plant's ``lockstep_timeout_s``, the nodes get to exit by themselves
+after the run (``exit_at_end``) before they are stopped with SIGINT: the plant's wait for its
+last answer and every node's for its readers' acknowledgements (5 s), the controller's and
+reference's fallback (5 s without the plant), the recorder's 1 s of quiet, the teardowns."""
+DRAIN_QUIET_S = 0.2
+"""After the run, the collector takes messages until none came for this long (wall s)."""
+DRAIN_MAX_S = 5.0
+"""Longest time the collector takes messages after the run (wall s)."""
 FIRST_SAMPLE_MARGIN_S = 60.0
 """Wall time, beyond the plant's startup_timeout_s, for processes to start and match."""
 STALL_S = 10.0
@@ -113,19 +124,24 @@ class Recording:
 def make_collector(context: Any, recording: Recording | None = None) -> Any:
     """A node that subscribes (reliably) to every topic and fills a :class:`Recording`.
 
-    Its callbacks only store the raw CDR bytes (as the recorder does); messages are decoded
-    in :meth:`decode` once the run is over. A Python callback that decoded and parsed five
-    topics at lockstep speed fell behind the plant on two loaded cores until the reader's
-    history overflowed; storing bytes keeps up. Built lazily so that importing this module
-    (for ``--help``) does not import rclpy.
+    It also subscribes to ``/clock`` and ``/diagnostics``, whose messages it drops: the plant
+    counts a recording reader (``wait_for_recorders``) only once it is subscribed to every
+    topic of the run. Its callbacks only store the raw CDR bytes (as the recorder does);
+    messages are decoded in :meth:`decode` once the run is over. A Python callback that
+    decoded and parsed five topics at lockstep speed fell behind the plant on two loaded cores
+    until the reader's history overflowed; storing bytes keeps up. Built lazily so that
+    importing this module (for ``--help``) does not import rclpy.
     """
+    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.node import Node
     from rclpy.serialization import deserialize_message
+    from rosgraph_msgs.msg import Clock as ClockMsg
     from sensor_msgs.msg import JointState
     from trajectory_msgs.msg import JointTrajectory
 
-    from friction_control.interface import (COMMAND_TOPIC, CONTROLLER_STATE_TOPIC,
-                                            ENCODER_TOPIC, GROUND_TRUTH_TOPIC, REFERENCE_TOPIC)
+    from friction_control.interface import (CLOCK_TOPIC, COMMAND_TOPIC, CONTROLLER_STATE_TOPIC,
+                                            DIAGNOSTICS_TOPIC, ENCODER_TOPIC,
+                                            GROUND_TRUTH_TOPIC, REFERENCE_TOPIC)
     from friction_control.nodes.messages import (parse_command, parse_encoder,
                                                  parse_named_values, parse_reference)
     from friction_control.nodes.qos import COLLECTOR_QOS
@@ -137,6 +153,7 @@ def make_collector(context: Any, recording: Recording | None = None) -> Any:
         COMMAND_TOPIC: (JointState, parse_command, 'command'),
         CONTROLLER_STATE_TOPIC: (JointState, parse_named_values, 'state'),
     }
+    dropped = {CLOCK_TOPIC: ClockMsg, DIAGNOSTICS_TOPIC: DiagnosticArray}
 
     class Collector(Node):
         """Records the run; the ``run`` command's and the test harness's own node."""
@@ -146,16 +163,25 @@ def make_collector(context: Any, recording: Recording | None = None) -> Any:
                              start_parameter_services=False)
             self.recording = recording if recording is not None else Recording()
             self.malformed = 0
+            self.received = 0
+            """Messages taken so far, of every topic."""
             self.raw: dict[str, list[bytes]] = {topic: [] for topic in topics}
             self.subscriptions_by_topic = {
                 topic: self.create_subscription(
                     kind, topic, self._store(topic), COLLECTOR_QOS, raw=True)
                 for topic, (kind, _, _) in topics.items()}
+            for topic, kind in dropped.items():
+                self.subscriptions_by_topic[topic] = self.create_subscription(
+                    kind, topic, self._count, COLLECTOR_QOS, raw=True)
 
         def _store(self, topic: str) -> Any:
             def on_message(data: bytes) -> None:
                 self.raw[topic].append(data)
+                self.received += 1
             return on_message
+
+        def _count(self, data: bytes) -> None:
+            self.received += 1
 
         def decode(self) -> Recording:
             """Decode what arrived since the last call into :attr:`recording`."""
@@ -203,8 +229,8 @@ BOOKKEEPING_PERIOD_S = 0.02
 """How often ``run`` decodes what its collector took and checks the nodes (s)."""
 
 
-def run_overrides(name: str, mode: str, duration: float, *,
-                  recorders: int = 0) -> dict[str, Any]:
+def run_overrides(name: str, mode: str, duration: float, *, recorders: int = 0,
+                  exit_at_end: bool | None = None) -> dict[str, Any]:
     """The parameters a run sets on node ``name`` besides its scenario file.
 
     Timing mode and duration for the loop's nodes; ``use_sim_time`` only for the recorder in
@@ -214,13 +240,20 @@ def run_overrides(name: str, mode: str, duration: float, *,
 
     :param recorders: recording readers of the run (recorder, collector) the plant waits for
         before sample 0 (``wait_for_recorders``).
+    :param exit_at_end: whether the nodes exit by themselves at the end (``exit_at_end``, the
+        recorder's ``exit_when_publishers_leave``); None leaves it to the scenario file.
     """
     sim_time = mode == 'lockstep'
     if name == 'recorder':
-        return {'use_sim_time': sim_time}
+        overrides: dict[str, Any] = {'use_sim_time': sim_time}
+        if exit_at_end is not None:
+            overrides['exit_when_publishers_leave'] = exit_at_end
+        return overrides
     overrides = {'timing_mode': mode, 'duration_s': float(duration), 'use_sim_time': False}
     if name == 'plant' and recorders:
         overrides['wait_for_recorders'] = recorders
+    if exit_at_end is not None:
+        overrides['exit_at_end'] = exit_at_end
     return overrides
 
 
@@ -254,14 +287,15 @@ def child_environment(domain_id: int, log_dir: Path) -> dict[str, str]:
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     env['ROS_LOG_DIR'] = str(log_dir)
     env['PYTHONUNBUFFERED'] = '1'
-    package_root = str(Path(__file__).resolve().parent.parent)
+    package_root = str(Path(__file__).resolve().parents[2])  # holds friction_control/
     env['PYTHONPATH'] = os.pathsep.join(p for p in (package_root, env.get('PYTHONPATH'))
                                         if p)
     return env
 
 
 def stop_processes(processes: list[NodeProcess]) -> dict[str, int]:
-    """SIGINT, a bounded wait, then SIGTERM and SIGKILL; the exit codes by node."""
+    """SIGINT, a bounded wait, then SIGTERM and SIGKILL to the ones still running (those that
+    exited by themselves are only reaped); the exit codes by node."""
     for p in processes:
         if p.process.poll() is None:
             p.process.send_signal(signal.SIGINT)
@@ -380,7 +414,7 @@ def execute(args: argparse.Namespace) -> int:
     for attempt in range(1, ATTEMPTS + 1):
         retry = attempt < ATTEMPTS
         try:
-            recording, unanswered = run_nodes(
+            recording, unanswered, exits = run_nodes(
                 scenario, args.scenario, mode=mode, duration=duration, domain_id=domain_id,
                 log_dir=log_dir, out=args.out, placement=placement)
         except MissedStart as exc:
@@ -411,7 +445,8 @@ def execute(args: argparse.Namespace) -> int:
     metrics.update({'scenario': args.scenario, 'mode': mode, 'samples_received':
                     len(recording.truth), 'unanswered_samples': unanswered,
                     'domain_id': domain_id, 'log_dir': str(log_dir), 'attempts': attempt,
-                    'wall_time_s': elapsed})
+                    'wall_time_s': elapsed, 'exit_codes': exits.codes,
+                    'stopped_by_signal': exits.signalled})
     if args.out:
         metrics['output'] = args.out
     if args.trajectory:
@@ -431,15 +466,32 @@ def remove_output(out: str | None) -> None:
         path.unlink()
 
 
+@dataclass
+class NodeExits:
+    """How the nodes of a run ended: each one's exit code, and which had to be signalled."""
+
+    codes: dict[str, int] = field(default_factory=dict)
+    signalled: list[str] = field(default_factory=list)
+    """Nodes that had not exited by themselves and were stopped with SIGINT (or harder)."""
+
+
 def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: float,
               domain_id: int, log_dir: Path, out: str | None = None,
-              placement: Mapping[str, Sequence[int]] | None = None) -> tuple[Recording, int]:
-    """Start the nodes, collect until the plant is done, stop them; the recording.
+              placement: Mapping[str, Sequence[int]] | None = None
+              ) -> tuple[Recording, int, NodeExits]:
+    """Start the nodes, collect until the plant is done, let them exit; the recording.
+
+    With ``exit_at_end`` (the scenario's; true by default) the nodes exit by themselves once
+    the last sample is answered and acknowledged; those still running after
+    :data:`EXIT_WAIT_S` (beyond ``lockstep_timeout_s``), or all of them at once without it,
+    are stopped with SIGINT (the recorder last, so it sees everything).
 
     :param placement: CPUs per node name (``cpu_affinity``), e.g.
         :func:`~friction_control.nodes.timing.loop_placement`; default none.
-    :returns: the recording and the number of samples the controller did not answer.
-    :raises RunError: when a node dies, the plant never starts or stalls.
+    :returns: the recording, the number of samples the controller did not answer, and how
+        the nodes ended.
+    :raises RunError: when a node dies (a nonzero exit, or any exit before the plant is
+        done), the plant never starts or stalls.
     """
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     import rclpy
@@ -453,6 +505,8 @@ def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: fl
     plant_values = scenario.values['plant']
     first_sample_s = plant_values['startup_timeout_s'] + FIRST_SAMPLE_MARGIN_S
     stall_s = plant_values['lockstep_timeout_s'] + STALL_S
+    exit_wait_s = plant_values['lockstep_timeout_s'] + EXIT_WAIT_S
+    exit_at_end = scenario.values['shared']['exit_at_end']
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain_id,
                signal_handler_options=SignalHandlerOptions.NO)
@@ -460,6 +514,7 @@ def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: fl
     collector = None
     executor = None
     original_cpus: list[int] = []
+    exits = NodeExits()
     try:
         collector = make_collector(context)
         # The collector takes five topics at the sample rate while the nodes compete for two
@@ -485,12 +540,21 @@ def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: fl
                 cmd, env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL),
                 log_path, log))
 
+        def plant_is_done() -> bool:
+            return any(p.name == 'plant' and plant_done(p) for p in processes)
+
         def check_alive() -> None:
+            """A node that failed, or ended (even with 0) before the plant's run was done."""
             for p in processes:
                 code = p.process.poll()
-                if code is not None:
+                if code is not None and (code != 0 or not plant_is_done()):
                     raise RunError(f'node {p.name} exited with code {code} before the run '
                                    f'finished; last lines of {p.log_path}:\n{p.tail()}')
+
+        def spin_for(seconds: float) -> None:
+            until = time.monotonic() + seconds
+            while time.monotonic() < until:
+                executor.spin_once(timeout_sec=min(BOOKKEEPING_PERIOD_S, seconds))
 
         # The plant starts stepping as soon as it sees its peers: start it only once this
         # collector hears the others, so that nothing they publish is missed.
@@ -512,6 +576,7 @@ def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: fl
             original_cpus = sorted(os.sched_getaffinity(0))
             pin_process(placement['recorder'])
         rec = collector.recording
+        loop = [p for p in processes if p.name != 'recorder']
         last_progress = begin
         seen = 0
         final_at = None
@@ -519,9 +584,7 @@ def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: fl
             # Take every message that arrives for BOOKKEEPING_PERIOD_S, then do the checks
             # once: checking after each message (a log read, four polls) made this collector
             # the slowest reader, which lost samples once the loop ran fast (--pin).
-            until = time.monotonic() + BOOKKEEPING_PERIOD_S
-            while time.monotonic() < until:
-                executor.spin_once(timeout_sec=BOOKKEEPING_PERIOD_S)
+            spin_for(BOOKKEEPING_PERIOD_S)
             collector.decode()
             now = time.monotonic()
             check_alive()
@@ -534,6 +597,8 @@ def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: fl
             if seen == 0 and now - begin > first_sample_s:
                 raise RunError(f'the plant published no sample within {first_sample_s:g} s; '
                                f'see the logs in {log_dir}')
+            if seen and all(p.process.poll() is not None for p in loop):
+                break  # the loop's nodes exited by themselves: nothing more will come
             if seen and plant_done(processes[-1]) and now - last_progress > ANSWER_GRACE_S:
                 break  # the plant is done; what this collector missed is reported
             if 0 < seen <= n and now - last_progress > stall_s:
@@ -545,15 +610,28 @@ def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: fl
                 last = max(rec.truth)
                 if last in rec.command or now - final_at > ANSWER_GRACE_S:
                     break
-        # Let the last messages in flight arrive, then stop the nodes (the recorder last).
-        end = time.monotonic() + 0.2
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.02)
+        # Take what is still in flight (a node exits only once this collector acknowledged
+        # what it published), then let the nodes exit by themselves.
+        drained, received, quiet_from = time.monotonic() + DRAIN_MAX_S, -1, 0.0
+        while time.monotonic() < drained:
+            spin_for(BOOKKEEPING_PERIOD_S)
+            if collector.received != received:
+                received, quiet_from = collector.received, time.monotonic()
+            elif time.monotonic() - quiet_from >= DRAIN_QUIET_S:
+                break
         collector.decode()
+        if exit_at_end:
+            deadline = time.monotonic() + exit_wait_s
+            while (time.monotonic() < deadline
+                   and any(p.process.poll() is None for p in processes)):
+                spin_for(0.05)
+                if any(p.process.poll() not in (None, 0) for p in processes):
+                    break  # one failed: the others are stopped below
+            collector.decode()
     finally:
-        nodes = [p for p in processes if p.name != 'recorder']
-        codes = stop_processes(nodes)
-        codes.update(stop_processes([p for p in processes if p.name == 'recorder']))
+        exits.signalled = [p.name for p in processes if p.process.poll() is None]
+        exits.codes = stop_processes([p for p in processes if p.name != 'recorder'])
+        exits.codes.update(stop_processes([p for p in processes if p.name == 'recorder']))
         if executor is not None:
             executor.shutdown()
         if collector is not None:
@@ -561,11 +639,14 @@ def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: fl
         rclpy.try_shutdown(context=context)
         if original_cpus:
             pin_process(original_cpus, allowed=original_cpus)
-    unclean = {name: code for name, code in codes.items() if code not in (0, -2, 130)}
+    unclean = {name: code for name, code in exits.codes.items() if code not in (0, -2, 130)}
     if unclean:
-        print(f'warning: nodes did not stop cleanly on SIGINT: {unclean}; see {log_dir}',
+        print(f'warning: nodes did not exit cleanly: {unclean}; see {log_dir}', file=sys.stderr)
+    if exit_at_end and exits.signalled:
+        print(f'warning: {", ".join(exits.signalled)} did not exit by themselves within '
+              f'{exit_wait_s:g} s after the run and were stopped with SIGINT; see {log_dir}',
               file=sys.stderr)
     unanswered = sum(1 for s in rec.truth if s not in rec.command)
     if len(rec.truth) < n + 1:
         print(f'warning: received {len(rec.truth)} of {n + 1} plant samples', file=sys.stderr)
-    return rec, unanswered
+    return rec, unanswered, exits

@@ -1,18 +1,21 @@
 """The base of the plant, controller and reference nodes: configured from the table, healthy.
 
 A :class:`ConfiguredNode` declares its parameters
-(:mod:`~friction_control.nodes.node_parameters`), pins its process to the CPUs it is given
-and reports its health on ``/diagnostics``. The nodes hold no numerics: they build the core's
-objects from these parameters and convert messages to and from the core's types
-(:mod:`~friction_control.nodes.messages`).
+(:mod:`~friction_control.nodes.node_parameters`), pins its process to the CPUs it is given,
+reports its health on ``/diagnostics`` and, once its part of the run is over, exits when every
+reader has acknowledged what it published (``exit_at_end``). The nodes hold no numerics: they
+build the core's objects from these parameters and convert messages to and from the core's
+types (:mod:`~friction_control.nodes.messages`).
 """
 from __future__ import annotations
 
-from typing import Any, Mapping, Sequence
+import time
+from typing import Any, Callable, Mapping, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.context import Context
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -20,6 +23,7 @@ from friction_control.interface import DIAGNOSTICS_TOPIC
 from friction_control.nodes.messages import diagnostics_msg
 from friction_control.nodes.node_parameters import (ConfigurationError, NodeParameters,
                                                     warn_unknown_overrides)
+from friction_control.nodes.process import QuietStopNode
 from friction_control.nodes.qos import QOS
 from friction_control.nodes.timing import pin_process
 
@@ -28,8 +32,24 @@ DIAGNOSTICS_PERIOD_S = 1.0
 time, s): diagnostic_updater's default period, so ``rqt_robot_monitor`` and the diagnostic
 aggregator show them like any driver's."""
 
+END_POLL_S = 0.1
+"""How often a node checks whether its part of the run is over and, then, whether its readers
+have acknowledged everything it published (steady time, s)."""
+END_ACK_TIMEOUT_S = 5.0
+"""Longest wait, once a node's part of the run is over, for every reader to acknowledge what
+it published (steady time, s): a stalled or killed reader must not keep the node up."""
+SOURCE_GONE_S = 5.0
+"""The fallback end of the controller and the reference: no publisher of the topic that drives
+them (``/encoder``, in lockstep the reference's ``/clock``) for this long, after they had its
+samples (steady time, s). Longer than a restart of the plant takes; a SIGKILLed plant stays
+in the graph until its DDS lease runs out anyway."""
+END_MESSAGE = 'run over: '
+"""Starts the line a node logs when its part of the run is over."""
+PARAMETER_EVENTS_TOPIC = '/parameter_events'
+"""rclpy's own publisher on every node, not part of the run's data."""
 
-class ConfiguredNode(Node):
+
+class ConfiguredNode(QuietStopNode):
     """A node that configures itself from the parameter table, or is destroyed cleanly.
 
     The parameters of the ``shared`` section and the node's own (its default name) are
@@ -37,6 +57,13 @@ class ConfiguredNode(Node):
     :meth:`_apply`; subclasses then implement :meth:`_configure` (build core objects, create
     topics) and raise :class:`ConfigurationError` for parameters that cannot work
     (:func:`~friction_control.nodes.node_parameters.build_or_raise`).
+
+    The end of the run: every :data:`END_POLL_S` the node asks :meth:`_run_over` whether its
+    part is over. Once it is, with ``exit_at_end`` the node waits until every reader has
+    acknowledged what it published (at most :data:`END_ACK_TIMEOUT_S`) and sets
+    :attr:`finished`, on which :func:`~friction_control.nodes.process.main_for` ends the
+    process with 0; without, it logs that and stays up. A node built in a test's process only
+    sets the attribute.
 
     :param context: rclpy context (None: the default one).
     :param cli_args: node arguments, e.g. ``['--ros-args', '--params-file', 'x.yaml']``.
@@ -53,6 +80,14 @@ class ConfiguredNode(Node):
                  node_name: str | None = None) -> None:
         super().__init__(node_name or self.default_name, context=context, cli_args=cli_args,
                          parameter_overrides=parameter_overrides)
+        self.finished = False
+        """Set once the node's run is over and its readers acknowledged it (``exit_at_end``):
+        the process then ends (:func:`~friction_control.nodes.process.spin_until_shutdown`)."""
+        self.end_reason: str | None = None
+        """Why the node's part of the run is over (None while it is not)."""
+        self._end_began = 0.0
+        self._source_missing_since: float | None = None
+        self._final_report: Callable[[], None] | None = None
         try:
             self.params = NodeParameters(self, ('shared', self.default_name),
                                          check=self._check, apply=self._apply)
@@ -62,9 +97,66 @@ class ConfiguredNode(Node):
         except ConfigurationError:
             self.destroy_node()
             raise
+        self._end_timer = self.create_timer(END_POLL_S, self._on_end_poll,
+                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _configure(self) -> None:
         raise NotImplementedError
+
+    # -- the end of the run ----------------------------------------------------------------
+    def _run_over(self) -> str | None:
+        """Why this node's part of the run is over, or None while it is not (polled every
+        :data:`END_POLL_S` until it is)."""
+        return None
+
+    def source_left(self, topic: str) -> bool:
+        """Whether no node has published ``topic`` for :data:`SOURCE_GONE_S` (the fallback
+        end: the plant ended or died and none took its place). Call it only once the node
+        had samples of the topic."""
+        now = time.monotonic()
+        if self.count_publishers(topic) > 0:
+            self._source_missing_since = None
+            return False
+        if self._source_missing_since is None:
+            self._source_missing_since = now
+        return now - self._source_missing_since >= SOURCE_GONE_S
+
+    @property
+    def exiting(self) -> bool:
+        """Whether the run is over and the node waits for its readers to exit: it publishes
+        nothing more, so that the wait ends."""
+        return self.end_reason is not None and self.params.values['exit_at_end']
+
+    def unacknowledged(self) -> list[str]:
+        """The topics of this node on which some reader has not acknowledged everything
+        published yet (reliable readers acknowledge what they hold, before any callback)."""
+        return sorted({p.topic_name for p in self.publishers
+                       if p.topic_name != PARAMETER_EVENTS_TOPIC
+                       and not p.wait_for_all_acked(Duration(seconds=0))})
+
+    def _on_end_poll(self) -> None:
+        if self.end_reason is None:
+            reason = self._run_over()
+            if reason is None:
+                return
+            self.end_reason, self._end_began = reason, time.monotonic()
+            if not self.params.values['exit_at_end']:
+                self._end_timer.cancel()
+                self.get_logger().info(f'{END_MESSAGE}{reason}; exit_at_end is false: '
+                                       f'staying up')
+                return
+            if self._final_report is not None:
+                self._final_report()  # the state at the end; none after it
+        unacknowledged = self.unacknowledged()
+        if unacknowledged and time.monotonic() - self._end_began < END_ACK_TIMEOUT_S:
+            return
+        self._end_timer.cancel()
+        if unacknowledged:
+            self.get_logger().warning(
+                f'not every reader acknowledged {", ".join(unacknowledged)} within '
+                f'{END_ACK_TIMEOUT_S:g} s: exiting anyway')
+        self.get_logger().info(f'{END_MESSAGE}{self.end_reason}; exiting')
+        self.finished = True
 
     def _check(self, candidate: dict[str, Any]) -> str | None:
         """A reason to reject these candidate values (after a change), or None."""
@@ -81,7 +173,8 @@ class ConfiguredNode(Node):
 
     def report_health(self, title: str) -> None:
         """Publish :meth:`health` on ``/diagnostics`` as ``<node name>: <title>`` every
-        :data:`DIAGNOSTICS_PERIOD_S` of steady time, each report relative to the last."""
+        :data:`DIAGNOSTICS_PERIOD_S` of steady time, each report relative to the last, and
+        once more when the run is over (then no more: the node is :attr:`exiting`)."""
         publisher = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, QOS)
         last: dict[str, Any] = {}
 
@@ -92,7 +185,12 @@ class ConfiguredNode(Node):
                                               f'{self.get_name()}: {title}', level, message,
                                               last))
 
-        self.create_timer(DIAGNOSTICS_PERIOD_S, report,
+        def periodic() -> None:
+            if not self.exiting:
+                report()
+
+        self._final_report = report
+        self.create_timer(DIAGNOSTICS_PERIOD_S, periodic,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
 
 

@@ -14,7 +14,12 @@ The control law is the core's (:func:`friction_control.sim.scenario.build_contro
 * samples stamped at or before the last answered one are ignored (duplicates, out of order);
   a gap longer than ``max_sample_gap_s`` (and than 1.5 sample periods) re-initialises the
   estimator. ``g1``, ``g2`` and ``force_limit_n`` may be changed while running; they apply
-  from the next sample.
+  from the next sample;
+* **the end** (``exit_at_end``): once it has answered the plant's last sample, n Delta after
+  the plant's sample 0 (in realtime the sample without an effort, the plant's first; a
+  controller that never saw one, restarted mid-run, does not know when that is), or when no
+  node has published ``/encoder`` for ``SOURCE_GONE_S``, it exits when its readers
+  acknowledged its commands and states.
 """
 from __future__ import annotations
 
@@ -30,11 +35,12 @@ from friction_control.control.laws import Oracle, TrackingGains
 from friction_control.physics.encoder import Measurement
 from friction_control.physics.reference import ReferenceSample
 from friction_control.sim.scenario import ScenarioError, build_controller
-from friction_control.sim.simulation import ns_to_s, s_to_ns
+from friction_control.sim.simulation import last_sample_index, ns_to_s, s_to_ns
 from friction_control.interface import (COMMAND_TOPIC, CONTROLLER_STATE_NAMES,
                                         CONTROLLER_STATE_TOPIC, ENCODER_TOPIC,
                                         GROUND_TRUTH_TOPIC, REFERENCE_TOPIC)
-from friction_control.nodes.configured_node import ConfiguredNode, grown_counts
+from friction_control.nodes.configured_node import (SOURCE_GONE_S, ConfiguredNode,
+                                                    grown_counts)
 from friction_control.nodes.messages import (command_msg, named_values_msg, parse_encoder,
                                              parse_named_values, parse_reference)
 from friction_control.nodes.node_parameters import ConfigurationError, build_or_raise
@@ -60,6 +66,13 @@ class ControllerNode(ConfiguredNode):
         self.law = values['law']
         self.lockstep = values['timing_mode'] == 'lockstep'
         self.period_ns = s_to_ns(values['sample_period_s'])
+        self.end_offset_ns = last_sample_index(values['duration_s'], self.period_ns) * \
+            self.period_ns
+        """Time of the plant's last sample after its sample 0 (n Delta)."""
+        self.plant_start_ns: int | None = 0 if self.lockstep else None
+        """Stamp of the plant's sample 0 (realtime: the newest sample without an effort)."""
+        self.answered_last = False
+        """Whether the sample at ``plant_start_ns + end_offset_ns`` (or later) is answered."""
         self.last_ns: int | None = None
         """Stamp of the last answered sample."""
         self.origin_ns: int | None = 0 if self.lockstep else None
@@ -132,6 +145,8 @@ class ControllerNode(ConfiguredNode):
             self.get_logger().warning(f'dropped encoder sample: {exc}',
                                       throttle_duration_sec=1.0)
             return
+        if math.isnan(applied) and not self.lockstep:  # the plant's sample 0 (a new plant's)
+            self.plant_start_ns = stamp
         if self._stale(stamp) or stamp in self._samples:
             self.ignored += 1
             return
@@ -256,6 +271,17 @@ class ControllerNode(ConfiguredNode):
         self._state_pub.publish(named_values_msg(
             stamp, CONTROLLER_STATE_NAMES, (psi_hat, error, tau2, velocity, accel, ref.y)))
         self.answered += 1
+        if (self.plant_start_ns is not None
+                and stamp >= self.plant_start_ns + self.end_offset_ns):
+            self.answered_last = True
+
+    # -- the end ---------------------------------------------------------------------------
+    def _run_over(self) -> str | None:
+        if self.answered_last:
+            return f'answered the last sample (t = {ns_to_s(self.end_offset_ns):g} s)'
+        if self.last_ns is not None and self.source_left(ENCODER_TOPIC):
+            return f'no node has published {ENCODER_TOPIC} for {SOURCE_GONE_S:g} s'
+        return None
 
 
 def main(args: list[str] | None = None) -> int:

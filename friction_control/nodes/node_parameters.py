@@ -3,6 +3,11 @@
 The table itself is :mod:`friction_control.sim.parameters`; this module turns its entries into
 ROS parameters (descriptors, defaults, checks), so a scenario file means the same to a node as
 to ``simulate``, and reports what a node cannot start with as :class:`ConfigurationError`.
+
+Two things rclpy 7.1 does not do by itself are done here: every parameter has a value, an
+empty list too (an empty array of its element type), so ``ros2 param dump`` and ``get``
+show it; and an integer given for a double (``-p g1:=2``, ``g1: 2`` in a parameter file,
+``ros2 param set /controller g1 3``) is taken as that double, as ``simulate`` takes it.
 """
 from __future__ import annotations
 
@@ -57,10 +62,24 @@ def warn_unknown_overrides(node: Node) -> None:
             f'(a typo? the README lists every parameter)')
 
 
+ARRAY_TYPES = {float: Parameter.Type.DOUBLE_ARRAY, int: Parameter.Type.INTEGER_ARRAY,
+               str: Parameter.Type.STRING_ARRAY}
+"""The ROS type of a list parameter, by the table's element type."""
+SCALAR_TYPES = {float: Parameter.Type.DOUBLE, int: Parameter.Type.INTEGER,
+                bool: Parameter.Type.BOOL, str: Parameter.Type.STRING}
+"""The ROS type of a scalar parameter, by the table's type."""
+
+
+def ros_type(spec: ParameterSpec) -> Parameter.Type:
+    """The ROS parameter type of one table entry."""
+    return ARRAY_TYPES[spec.element] if spec.kind is list else SCALAR_TYPES[spec.kind]
+
+
 def descriptor(spec: ParameterSpec) -> ParameterDescriptor:
-    """The ``ParameterDescriptor`` of one table entry: description, range, choices, read-only."""
-    d = ParameterDescriptor(name=spec.name, description=spec.description,
-                            read_only=spec.read_only)
+    """The ``ParameterDescriptor`` of one table entry: type, description, range, choices,
+    read-only."""
+    d = ParameterDescriptor(name=spec.name, type=ros_type(spec).value,
+                            description=spec.description, read_only=spec.read_only)
     low = -math.inf if spec.low is None else spec.low
     high = math.inf if spec.high is None else spec.high
     if spec.kind is float and (spec.low is not None or spec.high is not None):
@@ -87,12 +106,87 @@ def _python_value(value: Any) -> Any:
     return value
 
 
-def declared_default(spec: ParameterSpec) -> Any:
-    """The default to declare with; an empty list needs its element type spelled out."""
-    if spec.kind is list and not spec.default:
-        return {str: Parameter.Type.STRING_ARRAY, int: Parameter.Type.INTEGER_ARRAY}.get(
-            spec.element, Parameter.Type.DOUBLE_ARRAY)
-    return spec.default
+def as_table_type(spec: ParameterSpec, parameter: Parameter) -> Parameter:
+    """``parameter`` in the type of its table entry where the value means the same there.
+
+    An integer for a double becomes that double, an integer array for a double array the
+    array of doubles, and an empty array of any type the empty array of the entry's type (a
+    ``[]`` typed on the command line or in YAML has no element type). Anything else comes
+    back unchanged, for the type check to refuse with its reason: a string or a bool is
+    never a number. Ranges and read-only are checked after, as for any value.
+    """
+    target = ros_type(spec)
+    kind = parameter.type_
+    if kind == target:
+        return parameter
+    if target == Parameter.Type.DOUBLE and kind == Parameter.Type.INTEGER:
+        return Parameter(parameter.name, target, float(parameter.value))
+    if spec.kind is list and kind.name.endswith('_ARRAY'):
+        values = _python_value(parameter.value)
+        if not values:
+            return Parameter(parameter.name, target, [])
+        if (target == Parameter.Type.DOUBLE_ARRAY
+                and kind == Parameter.Type.INTEGER_ARRAY):
+            return Parameter(parameter.name, target, [float(v) for v in values])
+    return parameter
+
+
+def declare_from_table(node: Node, spec: ParameterSpec) -> Any:
+    """Declare one table entry on ``node``; its value, checked, as the table's Python value.
+
+    The value is the override given for the node (``-p``, a parameter file or
+    ``parameter_overrides``) or else the default. rclpy would type-check an override when it
+    declares it, before any callback could convert it (``-p g1:=2`` is an INTEGER), so the
+    override is read here, checked and converted by :meth:`ParameterSpec.check` (type, an
+    integer for a double taken as the double, range, choices) and declared as the value, in
+    the table's type. An empty list is declared as an empty array of its element type
+    (:func:`_declare_empty_array`), so that it has a value.
+
+    :raises ConfigurationError: if the given value has the wrong type or is out of range.
+    """
+    # rclpy keeps the node's overrides in this attribute; no public accessor exists.
+    override = getattr(node, '_parameter_overrides', {}).get(spec.name)
+    if override is None:
+        value = spec.default
+    elif override.type_ == Parameter.Type.NOT_SET and spec.kind is list:
+        value = []  # rcl reads a YAML or -p ``[]`` as a parameter without a value
+    else:
+        value = _python_value(override.value)
+    try:
+        value = spec.check(value)
+    except ValueError as exc:
+        raise ConfigurationError(str(exc)) from None
+    try:
+        if spec.kind is list and not value:
+            _declare_empty_array(node, spec)
+        else:
+            node.declare_parameter(spec.name, value, descriptor(spec), ignore_override=True)
+    except (InvalidParameterTypeException, InvalidParameterValueException,
+            ParameterException) as exc:
+        raise ConfigurationError(f'parameter {spec.name}: {exc}') from None
+    return value
+
+
+def _declare_empty_array(node: Node, spec: ParameterSpec) -> None:
+    """Declare a list entry with the empty array of its element type as its value.
+
+    rclpy 7.1 types a declared value by its elements, so an empty list would become a
+    BYTE_ARRAY (ros2/rclpy#912), and a parameter declared by type alone stays unset:
+    ``get_parameter`` raises for it and the GetParameters service answers a request naming
+    it with no values at all, so ``ros2 param dump`` shows ``{}`` and ``ros2 param get`` "not
+    set". So the entry is declared by type, writable, given the typed empty array, and then
+    its descriptor (read-only with it), all through public rclpy calls.
+    """
+    kind = ros_type(spec)
+    final = descriptor(spec)
+    writable = descriptor(spec)
+    writable.read_only = False
+    node.declare_parameter(spec.name, kind, writable, ignore_override=True)
+    result = node.set_parameters([Parameter(spec.name, kind, [])])[0]
+    if not result.successful:
+        raise ConfigurationError(f'parameter {spec.name}: {result.reason}')
+    if final.read_only:
+        node.set_descriptor(spec.name, final)
 
 
 class NodeParameters:
@@ -100,8 +194,10 @@ class NodeParameters:
 
     Each node declares the ``shared`` section (the ``/**`` part of a scenario file) and its
     own, so ``--params-file`` gives it exactly what the scenario says about it and nothing
-    else. Changes are checked with :meth:`ParameterSpec.check` and by ``check`` (which may
-    build core objects to test combinations) before rclpy stores them; ``apply`` runs after.
+    else (:func:`declare_from_table`). A change is converted to the table's type where it
+    means the same (:func:`as_table_type`, before rclpy checks its type), checked with
+    :meth:`ParameterSpec.check` and by ``check`` (which may build core objects to test
+    combinations) before rclpy stores it; ``apply`` runs after.
 
     :param node: the node to declare on.
     :param sections: table sections to declare.
@@ -121,22 +217,11 @@ class NodeParameters:
             for s in SPECS[section]:
                 self.specs.setdefault(s.name, s)
                 self.sections.setdefault(s.name, section)
-        self.values: dict[str, Any] = {}
-        for name, s in self.specs.items():
-            try:
-                param = node.declare_parameter(name, declared_default(s), descriptor(s))
-            except (InvalidParameterTypeException, InvalidParameterValueException,
-                    ParameterException) as exc:
-                raise ConfigurationError(f'parameter {name}: {exc}') from None
-            value = _python_value(param.value)
-            if value is None:  # an empty list left unset
-                value = list(s.default)
-            try:
-                self.values[name] = s.check(value)
-            except ValueError as exc:
-                raise ConfigurationError(str(exc)) from None
+        self.values: dict[str, Any] = {name: declare_from_table(node, s)
+                                       for name, s in self.specs.items()}
         self._check = check
         self._apply = apply
+        node.add_pre_set_parameters_callback(self._on_pre_set)
         node.add_on_set_parameters_callback(self._on_set)
         node.add_post_set_parameters_callback(self._on_post_set)
 
@@ -164,6 +249,11 @@ class NodeParameters:
             except ValueError as exc:
                 return candidate, str(exc)
         return candidate, None
+
+    def _on_pre_set(self, parameters: list[Parameter]) -> list[Parameter]:
+        """Before rclpy checks the types of a change: its values in the table's types."""
+        return [as_table_type(self.specs[p.name], p) if p.name in self.specs else p
+                for p in parameters]
 
     def _on_set(self, parameters: list[Parameter]) -> SetParametersResult:
         candidate, reason = self._candidate(parameters)

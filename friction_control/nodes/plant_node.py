@@ -25,8 +25,15 @@ It runs :class:`~friction_control.sim.simulation.SampledPlant` and only wires it
 Before stepping, in both modes, the plant waits (at most ``startup_timeout_s``) until a
 controller (a node publishing ``/force_command`` and subscribed to ``/encoder``) and a
 reference (publishing ``/reference``, in lockstep subscribed to ``/clock``) are matched, and
-``wait_for_recorders`` recording readers (``run`` sets it for its collector and recorder).
-After ``duration_s`` it stops, logs ``done`` and publishes nothing more.
+``wait_for_recorders`` recording readers are subscribed to every topic of the run
+(:data:`RUN_TOPICS`; ``run`` sets it for its collector and recorder), then
+``STARTUP_GRACE_S`` more with all of this holding. The publishers are volatile (see
+:mod:`~friction_control.nodes.qos`), so this wait, not a stored history, is what makes a
+recording complete.
+
+After ``duration_s`` it stops, logs ``done`` and publishes nothing more. With ``exit_at_end``
+it then waits for the answer to its last sample (at most ``lockstep_timeout_s``, in both
+modes) and for every reader to acknowledge what it published, and exits with 0.
 """
 from __future__ import annotations
 
@@ -37,6 +44,8 @@ import time
 from typing import Any, Mapping
 
 from rclpy.clock import Clock, ClockType
+from rclpy.qos import DurabilityPolicy
+from rclpy.topic_endpoint_info import TopicEndpointInfo
 from diagnostic_msgs.msg import DiagnosticStatus
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
@@ -44,8 +53,9 @@ from sensor_msgs.msg import JointState
 from friction_control.sim.scenario import ScenarioError
 from friction_control.sim.simulation import SampledPlant, last_sample_index, s_to_ns
 from friction_control.nodes.timing import LatenessStats, tighten_timer_slack
-from friction_control.interface import (CLOCK_TOPIC, COMMAND_TOPIC, ENCODER_TOPIC,
-                                        GROUND_TRUTH_TOPIC, REFERENCE_TOPIC)
+from friction_control.interface import (CLOCK_TOPIC, COMMAND_TOPIC, CONTROLLER_STATE_TOPIC,
+                                        DIAGNOSTICS_TOPIC, ENCODER_TOPIC, GROUND_TRUTH_TOPIC,
+                                        REFERENCE_TOPIC)
 from friction_control.nodes.configured_node import ConfiguredNode, grown_counts
 from friction_control.nodes.messages import (encoder_msg, ground_truth_msg, ns_to_stamp,
                                              parse_command)
@@ -61,8 +71,15 @@ LOCKSTEP_CHECKS = 4
 """Lockstep: how often per ``lockstep_timeout_s`` the wait for a command is checked, so a
 timeout is noticed between 1 and 1.25 timeouts after the sample went out."""
 STARTUP_GRACE_S = 1.0
-"""Steady wait after the peers are seen, so that the discovery of other readers (recorder,
-run collector) completes before sample 0."""
+"""Steady wait with everything :meth:`PlantNode._peers` checks holding before sample 0: the
+controller's and reference's participants learn of a recording reader from the same
+discovery announcement the plant's does, and their publishers match it within this."""
+RUN_TOPICS = (ENCODER_TOPIC, GROUND_TRUTH_TOPIC, CLOCK_TOPIC, COMMAND_TOPIC, REFERENCE_TOPIC,
+              CONTROLLER_STATE_TOPIC, DIAGNOSTICS_TOPIC)
+"""Every topic of the run (``/clock`` in lockstep only): a recording reader counts for
+``wait_for_recorders`` once it is subscribed to all of them, so that it misses no first
+message (a reader subscribing to a topic only once it sees its publisher, as rosbag2 and the
+recorder do, may still lack some when it already reads ground truth)."""
 
 STEPPING_MESSAGE = 'peers matched: stepping'
 """Logged once at the first sample (the run command watches for it)."""
@@ -103,6 +120,11 @@ class PlantNode(ConfiguredNode):
         self.lockstep_timeouts = 0
         self.started = False
         self.done = False
+        self.last_answered = False
+        """Whether the command answering the last sample arrived (after :attr:`done`)."""
+        self._done_at = 0.0
+        self._last_stamp = 0
+        self._incompatible_seen: set[tuple[str, str]] = set()
         self._command_timed_out = False
         self._start_ns = 0
         self._stepping_began: Any = None
@@ -176,14 +198,37 @@ class PlantNode(ConfiguredNode):
             if len(recorders) < wanted:
                 missing.append(f'{wanted} recording readers of {GROUND_TRUTH_TOPIC} '
                                f'({len(recorders)} seen)')
+            else:
+                topics = [t for t in RUN_TOPICS if self.lockstep or t != CLOCK_TOPIC]
+                readers = {t: nodes(self._readers(t)) for t in topics}
+                lacking = {r: [t for t in topics if r not in readers[t]] for r in recorders}
+                if sum(not t for t in lacking.values()) < wanted:
+                    missing.append(
+                        f'{wanted} recording readers subscribed to every topic of the run ('
+                        + '; '.join(f'{name} not to {", ".join(t)}'
+                                    for (_, name), t in sorted(lacking.items()) if t) + ')')
         # Every reader the graph knows of (controller, recorder, run collector) matched, so
         # none misses sample 0.
-        for topic, pub in ((ENCODER_TOPIC, self._encoder_pub),
-                           (GROUND_TRUTH_TOPIC, self._truth_pub),
-                           (CLOCK_TOPIC, self._clock_pub)):
-            if pub is not None and pub.get_subscription_count() < self.count_subscribers(topic):
+        for pub in self.publishers:
+            topic = pub.topic_name
+            if topic in RUN_TOPICS and pub.get_subscription_count() < len(self._readers(topic)):
                 missing.append(f'matching every subscriber of {topic}')
         return missing
+
+    def _readers(self, topic: str) -> list[TopicEndpointInfo]:
+        """The subscriptions of ``topic`` the graph shows that the plant's volatile publishers
+        can match; a transient-local one never can, and is named in a warning once."""
+        readers = []
+        for info in self.get_subscriptions_info_by_topic(topic):
+            if info.qos_profile.durability != DurabilityPolicy.TRANSIENT_LOCAL:
+                readers.append(info)
+            elif (topic, info.node_name) not in self._incompatible_seen:
+                self._incompatible_seen.add((topic, info.node_name))
+                self.get_logger().warning(
+                    f'{info.node_name} subscribes to {topic} transient local, which the '
+                    f'volatile publishers of the package do not offer: it receives nothing '
+                    f'(subscribe volatile, or adapt to the publishers as ros2 topic echo does)')
+        return readers
 
     def _on_startup_poll(self) -> None:
         now = self._steady.now()
@@ -243,6 +288,7 @@ class PlantNode(ConfiguredNode):
             self._clock_pub.publish(ClockMsg(clock=ns_to_stamp(stamp)))
         self._truth_pub.publish(ground_truth_msg(stamp, truth))
         self._published_at_ns = time.monotonic_ns()
+        self._last_stamp = stamp
 
     def _advance(self, t_ns: int) -> None:
         """Integrate to ``t_ns`` with the held command, or zero force once it is too old."""
@@ -267,6 +313,7 @@ class PlantNode(ConfiguredNode):
 
     def _finish(self) -> None:
         self.done = True
+        self._done_at = time.monotonic()
         if self._lockstep_timer is not None:
             self._lockstep_timer.cancel()
         wall = (self._steady.now() - self._stepping_began).nanoseconds / 1e9
@@ -295,6 +342,9 @@ class PlantNode(ConfiguredNode):
             self.dropped_commands += 1
             self.get_logger().warning(f'dropped command ({self.dropped_commands} so far): '
                                       f'{exc}', throttle_duration_sec=1.0)
+            return
+        if self.done and stamp == self._last_stamp:
+            self.last_answered = True  # not applied: nothing is integrated after the last
             return
         if not self.started or self.done:
             return
@@ -327,6 +377,21 @@ class PlantNode(ConfiguredNode):
             f'{self.params.values["lockstep_timeout_s"]} s (wall): continuing with the last '
             f'({self.lockstep_timeouts} timeouts so far)', throttle_duration_sec=1.0)
         self._next_sample()
+
+    # -- the end ---------------------------------------------------------------------------
+    def _run_over(self) -> str | None:
+        """After the last sample: once its answer came, or ``lockstep_timeout_s`` (wall) after
+        it without one (a dead controller cannot keep the plant up)."""
+        with self._lock:
+            if not self.done:
+                return None
+            t = f't = {self.sim.t_ns / 1e9:g} s'
+            if self.last_answered:
+                return f'the last sample ({t}) answered'
+            waited = time.monotonic() - self._done_at
+        if waited < self.params.values['lockstep_timeout_s']:
+            return None
+        return f'no answer to the last sample ({t}) within lockstep_timeout_s'
 
     # -- health ----------------------------------------------------------------------------
     def health(self, since: Mapping[str, Any] | None = None

@@ -1,24 +1,32 @@
-"""A node's process: ``main_for`` (init, spin, teardown), Ctrl-C, and a bounded teardown.
+"""A node's process: ``main_for`` (``--help``, init, spin, teardown), a quiet stop, and a
+bounded teardown.
 
 Every node runs on rclpy's ``EventsExecutor``; this module holds what its quirks in rclpy 7.1
-require (a finite spin timeout, a skipped failed event, the two-argument callback adapter) and
+require (a finite spin timeout, a skipped failed event, the two-argument callback adapter),
+the base class whose callbacks end quietly when a stop shuts the context down under them, and
 the watchdog that ends a teardown hung in native code.
 """
 from __future__ import annotations
 
 import contextlib
 import faulthandler
+import functools
 import inspect
 import signal
 import sys
-from typing import Any, Callable, Iterator
+import textwrap
+from types import FrameType
+from typing import Any, Callable, Iterator, Sequence
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
+from rclpy.subscription import Subscription
+from rclpy.timer import Timer
 
 from friction_control.nodes.node_parameters import ConfigurationError
+from friction_control.sim.parameters import DOCS_PAGE, SPECS, parameter_help
 
 SPIN_TIMEOUT_S = 1.0
 """Longest single wait of a node's executor (timers and messages wake it earlier)."""
@@ -35,7 +43,8 @@ MAX_EXECUTOR_ERRORS_IN_A_ROW = 50
 
 
 def spin_until_shutdown(node: Node) -> None:
-    """Spin ``node`` with an ``EventsExecutor`` until the context shuts down (Ctrl-C, SIGTERM).
+    """Spin ``node`` with an ``EventsExecutor`` until the context shuts down (Ctrl-C, SIGTERM)
+    or the node sets its ``finished`` attribute (its run is over: ``exit_at_end``).
 
     rclpy 7.1's ``EventsExecutor.spin()`` busy-loops and never fires timers, so it is spun
     with a finite timeout (:data:`SPIN_TIMEOUT_S`) instead. The executor handles SIGINT and
@@ -46,15 +55,21 @@ def spin_until_shutdown(node: Node) -> None:
     is logged and that event skipped, rather than killing the node: the loop's stamp logic
     already copes with a lost message. Only :data:`MAX_EXECUTOR_ERRORS_IN_A_ROW` failures back
     to back end the spin with the error.
+
+    A Ctrl-C that came while a callback ran (:func:`interrupt_between_callbacks`) is raised
+    here as ``KeyboardInterrupt``, after that callback.
     """
     executor = EventsExecutor(context=node.context)
     executor.add_node(node)
     failures = 0
     try:
-        while node.context.ok():
+        while node.context.ok() and not getattr(node, 'finished', False):
             try:
                 executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
                 failures = 0
+                if _interrupts_in_callbacks:
+                    _interrupts_in_callbacks.clear()
+                    raise KeyboardInterrupt
             except RuntimeError as exc:
                 if not node.context.ok():
                     break
@@ -84,6 +99,55 @@ def shutdown_watchdog() -> Iterator[None]:
         faulthandler.cancel_dump_traceback_later()
 
 
+def quiet_on_stop(node: Node, callback: Callable[..., Any]) -> Callable[..., Any]:
+    """``callback`` of ``node``, ending quietly when a stop cuts it short.
+
+    SIGINT and SIGTERM shut the context down from rclpy's signal thread while a callback may
+    be running in the executor's; the callback's next ``publish`` (or any rcl call) then
+    raises "publisher's context is invalid", which the ``EventsExecutor`` logs as ``[FATAL]
+    Exception in ... callback`` with a traceback. Here that ends the callback quietly: it is
+    the stop, not a fault. An exception while the context is still valid is a fault and
+    propagates. (Ctrl-C's ``KeyboardInterrupt``, which would do the same, is kept out of
+    callbacks by :func:`interrupt_between_callbacks`.)
+
+    The signature is ``callback``'s (``functools.wraps``), so rclpy still sees whether a
+    subscription callback takes the message info.
+    """
+    @functools.wraps(callback)
+    def guarded(*args: Any) -> Any:
+        try:
+            return callback(*args)
+        except Exception as exc:  # noqa: B902 - only while the context shuts down
+            if node.context.ok():
+                raise
+            node.get_logger().debug(f'callback cut short by the shutdown: {exc!r}')
+        return None
+
+    return guarded
+
+
+class QuietStopNode(Node):
+    """A node whose timer and subscription callbacks end quietly when asked to stop.
+
+    Every callback given to :meth:`create_timer` and :meth:`create_subscription` is wrapped
+    by :func:`quiet_on_stop`, those created later (a timer made at the start, a subscription
+    once a publisher shows) too, so Ctrl-C or SIGTERM during a publish prints no traceback.
+    """
+
+    def create_timer(self, timer_period_sec: float, callback: Callable[..., Any],
+                     *args: Any, **kwargs: Any) -> Timer:
+        """:meth:`rclpy.node.Node.create_timer`, the callback wrapped by :func:`quiet_on_stop`."""
+        return super().create_timer(timer_period_sec, quiet_on_stop(self, callback),
+                                    *args, **kwargs)
+
+    def create_subscription(self, msg_type: Any, topic: str, callback: Callable[..., Any],
+                            *args: Any, **kwargs: Any) -> Subscription:
+        """:meth:`rclpy.node.Node.create_subscription`, the callback wrapped by
+        :func:`quiet_on_stop`."""
+        return super().create_subscription(msg_type, topic, quiet_on_stop(self, callback),
+                                           *args, **kwargs)
+
+
 class WithMessageInfo:
     """A subscription callback receiving ``(message, message_info)`` under every executor.
 
@@ -105,6 +169,44 @@ class WithMessageInfo:
         self._callback(msg, info)
 
 
+_interrupts_in_callbacks: list[int] = []
+"""SIGINTs that came while an executor callback ran, for :func:`spin_until_shutdown` to raise
+after it."""
+
+
+def _in_a_callback(frame: FrameType | None) -> bool:
+    """Whether ``frame`` runs inside something :func:`spin_until_shutdown`'s executor called
+    (a callback), not in the spin loop itself nor outside it."""
+    loop = spin_until_shutdown.__code__
+    if frame is None or frame.f_code is loop:
+        return False
+    while frame is not None:
+        if frame.f_code is loop:
+            return True
+        frame = frame.f_back
+    return False
+
+
+def interrupt_between_callbacks() -> None:
+    """Make SIGINT raise ``KeyboardInterrupt`` as Python's own handler does, except inside an
+    executor callback: there it is noted and raised by :func:`spin_until_shutdown` after the
+    callback.
+
+    Raised inside a callback, even at its first line, the ``EventsExecutor`` would log it as
+    ``[FATAL] Exception in 'timers' callback`` with a traceback. Outside callbacks the stop
+    takes the path it always took (``KeyboardInterrupt`` ends the spin, then the teardown).
+    rclpy's handler, installed by ``rclpy.init``, shuts the context down and chains to this
+    one. Call it in the main thread, before ``rclpy.init``.
+    """
+    def handler(signum: int, frame: FrameType | None) -> None:
+        if _in_a_callback(frame):
+            _interrupts_in_callbacks.append(signum)
+        else:
+            raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, handler)
+
+
 def defer_sigint() -> list[int]:
     """Make SIGINT stop the node between callbacks instead of raising ``KeyboardInterrupt``
     inside one; the signals seen before rclpy's handler is installed (a list to test).
@@ -120,9 +222,82 @@ def defer_sigint() -> list[int]:
     return seen
 
 
+HELP_OPTIONS = ('-h', '--help')
+"""The words that ask a node for its usage, before any ``--ros-args``."""
+
+
+def help_requested(args: Sequence[str]) -> bool:
+    """Whether ``-h`` or ``--help`` comes before the first ``--ros-args`` (after it, every
+    word is ROS's)."""
+    for word in args:
+        if word == '--ros-args':
+            return False
+        if word in HELP_OPTIONS:
+            return True
+    return False
+
+
+def summary_of(factory: Callable[..., Any]) -> str:
+    """What the node does: the first paragraph of its module's docstring, as plain text."""
+    module = inspect.getmodule(factory)
+    doc = inspect.cleandoc(getattr(module, '__doc__', None) or '')
+    return ' '.join(doc.split('\n\n', 1)[0].replace('``', '').split())
+
+
+def usage(name: str, sections: Sequence[str], summary: str, width: int = 79) -> str:
+    """A node's ``--help``: what it does, how to give it a scenario and parameters, where
+    the parameter reference is, and its parameters with type, default, range and unit."""
+    specs = [s for section in sections for s in SPECS[section]]
+    own = [s for s in SPECS[sections[-1]] if s.kind is float] or [s for s in specs
+                                                                  if s.kind is float]
+    config = '$(ros2 pkg prefix friction_control)/share/friction_control/config'
+    command = f'ros2 run friction_control {name}'
+    examples = [f'{command} --ros-args --params-file {config}/paper_fig3_full_state.yaml']
+    if 'shared' not in sections:
+        examples = []
+    if own:
+        examples.append(f'{command} --ros-args -p {own[0].name}:=2')
+    prose = ('Its parameters come from a parameter file (--params-file FILE: the scenario '
+             "files of the package's config/ are such files, installed in its "
+             'share/friction_control/config) and from -p NAME:=VALUE, which wins over the '
+             'file.')
+    if own:
+        prose += f' A double takes an integer too: -p {own[0].name}:=2 is 2.0.'
+    if any(not s.read_only for s in specs):
+        prose += (' Those marked live may be changed while the node runs: ros2 param set '
+                  f'/{name} NAME VALUE.')
+
+    def wrap(text: str) -> list[str]:
+        return textwrap.wrap(text, width, break_long_words=False, break_on_hyphens=False)
+
+    return '\n'.join([  # commands are not wrapped, so that they copy whole
+        f'usage: {command} [-h] [--ros-args [--params-file FILE] [-p NAME:=VALUE ...]]',
+        '',
+        *wrap(summary),
+        '',
+        *wrap(prose),
+        '',
+        'examples:',
+        *[f'  {example}' for example in examples],
+        '',
+        'options:',
+        '  -h, --help  print this text and exit, starting nothing (only before --ros-args)',
+        '',
+        *wrap(f"parameters (every node's, with more on each: {DOCS_PAGE} in the package's "
+              'sources):'),
+        parameter_help(sections, width),
+        ''])
+
+
 def main_for(factory: Callable[[], Node], args: list[str] | None = None, *,
-             defer_interrupt: bool = False) -> int:
+             defer_interrupt: bool = False, sections: Sequence[str] | None = None) -> int:
     """Jazzy-style ``main``: init, spin until Ctrl-C or shutdown, destroy, try_shutdown.
+
+    ``-h`` or ``--help`` before any ``--ros-args`` prints :func:`usage` and returns 0 without
+    initialising ROS: the node's parameters are those of the table ``sections`` (default
+    ``shared`` and the factory's ``default_name``, as
+    :class:`~friction_control.nodes.configured_node.ConfiguredNode` declares them),
+    the last of which is the node's name.
 
     The node is spun by rclpy's ``EventsExecutor`` (C++, Jazzy's experimental one), which
     costs a fraction of the ``SingleThreadedExecutor``'s Python work per callback; that
@@ -136,14 +311,26 @@ def main_for(factory: Callable[[], Node], args: list[str] | None = None, *,
     A node that cannot be configured (a parameter of the wrong type, out of range or
     inconsistent with the others) prints why and returns 2 instead of a traceback; a node
     whose own thread failed (its ``failure`` says why; it shut the context down) returns 1.
+    Ctrl-C or SIGTERM returns 0, also when it cuts a callback short (the nodes are
+    :class:`QuietStopNode`\\ s).
 
     ``defer_interrupt`` (the recorder's): Ctrl-C stops the node between callbacks, never
-    inside one (:func:`defer_sigint`). The other nodes keep Python's handler: the full
-    teardown that follows a deferred Ctrl-C met a hang in rcl's node destruction in one of
-    four runs of a restarted controller (a peer had been SIGKILLed), which the
+    inside one (:func:`defer_sigint`). The other nodes keep the ``KeyboardInterrupt`` of
+    Python's handler, raised only between callbacks (:func:`interrupt_between_callbacks`):
+    the full teardown that follows a deferred Ctrl-C met a hang in rcl's node destruction in
+    one of four runs of a restarted controller (a peer had been SIGKILLed), which the
     ``KeyboardInterrupt`` path, cutting that teardown short, did not.
     """
-    interrupted = defer_sigint() if defer_interrupt else []
+    if sections is None:
+        sections = ('shared', factory.default_name)  # type: ignore[attr-defined]
+    if help_requested(sys.argv if args is None else args):
+        print(usage(sections[-1], sections, summary_of(factory)))
+        return 0
+    if defer_interrupt:
+        interrupted = defer_sigint()
+    else:
+        interrupted = []
+        interrupt_between_callbacks()
     try:
         rclpy.init(args=args)
     except Exception as exc:  # rcl reports a malformed --params-file here

@@ -1,7 +1,8 @@
-"""The QoS profiles of the package's topics, each with the reason for its policies.
+"""The QoS profile of the package's topics, with the reason for each policy.
 
-Publishers keep a history for late readers, the control loop's own readers ignore it and the
-recording readers take it: the three profiles below, used by every node, rig and test.
+One profile serves every publisher and subscription of the package: reliable, KEEP_LAST 1000,
+volatile. It carries three names for the three roles (publishers, the control loop's readers,
+the recording readers), so that a role whose needs change is changed in one place.
 """
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                  reliability=ReliabilityPolicy.RELIABLE,
-                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+                 durability=DurabilityPolicy.VOLATILE)
 """QoS of every publisher of the package.
 
 Reliable, because lockstep needs every sample answered, the estimator's finite differences
@@ -17,23 +18,26 @@ need every sample, and the recorder must lose nothing; a reliable publisher stil
 best-effort subscribers (``ros2 topic echo --qos-reliability best_effort``), while the reverse
 does not match, so reliable is the choice that works with every reader. KEEP_LAST 1000 keeps
 10 s of samples at 100 Hz (about 2 s at lockstep speed): a reliable writer can only resend
-what its history still holds, so a reader that stalls catches up without loss. Transient
-local, so that a recording reader that matches late (discovery under load can take seconds)
-still receives the samples published before it matched; the control loop's own readers are
-volatile (:data:`SUBSCRIPTION_QOS`) and never see such history.
+what its history still holds, so a reader that stalls catches up without loss.
+
+Volatile, so that what a person looks at first shows the present: ``ros2 topic echo``,
+``ros2 topic hz``, rqt_plot and Foxglove adopt transient local only when every publisher
+offers it, and would then first replay up to 1000 stored samples (``echo --once /clock``
+printed a time 10 s old). A recording loses nothing all the same: the plant starts stepping
+only once its recording readers are subscribed to every topic of the run and matched
+(``wait_for_recorders``), and at the end every node waits until its readers acknowledged what
+it published before it exits (``exit_at_end``).
 """
 
-SUBSCRIPTION_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                              reliability=ReliabilityPolicy.RELIABLE,
-                              durability=DurabilityPolicy.VOLATILE)
+SUBSCRIPTION_QOS = QOS
 """QoS of the control loop's subscriptions (plant, controller, reference).
 
-Volatile: a node that starts or restarts late must not act on the samples or commands stored
-for late joiners (a restarted plant would otherwise apply a second of old commands).
+Volatile: a node that starts or restarts late must not act on old samples or commands (a
+restarted plant would otherwise apply a second of old commands); deep, so that a busy node's
+queue absorbs a burst instead of dropping samples.
 """
 
-COLLECTOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                           reliability=ReliabilityPolicy.RELIABLE,
-                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
-"""Recording readers (run collector, recorder): transient local, to receive what the
-publishers stored for late joiners, so a reader matched after the first samples misses none."""
+COLLECTOR_QOS = QOS
+"""Recording readers (run's collector; the recorder adapts to the publishers and so requests
+the same): volatile, since a transient-local reader never matches a volatile publisher; what
+was published before it matched is covered by the plant's start-up wait, not by history."""

@@ -1,10 +1,10 @@
 """Node ``recorder``: records the package's topics into a rosbag2-compatible MCAP bag.
 
 It does what ``ros2 bag record -s mcap`` does for these topics, without rosbag2: raw (CDR)
-subscriptions, log time = the node clock at reception (sim time under ``use_sim_time``),
-publish time = the publisher's source timestamp, offered QoS and type hash per channel, a flush
-at least every ``flush_period_s`` so a killed recorder loses at most that much, and a finished
-file with a summary on SIGINT or SIGTERM. The file format lives in
+subscriptions, log time = the DDS reception time of the message info (the node's sim time under
+``use_sim_time``), publish time = the publisher's source timestamp, offered QoS and type hash
+per channel, a flush at least every ``flush_period_s`` so a killed recorder loses at most that
+much, and a finished file with a summary on SIGINT or SIGTERM. The file format lives in
 :mod:`friction_control.recording.writer`.
 """
 
@@ -14,21 +14,20 @@ import functools
 import importlib
 import sys
 import time
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import rclpy
 import rclpy.logging
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 
 from friction_control.recording.offered_qos import OfferedQos
 from friction_control.recording.writer import BagWriter, COMPRESSIONS, TopicStats
 from friction_control.nodes.configured_node import apply_cpu_affinity
-from friction_control.nodes.node_parameters import (ConfigurationError, declared_default,
-                                                    descriptor, warn_unknown_overrides)
-from friction_control.nodes.process import WithMessageInfo, main_for
+from friction_control.nodes.node_parameters import (ConfigurationError, declare_from_table,
+                                                    warn_unknown_overrides)
+from friction_control.nodes.process import QuietStopNode, WithMessageInfo, main_for
 from friction_control.sim.parameters import spec
 
 #: Topics recorded by default and their types (``/rosout`` is left out on purpose).
@@ -52,6 +51,11 @@ SUBSCRIBED_MESSAGE = 'subscribed to '
 DISCOVERY_PERIOD_S = 0.25
 #: Longest time a topic's first messages wait for its publishers to show in the graph (s).
 CHANNEL_QOS_WAIT_S = 0.5
+#: With ``exit_when_publishers_leave``: how long the graph must show no publisher of a
+#: recorded topic, and nothing new arrive, before the recorder finishes (s).
+END_QUIET_S = 1.0
+#: Starts the line logged when the recorder finishes because every publisher left.
+PUBLISHERS_LEFT_MESSAGE = 'every publisher of the recorded topics has left: '
 
 
 def _rmw_name(policy: Any) -> str:
@@ -62,6 +66,19 @@ def _rmw_name(policy: Any) -> str:
 def _sec_nsec(duration: Any) -> tuple[int, int]:
     """Split an rclpy Duration into rosbag2's (sec, nsec); infinite stays 9223372036.854775807."""
     return divmod(int(duration.nanoseconds), 10 ** 9)
+
+
+def reception_time_ns(info: Mapping[str, Any]) -> int | None:
+    """Return when DDS received a message (``received_timestamp`` of its info), in ns.
+
+    rosbag2 logs a message at this time, not at the clock read in the callback, which comes
+    later by however long the message waited for the executor. ``None`` when the middleware
+    gives no reception time (0 or absent).
+
+    :param info: The message info of a two-argument subscription callback.
+    """
+    received = info.get('received_timestamp')
+    return int(received) if received and int(received) > 0 else None
 
 
 def offered_qos_from_endpoint(info: TopicEndpointInfo) -> OfferedQos:
@@ -92,8 +109,9 @@ def subscription_qos(publishers: Sequence[TopicEndpointInfo] = ()) -> QoSProfile
     (the adaptation rosbag2 makes).
 
     :param publishers: The publishers known when subscribing. The package's own are reliable
-        and transient local (``nodes.qos.QOS``), so the recorder receives their stored
-        samples and misses none even when it matches late.
+        and volatile (``nodes.qos.QOS``), so their topics are recorded reliable and volatile
+        (a transient-local reader would match none of them); the plant's start-up wait
+        (``wait_for_recorders``), not a stored history, makes the recording complete.
     """
     reliability = ReliabilityPolicy.RELIABLE
     durability = DurabilityPolicy.VOLATILE
@@ -129,14 +147,20 @@ def default_output() -> str:
     return time.strftime('friction_control_%Y_%m_%d-%H_%M_%S')
 
 
-class RecorderNode(Node):
+class RecorderNode(QuietStopNode):
     """Subscribes raw to the configured topics and writes every message to one bag.
 
     As rosbag2 does, a configured topic is subscribed once a publisher of it shows in the
-    graph (looked up every 0.25 s), with QoS matching the publishers: the package's topics are
-    published reliable and transient local, so the recorder also receives what was published
-    before it matched. A topic's channel is created at its first message, with the offered QoS
-    of the publishers present then.
+    graph (looked up every 0.25 s), with QoS matching the publishers (reliable and volatile for
+    the package's topics). A topic's channel is created at its first message, with the offered
+    QoS of the publishers present then.
+
+    With ``exit_when_publishers_leave``, once something was recorded and then no publisher of
+    any recorded topic has been in the graph for :data:`END_QUIET_S` with nothing new
+    arriving, the recorder sets :attr:`finished`: run by
+    :func:`~friction_control.nodes.process.main_for`, it then finishes the bag and exits 0.
+    The nodes leave the graph only after their readers acknowledged everything, so by then
+    all of it is in the bag.
     """
 
     def __init__(self, *, node_name: str = 'recorder', **kwargs: Any) -> None:
@@ -149,10 +173,12 @@ class RecorderNode(Node):
         super().__init__(node_name, **kwargs)
         # Declared from the package's one parameter table, like every node's.
         values = {}
-        for name in ('cpu_affinity', 'output', 'topics', 'compression', 'flush_period_s'):
-            entry = spec('recorder', name)
-            values[name] = self.declare_parameter(
-                name, declared_default(entry), descriptor(entry)).value
+        for name in ('cpu_affinity', 'output', 'topics', 'compression', 'flush_period_s',
+                     'exit_when_publishers_leave'):
+            try:
+                values[name] = declare_from_table(self, spec('recorder', name))
+            except ConfigurationError as exc:  # refused as the recorder's other checks are
+                raise ValueError(str(exc)) from None
         warn_unknown_overrides(self)
         output, topics = values['output'], list(values['topics'])
         compression, flush_period_s = values['compression'], values['flush_period_s']
@@ -172,6 +198,7 @@ class RecorderNode(Node):
         self._writer = BagWriter(output or default_output(), compression=compression,
                                  flush_period_s=flush_period_s)
         self._closed = False
+        self._warned_no_reception_time = False
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         # Messages of topics whose publishers the graph does not show yet: (first arrival in
         # steady ns, [(data, log time, publish time, sequence number)]).
@@ -185,6 +212,13 @@ class RecorderNode(Node):
         self._flush_timer = self.create_timer(flush_period_s, self._flush, clock=self._steady)
         self._discovery_timer = self.create_timer(DISCOVERY_PERIOD_S, self._discover,
                                                   clock=self._steady)
+        self.finished = False
+        """Set once every publisher left (``exit_when_publishers_leave``): the process then
+        finishes the bag and ends."""
+        self._quiet_since: tuple[int, float] | None = None
+        if values['exit_when_publishers_leave']:
+            self._end_timer = self.create_timer(DISCOVERY_PERIOD_S, self._check_end,
+                                                clock=self._steady)
         self._discover()
         where = self._writer.bag_directory or self._writer.mcap_path
         self.get_logger().info(
@@ -214,8 +248,8 @@ class RecorderNode(Node):
             graph = dict(self.get_topic_names_and_types())
         for topic in pending:
             # As rosbag2 does: subscribe once a publisher shows, with QoS that matches it
-            # (transient local for the package's topics, so nothing published before the
-            # match is missed).
+            # (volatile for the package's topics: the plant starts only once this recorder
+            # is subscribed to every topic of the run, see wait_for_recorders).
             if not self.get_publishers_info_by_topic(topic):
                 continue
             types = graph.get(topic) or ([DEFAULT_TOPIC_TYPES[topic]]
@@ -252,14 +286,32 @@ class RecorderNode(Node):
         """Write one raw message; the first ones on a topic wait for its channel."""
         if self._closed:
             return
-        message = (data, self.get_clock().now().nanoseconds,
-                   int(info.get('source_timestamp') or 0),
+        message = (data, self._log_time_ns(info), int(info.get('source_timestamp') or 0),
                    info.get('publication_sequence_number'))
         if self._writer.has_topic(topic):
             self._write(topic, message)
             return
         self._pending.setdefault(topic, (self._steady.now().nanoseconds, []))[1].append(message)
         self._open_channel_when_ready(topic)
+
+    def _log_time_ns(self, info: Mapping[str, Any]) -> int:
+        """Return a received message's log time as rosbag2's recorder takes it.
+
+        Under sim time (``use_sim_time``) the node clock now; otherwise the DDS reception time
+        (:func:`reception_time_ns`), or the node clock, with a warning once, when the
+        middleware gives none.
+        """
+        clock = self.get_clock()
+        if not clock.ros_time_is_active:
+            received = reception_time_ns(info)
+            if received is not None:
+                return received
+            if not self._warned_no_reception_time:
+                self._warned_no_reception_time = True
+                self.get_logger().warning(
+                    'the middleware gives no reception time (received_timestamp); log times '
+                    'are the node clock in the callback instead')
+        return clock.now().nanoseconds
 
     def _write(self, topic: str, message: tuple[bytes, int, int, Any]) -> None:
         """Append one (data, log time, publish time, sequence number) to the bag."""
@@ -293,6 +345,25 @@ class RecorderNode(Node):
         del self._pending[topic]
         for message in messages:
             self._write(topic, message)
+
+    def _check_end(self) -> None:
+        """Timer (``exit_when_publishers_leave``): finished once something was recorded and no
+        configured topic has had a publisher in the graph for :data:`END_QUIET_S`, with nothing
+        new arriving meanwhile (so what was in flight is taken first)."""
+        if self._closed or self.finished:
+            return
+        received = self._writer.message_count + sum(len(m) for _, m in self._pending.values())
+        if not received or any(self.count_publishers(t) for t in self._topics):
+            self._quiet_since = None
+            return
+        now = time.monotonic()
+        if self._quiet_since is None or self._quiet_since[0] != received:
+            self._quiet_since = (received, now)
+            return
+        if now - self._quiet_since[1] >= END_QUIET_S:
+            self._end_timer.cancel()
+            self.get_logger().info(f'{PUBLISHERS_LEFT_MESSAGE}finishing the bag')
+            self.finished = True
 
     def _flush(self) -> None:
         """Timer: open channels that waited long enough, then flush the bag."""
@@ -352,7 +423,8 @@ def main(args: list[str] | None = None) -> int:
 
     :param args: Command-line arguments (``--ros-args ...``); ``None`` uses ``sys.argv``.
     """
-    return main_for(_configured_recorder, args, defer_interrupt=True)
+    return main_for(_configured_recorder, args, defer_interrupt=True,
+                    sections=('recorder',))
 
 
 def _configured_recorder() -> RecorderNode:

@@ -10,7 +10,14 @@
   delivered;
 * **realtime**: a wall-clock timer at ``publish_rate_hz``, stamped with the node clock. Time 0
   is the stamp of the first ``/encoder`` sample, i.e. the plant's start, so that y(0) meets
-  x(0) as in ``simulate``; until the plant starts, y(0) is published (stamped now).
+  x(0) as in ``simulate``; until the plant starts, y(0) is published (stamped now);
+* **the end** (``exit_at_end``): once no more reference is needed it exits, when its readers
+  acknowledged what it published: in lockstep at the tick of the plant's last sample t_n
+  (y(t_n) went out a tick earlier), in realtime once it has seen the plant's last sample on
+  ``/encoder`` (n Delta after the plant's sample 0, the sample without an effort; so it keeps
+  listening to ``/encoder``, and a restarted plant's end is the one that counts); either way
+  also when no node has published ``/clock`` (lockstep) or ``/encoder`` for
+  ``SOURCE_GONE_S``.
 
 ``amplitude_m``, ``frequency_rad_s`` and ``offset_m`` may be changed while running and apply
 from the next sample not yet published; a new frequency keeps the sine's argument continuous
@@ -32,8 +39,8 @@ from friction_control.physics.reference import Reference, SineReference
 from friction_control.sim.scenario import ScenarioError, build_reference
 from friction_control.sim.simulation import last_sample_index, ns_to_s, s_to_ns
 from friction_control.interface import CLOCK_TOPIC, ENCODER_TOPIC, REFERENCE_TOPIC
-from friction_control.nodes.configured_node import ConfiguredNode
-from friction_control.nodes.messages import reference_msg, stamp_to_ns
+from friction_control.nodes.configured_node import SOURCE_GONE_S, ConfiguredNode
+from friction_control.nodes.messages import parse_encoder, reference_msg, stamp_to_ns
 from friction_control.nodes.node_parameters import (ConfigurationError, build_or_raise,
                                                     check_combination)
 from friction_control.nodes.process import main_for
@@ -60,6 +67,12 @@ class ReferenceNode(ConfiguredNode):
         self.published = 0
         self.last_ns: int | None = None
         """Stamp of the last published reference."""
+        self.plant_seen = False
+        """Whether a /clock tick (lockstep) or an encoder sample (realtime) came."""
+        self.last_needed = False
+        """Whether the plant's last sample came: no more reference is needed."""
+        self._listen_to_the_end = values['exit_at_end']
+        self._plant_start_ns: int | None = None
         self._last_t = 0.0
         self._pub = self.create_publisher(JointTrajectory, REFERENCE_TOPIC, QOS)
         if self.lockstep:
@@ -68,7 +81,7 @@ class ReferenceNode(ConfiguredNode):
         else:
             self._origin_ns: int | None = None
             self._encoder_sub = self.create_subscription(JointState, ENCODER_TOPIC,
-                                                         self._on_first_encoder, SUBSCRIPTION_QOS)
+                                                         self._on_encoder, SUBSCRIPTION_QOS)
             self.create_timer(1.0 / values['publish_rate_hz'], self._on_timer)
         self.get_logger().info(f'{values["timing_mode"]} reference: {values["shape"]}')
 
@@ -108,22 +121,49 @@ class ReferenceNode(ConfiguredNode):
         """Lockstep: y(t_k) unless already published (first tick, missed ticks), then
         y(t_{k+1}); a repeated or older tick publishes nothing."""
         stamp = stamp_to_ns(msg.clock)
+        self.plant_seen = True
+        if stamp >= self.end_ns:
+            self.last_needed = True
         if self.last_ns is None or stamp > self.last_ns:
             self._publish(stamp, ns_to_s(stamp))
         ahead = stamp + self.period_ns
         if ahead <= self.end_ns and (self.last_ns is None or ahead > self.last_ns):
             self._publish(ahead, ns_to_s(ahead))
 
-    def _on_first_encoder(self, msg: JointState) -> None:
-        """Realtime: the plant's first sample fixes time 0; then stop listening."""
+    def _on_encoder(self, msg: JointState) -> None:
+        """Realtime: the plant's first sample fixes time 0; then stop listening, unless the
+        end is to be seen (``exit_at_end``): the plant's last sample, n Delta after its
+        sample 0 (the one without an effort)."""
+        try:
+            stamp, _, _, applied = parse_encoder(msg)
+        except ValueError:
+            return  # not the plant's (the controller drops it, and says so)
+        self.plant_seen = True
         if self._origin_ns is None:
-            self._origin_ns = stamp_to_ns(msg.header.stamp)
+            self._origin_ns = stamp
             self.get_logger().info('plant started: reference time 0 set to its first sample')
-        if self._encoder_sub is not None:
-            self.destroy_subscription(self._encoder_sub)
-            self._encoder_sub = None
+        if not self._listen_to_the_end:
+            if self._encoder_sub is not None:
+                self.destroy_subscription(self._encoder_sub)
+                self._encoder_sub = None
+            return
+        if math.isnan(applied):
+            self._plant_start_ns = stamp
+        if self._plant_start_ns is not None and stamp >= self._plant_start_ns + self.end_ns:
+            self.last_needed = True
+
+    # -- the end ---------------------------------------------------------------------------
+    def _run_over(self) -> str | None:
+        if self.last_needed:
+            return f"the plant's last sample (t = {ns_to_s(self.end_ns):g} s) came"
+        source = CLOCK_TOPIC if self.lockstep else ENCODER_TOPIC
+        if self.plant_seen and self.source_left(source):
+            return f'no node has published {source} for {SOURCE_GONE_S:g} s'
+        return None
 
     def _on_timer(self) -> None:
+        if self.exiting:
+            return  # nothing more is needed, and the readers' acknowledgements are awaited
         now = self.get_clock().now().nanoseconds
         t = 0.0 if self._origin_ns is None else ns_to_s(max(0, now - self._origin_ns))
         self._publish(now, t)

@@ -10,8 +10,9 @@ need), the others are node names.
 from __future__ import annotations
 
 import math
+import textwrap
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Sequence
 
 SECTIONS = ('shared', 'plant', 'controller', 'reference', 'recorder')
 NODE_NAMES = ('plant', 'controller', 'reference', 'recorder')
@@ -54,14 +55,15 @@ class ParameterSpec:
     def check(self, value: Any) -> Any:
         """Return ``value`` converted to the parameter's type, or raise ``ValueError`` saying why.
 
-        As in rclpy, an integer is accepted for a float parameter only offline (YAML ``1`` for
-        ``1.0``); booleans are never numbers.
+        An integer is accepted for a float parameter (YAML ``1``, ``-p g1:=2``, ``ros2 param
+        set /controller g1 3`` all mean the float; the nodes convert it before rclpy checks
+        the type), then checked as any value; booleans are never numbers.
         """
         kind = self.kind
         if kind is float:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise ValueError(f'{self.name}: expected a number, got {value!r}')
-            value = float(value)
+            value = _as_float(self.name, value)
             if not math.isfinite(value):
                 raise ValueError(f'{self.name}: must be finite, got {value}')
         elif kind is int:
@@ -91,7 +93,7 @@ class ParameterSpec:
             elif element is float:
                 if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value):
                     raise ValueError(f'{self.name}: expected a list of numbers, got {value!r}')
-                value = [float(v) for v in value]
+                value = [_as_float(self.name, v) for v in value]
                 if any(not math.isfinite(v) for v in value):
                     raise ValueError(f'{self.name}: entries must be finite')
             else:
@@ -105,6 +107,15 @@ class ParameterSpec:
             if self.high is not None and value > self.high:
                 raise ValueError(f'{self.name}: must be <= {self.high}, got {value}')
         return value
+
+
+def _as_float(name: str, value: int | float) -> float:
+    """``value`` as a float; an integer too large for one is a ``ValueError``, not a crash."""
+    try:
+        return float(value)
+    except OverflowError:
+        raise ValueError(f'{name}: an integer of {len(str(abs(value)))} digits is too large '
+                         f'for a double') from None
 
 
 def _p(*args: Any, **kwargs: Any) -> ParameterSpec:
@@ -147,6 +158,12 @@ SPECS: dict[str, tuple[ParameterSpec, ...]] = {
         _p('normal_load.table_values', [], 'phi at those positions (dimensionless, >= 0)'),
         _p('measure_velocity', True, 'Whether the stage has a velocity sensor '
            '(full-state variant) besides the position encoder'),
+        _p('exit_at_end', True, 'Exit (code 0) once the scenario has ended and every reader '
+           'acknowledged what the node published (at most 5 s): the plant when its last '
+           'sample is answered (at most lockstep_timeout_s later), the controller when it '
+           'answered it, the reference when no more reference is needed; the controller and '
+           'reference also when the plant has been gone from the graph for 5 s. false: stay '
+           'up until Ctrl-C (real hardware, where nothing ends)'),
     ),
     'plant': (
         _cpu_affinity(),
@@ -185,8 +202,9 @@ SPECS: dict[str, tuple[ParameterSpec, ...]] = {
            'reference to be discovered before stepping anyway (s)', 0.0, 1e4),
         _p('wait_for_recorders', 0, 'Before sample 0, also wait (up to startup_timeout_s) '
            'for this many recording readers (subscribers of /plant/ground_truth other than '
-           "the controller: the recorder, ros2 bag record, run's collector), so that none "
-           "discovers the plant late and misses samples beyond the publishers' history",
+           "the controller: the recorder, ros2 bag record, run's collector) to be subscribed "
+           'to every topic of the run and matched, so that none misses a first message (the '
+           'publishers are volatile: they keep no history for late readers)',
            0, 100),
     ),
     'controller': (
@@ -277,6 +295,10 @@ SPECS: dict[str, tuple[ParameterSpec, ...]] = {
         _p('compression', 'none', 'MCAP chunk compression', choices=('none', 'zstd')),
         _p('flush_period_s', 1.0, 'Longest time (steady clock, s) recorded data stays in the '
            'process: a recorder killed with SIGKILL loses at most this much', 0.01, 60.0),
+        _p('exit_when_publishers_leave', True, 'Finish the bag and exit (code 0) once every '
+           'publisher of the recorded topics has left the graph, after at least one message '
+           'and 1 s with nothing new (the nodes exit at the end of a scenario); false: record '
+           'until Ctrl-C, as ros2 bag record does'),
     ),
 }
 
@@ -295,35 +317,73 @@ def defaults(section: str) -> dict[str, Any]:
             for s in SPECS[section]}
 
 
+SECTION_TITLES = {'shared': '`/**` (shared physics and timing; every node reads what it needs)',
+                  'plant': '`plant`', 'controller': '`controller`', 'reference': '`reference`',
+                  'recorder': '`recorder`'}
+"""How the reference (Markdown) and a node's ``--help`` (without the backticks) title each
+section."""
+
+
+def type_name(s: ParameterSpec) -> str:
+    """The ROS type of a parameter as ``ros2 param describe`` words it: double, integer[], ..."""
+    names = {float: 'double', int: 'integer', bool: 'bool', str: 'string'}
+    return f'{names[s.element]}[]' if s.kind is list else names[s.kind]
+
+
+def allowed_values(s: ParameterSpec) -> str:
+    """A parameter's range or choices as text ('' when anything of its type goes)."""
+    if s.choices and s.kind is not list:
+        return ', '.join(s.choices)
+    if s.kind is list and s.low is not None:
+        return f'entries >= {s.low:g}'
+    if s.low is not None or s.high is not None:
+        low = '-inf' if s.low is None else f'{s.low:g}'
+        high = 'inf' if s.high is None else f'{s.high:g}'
+        return f'[{low}, {high}]'
+    return ''
+
+
+def default_text(s: ParameterSpec) -> str:
+    """A parameter's default as the reference shows it (strings quoted)."""
+    return repr(s.default) if not isinstance(s.default, str) else f"'{s.default}'"
+
+
 def markdown_table() -> str:
     """Every parameter as a Markdown table per section (the reference in docs/parameters.md)."""
-    titles = {'shared': '`/**` (shared physics and timing; every node reads what it needs)',
-              'plant': '`plant`', 'controller': '`controller`', 'reference': '`reference`',
-              'recorder': '`recorder`'}
     out: list[str] = []
     for section in SECTIONS:
-        out.append(f'## {titles[section]}\n')
+        out.append(f'## {SECTION_TITLES[section]}\n')
         out.append('| name | type | default | range / choices | live | description |')
         out.append('|---|---|---|---|---|---|')
         for s in SPECS[section]:
-            if s.choices and s.kind is not list:
-                allowed = ', '.join(s.choices)
-            elif s.kind is list and s.low is not None:
-                allowed = f'entries >= {s.low:g}'
-            elif s.low is not None or s.high is not None:
-                low = '-inf' if s.low is None else f'{s.low:g}'
-                high = 'inf' if s.high is None else f'{s.high:g}'
-                allowed = f'[{low}, {high}]'
-            else:
-                allowed = ''
-            names = {float: 'double', int: 'integer', bool: 'bool', str: 'string'}
-            kind = f'{names[s.element]}[]' if s.kind is list else names[s.kind]
-            default = repr(s.default) if not isinstance(s.default, str) else f"'{s.default}'"
             live = '' if s.read_only else 'yes'
-            out.append(f'| `{s.name}` | {kind} | `{default}` | {allowed} | {live} | '
-                       f'{s.description} |')
+            out.append(f'| `{s.name}` | {type_name(s)} | `{default_text(s)}` | '
+                       f'{allowed_values(s)} | {live} | {s.description} |')
         out.append('')
     return '\n'.join(out)
+
+
+def parameter_help(sections: Sequence[str], width: int = 79) -> str:
+    """The parameters of ``sections`` as plain text for a node's ``--help``.
+
+    Per parameter one line of name, type, default, range or choices and ``live`` (changeable
+    while running), then its description, which holds the unit, wrapped to ``width``.
+    """
+    out: list[str] = []
+    for section in sections:
+        out.append(f'{SECTION_TITLES[section].replace("`", "")}:')
+        for s in SPECS[section]:
+            line = f'  {s.name}: {type_name(s)} = {default_text(s)}'
+            if s.choices and s.kind is not list:
+                line += f', one of {" | ".join(s.choices)}'
+            elif allowed_values(s):
+                line += f', {"in " if s.kind is not list else ""}{allowed_values(s)}'
+            out.extend(textwrap.wrap(line + ('' if s.read_only else ', live'), width,
+                                     subsequent_indent=' ' * 6, break_long_words=False))
+            out.extend(textwrap.wrap(s.description, width, initial_indent=' ' * 6,
+                                     subsequent_indent=' ' * 6))
+        out.append('')
+    return '\n'.join(out).rstrip('\n')
 
 
 DOCS_PAGE = 'docs/parameters.md'

@@ -3,9 +3,10 @@
 :class:`Harness` builds the three nodes in their own :class:`rclpy.context.Context` (own
 domain id, localhost discovery), each given what ``--params-file <scenario>`` would give it
 (the ``/**`` section then its own, see :func:`scenario_overrides`), adds the run collector, and
-spins them with one single-threaded executor. :func:`run_scenario` runs a scenario to its end
-and returns the published samples as columns in the format of
-:func:`friction_control.sim.simulation.simulate`.
+spins them with one single-threaded executor. The nodes get ``exit_at_end`` false (a test's
+``overrides`` may set it): they share this process, whose end is the test's.
+:func:`run_scenario` runs a scenario to its end and returns the published samples as columns
+in the format of :func:`friction_control.sim.simulation.simulate`.
 
 >>> columns = run_scenario('config/paper_fig3_full_state.yaml', duration=1.0,
 ...                        domain_id=150)  # doctest: +SKIP
@@ -99,7 +100,7 @@ class Harness:
             self.collector = make_collector(self.context)
             self.executor.add_node(self.collector)
             for name in self.node_names:
-                extra = run_overrides(name, self.mode, self.duration)
+                extra = run_overrides(name, self.mode, self.duration, exit_at_end=False)
                 extra.update(self.overrides.get(name, {}))
                 node = classes[name](context=self.context, parameter_overrides=(
                     scenario_overrides(self.scenario_path, name, extra)))

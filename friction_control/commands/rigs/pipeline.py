@@ -79,7 +79,8 @@ class Rig:
     Command lines and environment are the runner's
     (:func:`friction_control.commands.run.node_command`
     and :func:`~friction_control.commands.run.child_environment`), so a node behaves as under
-    ``run``;
+    ``run``, except that by default the nodes stay up after the run until :meth:`stop`
+    (``exit_at_end`` false), so that ``bench`` measures them then and a test decides the end;
     unlike ``run``, a test may kill, pause, restart a node or add remappings. With
     ``collect=True`` the runner's collector runs in this process on the rig's domain (it cannot
     reach other network namespaces) and also notes the wall time each ground-truth sample
@@ -90,10 +91,15 @@ class Rig:
     :param duration: simulated time (s).
     :param domain_id: ROS domain of this rig.
     :param log_dir: node logs go to ``<log_dir>/<name>.log`` (``<name>.<n>.log`` on restart).
+    :param exit_at_end: whether the nodes exit by themselves at the end, as under ``run``
+        (``exit_at_end``, the recorder's ``exit_when_publishers_leave``), given as ``-p``;
+        None gives neither, so the scenario's values (true by default) hold. :meth:`exited`
+        waits for the nodes to exit.
     """
 
     def __init__(self, scenario_path: str | Path, *, mode: str, duration: float,
-                 domain_id: int, log_dir: str | Path, collect: bool = True) -> None:
+                 domain_id: int, log_dir: str | Path, collect: bool = True,
+                 exit_at_end: bool | None = False) -> None:
         from friction_control.commands.run import sample_count
         from friction_control.sim.scenario import Scenario
         self.scenario_path = str(scenario_path)
@@ -102,6 +108,7 @@ class Rig:
         self.duration = duration
         self.samples = sample_count(self.scenario, duration)
         self.domain_id = domain_id
+        self.exit_at_end = exit_at_end
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.specs: dict[str, NodeSpec] = {}
@@ -119,7 +126,8 @@ class Rig:
         overrides (timing mode, duration, sim time, the ``recorders`` the plant waits for)
         plus ``kwargs`` for :class:`NodeSpec`."""
         from friction_control.commands.run import run_overrides
-        overrides = run_overrides(name, self.mode, self.duration, recorders=recorders)
+        overrides = run_overrides(name, self.mode, self.duration, recorders=recorders,
+                                  exit_at_end=self.exit_at_end)
         overrides.update(kwargs.pop('overrides', {}))
         spec = NodeSpec(module=kwargs.pop('module', f'friction_control.nodes.{name}_node'),
                         overrides=overrides, **kwargs)
@@ -271,18 +279,36 @@ class Rig:
 
     def spin_until(self, predicate: Callable[[], bool], timeout: float) -> bool:
         """Serve the collector until ``predicate()`` or ``timeout`` wall seconds; whether it
-        held. Raises if a process that should be running died."""
+        held. Raises if a process that should be running died: one that exited with a code
+        other than 0, or with 0 before the plant was done (after it, that is the end)."""
         deadline = time.monotonic() + timeout
         while not predicate():
             if time.monotonic() > deadline:
                 return False
             for name, proc in self.procs.items():
                 code = proc.popen.poll()
-                if code is not None:
+                if code is not None and (code != 0 or not self.plant_done()):
                     tail = '\n'.join(proc.text().splitlines()[-15:])
                     raise RuntimeError(f'{name} exited with {code}:\n{tail}')
             self.spin(0.02)
         return True
+
+    def exited(self, timeout: float, names: Sequence[str] | None = None) -> dict[str, int]:
+        """Serve the collector until the named processes (default all) have exited by
+        themselves, at most ``timeout`` wall seconds; the exit codes of those that did
+        (the others keep running, for :meth:`stop`)."""
+        names = [n for n in (names or list(self.procs)) if n in self.procs]
+        deadline = time.monotonic() + timeout
+        while (time.monotonic() < deadline
+               and any(self.procs[n].popen.poll() is None for n in names)):
+            self.spin(0.05)
+        return {n: self.procs[n].popen.returncode for n in names
+                if self.procs[n].popen.poll() is not None}
+
+    @property
+    def context(self) -> Any:
+        """The rclpy context of the collector (None without one), for a test's own nodes."""
+        return self._context
 
     @property
     def recording(self) -> Any:
