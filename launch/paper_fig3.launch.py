@@ -5,7 +5,8 @@
 The scenario is the installed ``config/paper_fig3_full_state.yaml`` (eqs. 9-10, position and
 velocity measured, y = sin t); the nodes are started by ``pipeline.launch.py`` with
 ``timing_mode:=realtime`` and the recorder on, so the bag holds what ``report`` turns into
-Figs. 3 and 4. Ctrl-C after the 60 s of the scenario ends the launch and finishes the bag.
+Figs. 3 and 4. After the 60 s of the scenario every node exits by itself (the recorder
+once the bag is finished), and with them the launch; Ctrl-C ends it earlier.
 """
 from launch import LaunchDescription
 from launch.actions import IncludeLaunchDescription

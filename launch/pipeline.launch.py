@@ -7,11 +7,12 @@ Each node is started as ``python -m friction_control run`` starts it (``run_over
 ``friction_control/commands/run.py``): ``<node> --ros-args --params-file <scenario>``, exactly
 the file ``ros2 run`` would be given, then ``-p`` overrides: ``timing_mode`` and
 ``use_sim_time:=false`` on the loop's nodes (they act on message stamps, never on their
-clocks), ``wait_for_recorders:=1`` on the plant when recording (so the recorder misses no
-sample beyond the publishers' history), and ``use_sim_time`` on the recorder in lockstep only
-(the bag's log times are then simulation time). The overrides follow the file, so they win.
-The plant stops stepping after the scenario's ``duration_s``; Ctrl-C ends the launch and the
-recorder finishes the bag.
+clocks), ``wait_for_recorders:=1`` on the plant when recording (the plant starts only once the
+recorder reads every topic, so the bag misses no sample), and ``use_sim_time`` on the recorder in
+lockstep only (the bag's log times are then simulation time). The overrides follow the file, so
+they win. After the scenario's ``duration_s`` every node exits 0 by itself (``exit_at_end``; the
+recorder once every publisher has left and the bag is finished), and the launch with them; Ctrl-C
+ends it earlier and the recorder still finishes the bag.
 """
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
