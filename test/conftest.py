@@ -1,22 +1,26 @@
 """Shared fixtures: ROS domain ids, localhost-only discovery, node env, the colcon build.
 
-Domain ids come from 30..99 (the recorder tests use 120 and up, ``run`` picks 100..200 unless
-``ROS_DOMAIN_ID`` is set), starting at an offset derived from the process id and going round
-the range test by test (so a domain comes back only after all others, long after the nodes
-of its last test are gone); each is claimed with an exclusive lock file while its test runs,
-so concurrent pytest sessions on this machine never share a domain.
+Every test that uses DDS takes its domain id from the ``domain_id`` (or ``module_domain_id``)
+fixture: ids of 30..99 (``friction_control.commands.domains.TEST_DOMAINS``; ``run`` claims
+its own from 100..200 unless ``ROS_DOMAIN_ID`` is set, and the tests that go through ``run``
+set it to theirs), starting at an offset derived from the process id and going round the range
+test by test (so a domain comes back only after all others, long after the nodes of its last
+test are gone). Each is claimed with :func:`~friction_control.commands.domains.claim_domain`,
+an exclusive lock file held while its test runs, the same lock ``run`` takes: concurrent pytest
+sessions and ``run`` commands on this machine never share a domain.
 """
 from __future__ import annotations
 
-import fcntl
 import os
 import shutil
 import subprocess
 import sys
 from pathlib import Path
-from typing import IO, Iterator
+from typing import Iterator
 
 import pytest
+
+from friction_control.commands.domains import claim_domain, DomainClaim, TEST_DOMAINS
 
 _VENV_SHARE = Path(sys.prefix, 'share', 'ament_index')
 if 'AMENT_PREFIX_PATH' not in os.environ and _VENV_SHARE.is_dir():
@@ -25,47 +29,29 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / 'config'
-DOMAIN_LOW, DOMAIN_HIGH = 30, 99
-_LOCK_DIR = Path('/tmp/friction_control_test_domains')
 _next = [os.getpid() * 7]
 """Where the next claim starts looking, as an offset into the range."""
 
 
-def _claim_domain() -> tuple[int, IO[str]]:
-    """Lock a domain id no other test process on this machine holds; it and its lock."""
-    _LOCK_DIR.mkdir(exist_ok=True)
-    span = DOMAIN_HIGH - DOMAIN_LOW + 1
-    for i in range(span):
-        domain = DOMAIN_LOW + (_next[0] + i) % span
-        handle = open(_LOCK_DIR / f'{domain}.lock', 'w')
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            handle.close()
-            continue
-        _next[0] += i + 1
-        return domain, handle
-    raise RuntimeError(f'no free ROS domain id in {DOMAIN_LOW}..{DOMAIN_HIGH}')
+def _claim_domain() -> DomainClaim:
+    """Lock a domain id no other test session or ``run`` on this machine holds."""
+    claim = claim_domain(TEST_DOMAINS, start=_next[0])
+    _next[0] = TEST_DOMAINS.index(claim.domain_id) + 1
+    return claim
 
 
 @pytest.fixture
 def domain_id() -> Iterator[int]:
     """A ROS domain id of this test alone (locked until the test ends)."""
-    domain, handle = _claim_domain()
-    try:
-        yield domain
-    finally:
-        handle.close()  # releases the lock
+    with _claim_domain() as claim:
+        yield claim.domain_id
 
 
 @pytest.fixture(scope='module')
 def module_domain_id() -> Iterator[int]:
     """A ROS domain id of this test module alone, for nodes its tests share (locked)."""
-    domain, handle = _claim_domain()
-    try:
-        yield domain
-    finally:
-        handle.close()
+    with _claim_domain() as claim:
+        yield claim.domain_id
 
 
 @pytest.fixture
@@ -128,10 +114,12 @@ def install(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def scenario_path(name: str) -> Path:
-    """A scenario of config/, skipping the test when the lead has not added it yet."""
+    """A scenario of config/; a missing one fails the test (a renamed config must not turn the
+    lockstep, runner and node tests into skips)."""
     path = CONFIG / f'{name}.yaml'
-    if not path.exists():
-        pytest.skip(f'{path} not written yet')
+    if not path.is_file():
+        pytest.fail(f'scenario {name!r}: {path} does not exist (renamed or removed?)',
+                    pytrace=False)
     return path
 
 

@@ -9,6 +9,7 @@ it with SIGINT.
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -19,9 +20,11 @@ import pytest
 
 from conftest import REPO
 
-EXECUTABLES = ('plant', 'controller', 'reference')
-STARTED = {'plant': 'waiting for controller and reference', 'controller': 'controller: law',
-           'reference': 'reference: sine', 'recorder': ''}
+EXECUTABLES = ('plant', 'controller', 'reference', 'recorder')
+STARTED = {'plant': re.escape('waiting for controller and reference'),
+           'controller': re.escape('controller: law'), 'reference': re.escape('reference: sine'),
+           'recorder': r'recording \d+ topics to (?P<where>\S+) \(compression '}
+"""What each node logs once it has started (a regular expression): nothing else counts."""
 WAIT_S = 60.0  # bound on start-up, never a timing assertion
 
 
@@ -56,12 +59,13 @@ def test_share_and_index(install: Path, node_env: dict[str, str]) -> None:
         assert os.access(lib / name, os.X_OK), name
 
 
-@pytest.mark.parametrize('name', EXECUTABLES + ('recorder',))
+@pytest.mark.parametrize('name', EXECUTABLES)
 def test_executable_starts_and_stops_on_sigint(install: Path, node_env: dict[str, str],
                                                tmp_path: Path, name: str) -> None:
+    """Each installed node (the recorder too: it is part of every build) logs its own start
+    line, then stops cleanly on SIGINT; the recorder's line names the bag it was given."""
     exe = install / 'friction_control' / 'lib' / 'friction_control' / name
-    if name == 'recorder' and not exe.exists():
-        pytest.skip('recorder not part of this build')
+    assert os.access(exe, os.X_OK), f'{exe} not installed'
     env = installed_env(install, node_env)
     scenario = (install / 'friction_control' / 'share' / 'friction_control' / 'config' /
                 'paper_fig3_full_state.yaml')
@@ -74,7 +78,7 @@ def test_executable_starts_and_stops_on_sigint(install: Path, node_env: dict[str
                                 stderr=subprocess.STDOUT)
         try:
             deadline = time.monotonic() + WAIT_S
-            while STARTED[name] not in log.read_text() or not log.read_text():
+            while (started := re.search(STARTED[name], log.read_text())) is None:
                 assert proc.poll() is None, log.read_text()
                 assert time.monotonic() < deadline, log.read_text()
                 time.sleep(0.1)
@@ -86,5 +90,7 @@ def test_executable_starts_and_stops_on_sigint(install: Path, node_env: dict[str
                 proc.kill()
                 proc.wait()
     text = log.read_text()
+    if name == 'recorder':
+        assert Path(started['where']).parent == tmp_path, started[0]
     assert code in (0, -signal.SIGINT, 130), text
     assert 'Traceback' not in text, text

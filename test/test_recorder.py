@@ -76,8 +76,6 @@ from friction_control.nodes.recorder_node import (  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DELIMITER = '\n' + '=' * 80 + '\n'
-# Distinct domain ids per test, shifted per process so parallel runs do not hear each other.
-DOMAIN_BASE = 120 + (os.getpid() % 10) * 10
 WAIT_S = 30.0  # upper bound for discovery and delivery, never an assertion on timing
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
@@ -225,11 +223,6 @@ def ros_domain(domain_id: int) -> Iterator[Context]:
         rclpy.try_shutdown(context=context)
 
 
-def ros_context(domain_offset: int) -> contextlib.AbstractContextManager[Context]:
-    """An initialized Context on this test's own domain (of this module's range)."""
-    return ros_domain(DOMAIN_BASE + domain_offset)
-
-
 def spin_until(executor: SingleThreadedExecutor, done: Callable[[], bool],
                timeout_s: float = WAIT_S) -> bool:
     """Spin until ``done()`` or the safety bound; return ``done()``."""
@@ -240,11 +233,12 @@ def spin_until(executor: SingleThreadedExecutor, done: Callable[[], bool],
 
 
 @contextlib.contextmanager
-def recorder_process(tmp_path: Path, domain_offset: int, *parameters: str
+def recorder_process(tmp_path: Path, domain_id: int, *parameters: str
                      ) -> Iterator[subprocess.Popen]:
-    """Run ``python -m friction_control.nodes.recorder_node`` with parameters; kill on exit."""
+    """Run ``python -m friction_control.nodes.recorder_node`` with parameters on ``domain_id``
+    (the test's locked one, conftest's ``domain_id``); kill on exit."""
     env = dict(os.environ)
-    env['ROS_DOMAIN_ID'] = str(DOMAIN_BASE + domain_offset)
+    env['ROS_DOMAIN_ID'] = str(domain_id)
     env['PYTHONPATH'] = os.pathsep.join(
         [str(REPO)] + ([env['PYTHONPATH']] if env.get('PYTHONPATH') else []))
     command = [sys.executable, '-m', 'friction_control.nodes.recorder_node', '--ros-args']
@@ -664,8 +658,8 @@ def test_metadata_yaml_of_a_crashed_bag_directory_tells_what_its_file_holds(tmp_
 # ---------------------------------------------------------------------------------------------
 # The recorder node, in process
 
-def test_recorder_rejects_invalid_parameters(tmp_path):
-    with ros_context(6) as context:
+def test_recorder_rejects_invalid_parameters(tmp_path, domain_id):
+    with ros_domain(domain_id) as context:
         with pytest.raises(ValueError):
             RecorderNode(context=context, parameter_overrides=[
                 Parameter('output', value=str(tmp_path / 'a.mcap')),
@@ -686,9 +680,9 @@ def test_recorder_rejects_invalid_parameters(tmp_path):
     assert not (tmp_path / 'a.mcap').exists()
 
 
-def test_recorder_records_every_message_of_late_publishers(tmp_path):
+def test_recorder_records_every_message_of_late_publishers(tmp_path, domain_id):
     bag = tmp_path / 'bag'
-    with ros_context(1) as context:
+    with ros_domain(domain_id) as context:
         recorder = RecorderNode(context=context, parameter_overrides=[
             Parameter('output', value=str(bag)),
             Parameter('topics', value=DEFAULT_TOPICS + ['/extra']),
@@ -748,9 +742,9 @@ def test_recorder_records_every_message_of_late_publishers(tmp_path):
         check_joint_state(decoded, index)
 
 
-def test_recorder_holds_first_messages_until_publishers_show_or_timeout(tmp_path):
+def test_recorder_holds_first_messages_until_publishers_show_or_timeout(tmp_path, domain_id):
     path = tmp_path / 'held.mcap'
-    with ros_context(7) as context:
+    with ros_domain(domain_id) as context:
         recorder = RecorderNode(context=context, parameter_overrides=[
             Parameter('output', value=str(path)), Parameter('topics', value=['/encoder'])])
         executor = SingleThreadedExecutor(context=context)
@@ -776,10 +770,10 @@ def test_recorder_holds_first_messages_until_publishers_show_or_timeout(tmp_path
     assert len(read_with_rosbags(path)['/encoder']) == 8
 
 
-def test_recorder_log_time_is_sim_time_under_use_sim_time(tmp_path):
+def test_recorder_log_time_is_sim_time_under_use_sim_time(tmp_path, domain_id):
     path = tmp_path / 'sim.mcap'
     sim_ns = 42 * 10 ** 9 + 5
-    with ros_context(2) as context:
+    with ros_domain(domain_id) as context:
         recorder = RecorderNode(context=context, parameter_overrides=[
             Parameter('output', value=str(path)),
             Parameter('topics', value=['/clock', '/encoder']),
@@ -953,10 +947,10 @@ def test_recorder_bag_matches_the_bag_rosbags_writes_of_the_same_topics(tmp_path
 # ---------------------------------------------------------------------------------------------
 # The recorder as a separate process: SIGKILL, SIGINT, SIGTERM
 
-def test_sigkilled_recorder_leaves_a_readable_prefix_that_salvage_finishes(tmp_path):
+def test_sigkilled_recorder_leaves_a_readable_prefix_that_salvage_finishes(tmp_path, domain_id):
     path = tmp_path / 'killed.mcap'
-    with ros_context(3) as context, recorder_process(
-            tmp_path, 3, f'output:={path}', 'topics:=[/encoder]', 'flush_period_s:=0.2'
+    with ros_domain(domain_id) as context, recorder_process(
+            tmp_path, domain_id, f'output:={path}', 'topics:=[/encoder]', 'flush_period_s:=0.2'
     ) as process:
         talker = Talker(context, {'/encoder': JointState})
         try:
@@ -991,10 +985,11 @@ def test_sigkilled_recorder_leaves_a_readable_prefix_that_salvage_finishes(tmp_p
 @pytest.mark.parametrize('signal_number, compression', [
     pytest.param(signal.SIGINT, 'zstd', id='SIGINT-zstd'),
     pytest.param(signal.SIGTERM, 'none', id='SIGTERM-none')])
-def test_signal_finishes_the_bag_with_a_summary(tmp_path, signal_number, compression):
+def test_signal_finishes_the_bag_with_a_summary(tmp_path, signal_number, compression,
+                                                domain_id):
     bag = tmp_path / 'stopped'
-    with ros_context(4 + (signal_number == signal.SIGTERM)) as context, recorder_process(
-            tmp_path, 4 + (signal_number == signal.SIGTERM), f'output:={bag}',
+    with ros_domain(domain_id) as context, recorder_process(
+            tmp_path, domain_id, f'output:={bag}',
             'topics:=[/encoder, /reference]', f'compression:={compression}',
             'flush_period_s:=0.2'
     ) as process:
@@ -1027,15 +1022,16 @@ def test_signal_finishes_the_bag_with_a_summary(tmp_path, signal_number, compres
     assert len(read_with_mcap(mcap_file)['/reference']) == 5
 
 
-def test_sigint_while_writing_loses_no_recorded_message(tmp_path):
+def test_sigint_while_writing_loses_no_recorded_message(tmp_path, domain_id):
     """Ctrl-C lands while the recorder is busy writing and flushing (a flush every 10 ms, a
     stream of messages): every message it counted is in the finished bag, and no callback was
     cut off. Python's SIGINT handler used to raise KeyboardInterrupt inside whatever callback
     ran, once in the middle of a chunk's flush, and that chunk was lost from the bag."""
     for attempt in range(4):
         path = tmp_path / f'busy_{attempt}.mcap'
-        with ros_context(8) as context, recorder_process(
-                tmp_path, 8, f'output:={path}', 'topics:=[/encoder]', 'flush_period_s:=0.01'
+        with ros_domain(domain_id) as context, recorder_process(
+                tmp_path, domain_id, f'output:={path}', 'topics:=[/encoder]',
+                'flush_period_s:=0.01'
         ) as process:
             talker = Talker(context, {'/encoder': JointState})
             try:

@@ -396,29 +396,19 @@ def test_missing_recording_and_missing_truth_are_errors(
     assert 'ground truth' in capsys.readouterr().err
 
 
-def _runner_supports_out() -> bool:
-    try:
-        import argparse
-
-        from friction_control.commands import run as runner
-    except ImportError:
-        return False
-    parser = argparse.ArgumentParser()
-    runner.configure_parser(parser)
-    return any('--out' in action.option_strings for action in parser._actions)
-
-
-@pytest.mark.skipif(not _runner_supports_out(), reason='run --out not implemented yet')
-def test_lockstep_run_recording_matches_simulate(tmp_path: Path) -> None:
-    """The real nodes through DDS, recorded, give simulate()'s metrics (lockstep)."""
+def test_lockstep_run_recording_matches_simulate(tmp_path: Path,
+                                                 node_env: dict[str, str]) -> None:
+    """The real nodes through DDS, recorded (at the first attempt, in this test's locked
+    domain), give simulate()'s metrics (lockstep)."""
     out = tmp_path / 'r.mcap'
-    env = {**os.environ, 'PYTHONPATH': str(ROOT), 'AMENT_PREFIX_PATH': sys.prefix,
-           'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
     proc = subprocess.run(
         [sys.executable, '-m', 'friction_control', 'run', str(CLOSED_LOOP),
-         '--duration', '25', '--out', str(out)],
-        cwd=ROOT, capture_output=True, text=True, timeout=500, env=env)
+         '--duration', '25', '--out', str(out), '--json'],
+        cwd=ROOT, capture_output=True, text=True, timeout=500, env=node_env)
     assert proc.returncode == 0, proc.stderr[-4000:]
+    ran = json.loads(proc.stdout)
+    assert ran['attempts'] == 1 and ran['missed_starts'] == [], proc.stderr[-4000:]
+    assert ran['domain_id'] == int(node_env['ROS_DOMAIN_ID'])
     metrics = report(out, tmp_path / 'report')
     assert metrics['timing']['mode'] == 'lockstep'
     assert_same_metrics(metrics, compute_metrics(

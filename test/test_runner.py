@@ -2,14 +2,20 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any, Sequence
 
 import numpy as np
 import pytest
 
+from friction_control.commands import domains, run as runner
 from friction_control.commands.bench import plant_rate
+from friction_control.commands.cli import main
+from friction_control.commands.domains import (claim_domain, DomainError, RUN_DOMAINS,
+                                               TEST_DOMAINS)
 from friction_control.sim.metrics import COLUMNS, compute_metrics
 from friction_control.sim.scenario import Scenario
 from friction_control.sim.simulation import simulate
@@ -26,11 +32,14 @@ def run(args: list[str], env: dict[str, str]) -> subprocess.CompletedProcess:
 
 def run_against_simulate(path: Path, duration: float, args: list[str], env: dict[str, str]
                          ) -> tuple[subprocess.CompletedProcess, dict[str, np.ndarray]]:
-    """``run`` the scenario; assert it received and answered every sample and that its metrics
-    are ``simulate``'s; return the process and the offline columns."""
+    """``run`` the scenario; assert it started at the first attempt, received and answered
+    every sample and that its metrics are ``simulate``'s; return the process and the offline
+    columns."""
     proc = run([str(path), '--duration', str(duration), '--json', *args], env)
     assert proc.returncode == 0, proc.stderr
     metrics = json.loads(proc.stdout)
+    assert metrics['attempts'] == 1 and metrics['missed_starts'] == [], proc.stderr
+    assert metrics['domain_id'] == int(env['ROS_DOMAIN_ID'])
     want = simulate(Scenario.from_file(path), duration=duration)
     assert metrics['samples_received'] == len(want['t']) and metrics['unanswered_samples'] == 0
     for key, value in compute_metrics(want).items():
@@ -90,6 +99,7 @@ def test_out_starts_the_recorder(tmp_path: Path, node_env: dict[str, str]) -> No
                 '--out', str(out)], node_env)
     assert proc.returncode == 0, proc.stderr
     metrics = json.loads(proc.stdout)
+    assert metrics['attempts'] == 1 and metrics['missed_starts'] == [], proc.stderr
     assert metrics['output'] == str(out)
     assert out.stat().st_size > 0
     assert (tmp_path / 'runs' / 'short.logs' / 'recorder.log').exists()
@@ -123,3 +133,131 @@ def test_pinned_run_records_everything_and_equals_simulate(tmp_path: Path,
         log = (tmp_path / 'logs' / f'{name}.log').read_text()
         assert f'process pinned to CPU {placement[name]}' in log, name
     assert 'Traceback' not in proc.stderr
+
+
+# -- retries and domains, in process: run_nodes replaced, no DDS ------------------------------
+def fake_recording(path: Path, duration: float) -> runner.Recording:
+    """What a lockstep run of ``path`` delivers: simulate()'s samples, stamped."""
+    cols = simulate(Scenario.from_file(path), duration=duration)
+    rec = runner.Recording()
+    for k, t in enumerate(cols['t']):
+        stamp = int(round(t * 1e9))
+        rec.truth[stamp] = {key: float(cols[col][k]) for col, key in (
+            ('x', 'x'), ('v', 'v'), ('tau1', 'tau1'), ('applied', 'applied_force'),
+            ('friction', 'friction'), ('psi', 'psi'), ('psi_mean', 'psi_mean'),
+            ('stuck_time', 'stuck_time'))}
+        rec.state[stamp] = {'y': float(cols['y'][k]), 'psi_hat': float(cols['psi_hat'][k])}
+        rec.command[stamp] = float(cols['tau2'][k])
+    return rec
+
+
+def run_in_process(monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: Any,
+                   missed: int, extra: Sequence[str] = ()) -> tuple[int, list[int], str, str]:
+    """``main(['run', ...])`` with run_nodes missing the start ``missed`` times, then
+    delivering; its code, the domain of each attempt, stdout and stderr."""
+    path = scenario_path('paper_fig3_full_state')
+    used: list[int] = []
+
+    def fake_run_nodes(scenario: Any, scenario_file: str, **kwargs: Any) -> tuple:
+        used.append(kwargs['domain_id'])
+        # The domain is held (locked) while the run uses it: nobody else can claim it.
+        with pytest.raises(DomainError):
+            claim_domain(range(kwargs['domain_id'], kwargs['domain_id'] + 1))
+        if len(used) <= missed:
+            raise runner.MissedStart(f'start {len(used)} missed')
+        return fake_recording(path, 1.0), 0, runner.NodeExits(codes={'plant': 0})
+
+    monkeypatch.setattr(runner, 'run_nodes', fake_run_nodes)
+    code = main(['run', str(path), '--duration', '1', '--json', '--log-dir',
+                 str(tmp_path / 'logs'), *extra])
+    out, err = capsys.readouterr()
+    return code, used, out, err
+
+
+def test_a_retried_start_is_reported_loudly(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
+                                            capsys: Any, domain_id: int) -> None:
+    """Two missed starts: run succeeds at the third attempt, says so on stderr after each
+    attempt and once more at the end, and the metrics carry the attempts and why."""
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(domain_id))
+    code, used, out, err = run_in_process(monkeypatch, tmp_path, capsys, missed=2)
+    assert code == 0, err
+    assert used == [domain_id] * 3
+    metrics = json.loads(out)
+    assert metrics['attempts'] == 3
+    assert metrics['missed_starts'] == ['start 1 missed', 'start 2 missed']
+    assert 'warning: attempt 1 of 3: start 1 missed; starting again' in err
+    assert 'warning: attempt 2 of 3: start 2 missed; starting again' in err
+    assert 'warning: RETRIED: the run needed 3 attempts (2 missed start(s)' in err
+    # A first-attempt start says nothing of retries.
+    code, _, out, err = run_in_process(monkeypatch, tmp_path, capsys, missed=0)
+    assert code == 0 and json.loads(out)['attempts'] == 1 and 'RETRIED' not in err
+
+
+def test_a_start_missed_every_time_fails_the_run(monkeypatch: pytest.MonkeyPatch,
+                                                 tmp_path: Path, capsys: Any,
+                                                 domain_id: int) -> None:
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(domain_id))
+    code, used, out, err = run_in_process(monkeypatch, tmp_path, capsys, missed=3)
+    assert code == 1 and out == '' and len(used) == 3
+    assert 'error: attempt 3 of 3: start 3 missed; giving up' in err
+
+
+def test_run_claims_a_locked_domain_of_its_own(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
+                                               capsys: Any) -> None:
+    """ROS_DOMAIN_ID unset: run locks one of RUN_DOMAINS for the whole run (retries in the
+    same one; the fake checks it is locked), never one another claimant holds, and gives it
+    back at the end. Its own lock directory: holding the whole range in the real one would
+    turn away the runs of anyone else on this machine."""
+    monkeypatch.delenv('ROS_DOMAIN_ID', raising=False)
+    monkeypatch.setattr(domains, 'LOCK_DIR', tmp_path / 'locks')
+    held = [claim_domain(RUN_DOMAINS, start=i) for i in range(len(RUN_DOMAINS) - 1)]
+    try:
+        free = (set(RUN_DOMAINS) - {c.domain_id for c in held}).pop()
+        code, used, out, err = run_in_process(monkeypatch, tmp_path, capsys, missed=1)
+        assert code == 0, err
+        assert used == [free, free] and json.loads(out)['domain_id'] == free
+        claim_domain(range(free, free + 1)).release()  # released after the run
+        # With every id of the range held, run refuses to start rather than share one.
+        last = claim_domain(range(free, free + 1))
+        code, used, out, err = run_in_process(monkeypatch, tmp_path, capsys, missed=0)
+        last.release()
+        assert code == 2 and used == [] and 'no free ROS domain id in 100..200' in err
+    finally:
+        for claim in held:
+            claim.release()
+
+
+@pytest.mark.parametrize('value, message', [
+    ('233', '233 is outside 0..232'), ('-1', '-1 is outside 0..232'),
+    ('seven', "a domain id is an integer in 0..232, got 'seven'")])
+def test_a_bad_ros_domain_id_is_refused(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
+                                        capsys: Any, value: str, message: str) -> None:
+    monkeypatch.setenv('ROS_DOMAIN_ID', value)
+    code, used, out, err = run_in_process(monkeypatch, tmp_path, capsys, missed=0)
+    assert code == 2 and used == [] and f'error: ROS_DOMAIN_ID: {message}' in err
+
+
+def test_domain_claims_exclude_each_other_across_processes(tmp_path: Path) -> None:
+    """A lock another process holds is skipped; the test and run ranges are disjoint and
+    within what Fast DDS accepts."""
+    ids = range(TEST_DOMAINS.start, TEST_DOMAINS.start + 2)
+    holder = subprocess.Popen(
+        [sys.executable, '-c', 'import sys; from pathlib import Path; '
+         'from friction_control.commands.domains import claim_domain; '
+         f'c = claim_domain(range({ids[0]}, {ids[0] + 1}), lock_dir=Path({str(tmp_path)!r})); '
+         'print(c.domain_id, flush=True); sys.stdin.read()'],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=REPO,
+        env={**os.environ, 'PYTHONPATH': str(REPO)})
+    try:
+        assert holder.stdout.readline().strip() == str(ids[0])
+        with claim_domain(ids, lock_dir=tmp_path) as claim:
+            assert claim.domain_id == ids[1]
+            with pytest.raises(DomainError, match='no free ROS domain id'):
+                claim_domain(ids, lock_dir=tmp_path)
+    finally:
+        holder.communicate(timeout=30)
+    with claim_domain(ids, lock_dir=tmp_path) as claim:  # the holder's is free again
+        assert claim.domain_id == ids[0]
+    assert not set(TEST_DOMAINS) & set(RUN_DOMAINS) and max(RUN_DOMAINS) <= 232
+    with pytest.raises(DomainError, match='not within 0..232'):
+        claim_domain(range(230, 240), lock_dir=tmp_path)

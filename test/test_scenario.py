@@ -10,20 +10,50 @@ from friction_control.physics.forces import BandLimitedNoise, SineForce, SumForc
 from friction_control.sim.metrics import COLUMNS, compute_metrics
 from friction_control.sim.scenario import flatten, Scenario, ScenarioError
 from friction_control.sim.simulation import simulate
+from friction_control.sim.study import Study
+
+from conftest import scenario_path
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 FILES = sorted(CONFIG.glob('*.yaml'))
+STUDIES = sorted((CONFIG / 'studies').glob('*.yaml'))
 PAPER = CONFIG / 'paper_fig3_full_state.yaml'
 MAX_SIMULATED_S = 60.0  # long files (Fig. 2 runs 1500 s) are checked over their first minute
+SHIPPED = {
+    'paper_fig2_open_loop.yaml', 'paper_fig3_full_state.yaml', 'paper_fig3_position_only.yaml',
+    'ideal_control.yaml', 'uncompensated_pd.yaml', 'noisy_quantized_encoder.yaml',
+    'stribeck_viscous.yaml', 'random_load.yaml', 'studies/estimators_delta_noise.yaml'}
+"""Every file config/ ships (README, docs and tests name them): renaming, removing or adding
+one must be done here too."""
 
 
 def test_config_directory_is_populated():
-    """The paper's figures and the baselines all ship as scenario files."""
-    names = {f.name for f in FILES}
-    for expected in ('paper_fig2_open_loop.yaml', 'paper_fig3_full_state.yaml',
-                     'paper_fig3_position_only.yaml', 'ideal_control.yaml',
-                     'uncompensated_pd.yaml'):
-        assert expected in names
+    """config/ ships exactly :data:`SHIPPED`, scenarios at the top and studies in studies/;
+    every scenario test above and below parametrizes over what is there, so this is what
+    catches a file gone missing."""
+    shipped = {p.relative_to(CONFIG).as_posix() for p in CONFIG.rglob('*')
+               if p.is_file() and p.suffix in ('.yaml', '.yml')}
+    assert shipped == SHIPPED
+    assert {f.relative_to(CONFIG).as_posix() for f in FILES + STUDIES} == shipped
+
+
+@pytest.mark.parametrize('path', STUDIES, ids=[f.stem for f in STUDIES])
+def test_every_study_file_loads(path):
+    """Each shipped study validates, its base scenario among the shipped ones, with points."""
+    study = Study.from_file(path)
+    assert study.scenario_path.resolve().parent == CONFIG.resolve()
+    assert study.scenario_path.resolve() in {f.resolve() for f in FILES}
+    assert study.axes and study.points()
+
+
+def test_a_missing_scenario_fails_the_test_that_needs_it():
+    """conftest's ``scenario_path`` fails (never skips) for a config that does not exist."""
+    assert scenario_path('paper_fig3_full_state') == PAPER
+    # Both caught, so that a skip where a failure is due fails this test instead of skipping it.
+    with pytest.raises((pytest.fail.Exception, pytest.skip.Exception),
+                       match='no_such_scenario') as raised:
+        scenario_path('no_such_scenario')
+    assert raised.type is pytest.fail.Exception
 
 
 @pytest.mark.parametrize('path', FILES, ids=[f.stem for f in FILES])

@@ -6,11 +6,14 @@ DDS must really cross the veth (Fast DDS restricted to UDPv4, so no shared-memor
 the drop rule's counters prove the traffic and the loss), reliable topics must repair every
 loss (a short heartbeat period, :func:`friction_control.testing.faults.write_fastdds_profile`), and
 a lockstep run must then be what the offline simulation is, sample for sample. Needs root, ``ip``
-and ``nft``; elsewhere it skips and says why. Namespaces are removed in ``finally``.
+and ``nft``; elsewhere it skips and says why, but under ``CI=true`` (``.ci/run``, root on Debian,
+which installs them or stops) it fails. Namespaces are removed in ``finally``.
 """
 from __future__ import annotations
 
 import os
+import shutil
+import subprocess
 import warnings
 from pathlib import Path
 
@@ -31,13 +34,65 @@ DROP_PERCENT = 5
 pytestmark = pytest.mark.timeout(500)
 
 
+def require_namespaces() -> None:
+    """Skip (fail under ``CI=true``, where CI provides them) when namespaces are unavailable."""
+    reason = faults.namespaces_unavailable()
+    if reason is None:
+        return
+    message = f'two-host test needs network namespaces: {reason}'
+    if os.environ.get('CI') == 'true':
+        pytest.fail(f'{message} (CI=true: .ci/run must provide root, iproute2 and nftables)',
+                    pytrace=False)
+    pytest.skip(message)
+
+
 @pytest.fixture
 def net() -> faults.TwoHosts:
-    reason = faults.namespaces_unavailable()
-    if reason is not None:
-        pytest.skip(f'two-host test needs network namespaces: {reason}')
+    require_namespaces()
     with faults.two_hosts(subnet=200 + os.getpid() % 50) as hosts:
         yield hosts
+
+
+@pytest.mark.parametrize('ci, outcome', [('true', pytest.fail.Exception),
+                                         (None, pytest.skip.Exception)])
+def test_missing_namespaces_fail_under_ci_and_skip_elsewhere(
+        monkeypatch: pytest.MonkeyPatch, ci: str | None, outcome: type) -> None:
+    monkeypatch.setattr(faults, 'namespaces_unavailable', lambda: "'nft' not found")
+    if ci is None:
+        monkeypatch.delenv('CI', raising=False)
+    else:
+        monkeypatch.setenv('CI', ci)
+    # Both caught, so that a skip where a failure is due fails this test instead of skipping it.
+    with pytest.raises((pytest.fail.Exception, pytest.skip.Exception),
+                       match="'nft' not found") as raised:
+        require_namespaces()
+    assert raised.type is outcome
+
+
+@pytest.mark.parametrize('uid, apt_exit, message', [
+    ('0', 100, 'ci: ERROR: could not install iproute2/nftables'),
+    ('1000', 0, 'ci: ERROR: not root; the two-host test')])
+def test_ci_stops_when_the_two_host_tools_cannot_be_installed(
+        tmp_path: Path, uid: str, apt_exit: int, message: str) -> None:
+    """``.ci/run``, copied into an empty tree and given a PATH without ``ip``/``nft`` whose
+    ``apt-get`` fails (or as a non-root user), stops at once with an error: it reaches neither
+    its next check (``../shared/ros2-tools``) nor the venv (a ``python3`` that would say so)."""
+    ci = tmp_path / 'repo' / '.ci'
+    ci.mkdir(parents=True)
+    shutil.copy2(REPO / '.ci' / 'run', ci / 'run')
+    bin_dir = tmp_path / 'bin'
+    bin_dir.mkdir()
+    (bin_dir / 'dirname').symlink_to(shutil.which('dirname'))
+    stubs = {'id': f'echo {uid}', 'apt-get': f'exit {apt_exit}',
+             'python3': 'echo python3 reached >&2; exit 97'}
+    for name, body in stubs.items():
+        (bin_dir / name).write_text(f'#!{shutil.which("bash")}\n{body}\n')
+        (bin_dir / name).chmod(0o755)
+    proc = subprocess.run([shutil.which('bash'), str(ci / 'run')], capture_output=True,
+                          text=True, timeout=60, env={'PATH': str(bin_dir)})
+    assert proc.returncode == 1, proc.stderr
+    assert message in proc.stderr, proc.stderr
+    assert 'ros2-tools' not in proc.stderr and 'python3 reached' not in proc.stderr
 
 
 def _env(host: faults.Host, domain_id: int, log_dir: Path, profile: Path) -> dict[str, str]:

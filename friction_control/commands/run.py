@@ -3,7 +3,8 @@
 ``python -m friction_control run config/x.yaml [--mode lockstep|realtime] [--duration S]
 [--out runs/NAME.mcap] [--window-start S] [--json]`` starts plant, controller and reference
 exactly as ``ros2 run`` would (``python -m friction_control.nodes.<x>_node --ros-args
---params-file <scenario> -p timing_mode:=... -p use_sim_time:=...``) in an isolated domain with
+--params-file <scenario> -p timing_mode:=... -p use_sim_time:=...``) in an isolated domain
+(``ROS_DOMAIN_ID``, else one locked for the run, :mod:`friction_control.commands.domains`) with
 localhost-only discovery, collects what they publish with a small node of its own
 (:class:`Collector`), waits for them to exit by themselves once the plant has done
 ``duration_s`` (``exit_at_end``; SIGINT after a bound, or at once when the scenario sets it
@@ -36,6 +37,8 @@ import numpy as np
 from friction_control.sim.metrics import COLUMNS, compute_metrics, format_metrics
 from friction_control.physics.reference import ReferenceSample
 from friction_control.commands.cli import add_scenario_arguments, load_scenario
+from friction_control.commands.domains import (check_domain_id, claim_domain, DomainError,
+                                               RUN_DOMAINS)
 from friction_control.sim.scenario import Scenario
 from friction_control.sim.simulation import last_sample_index, s_to_ns, write_trajectory_csv
 from friction_control.nodes.timing import loop_placement, pin_process
@@ -62,7 +65,8 @@ ANSWER_GRACE_S = 3.0
 UNSEEN_START_S = 5.0
 """Wall time after the plant's start without any of its samples that aborts an attempt."""
 ATTEMPTS = 3
-"""Runs tried when the plant starts stepping but none of its samples reach this collector."""
+"""Runs tried when the plant starts stepping but none of its samples reach this collector
+(each retry is reported on stderr and in the metrics: ``attempts``, ``missed_starts``)."""
 
 
 # -- collection ------------------------------------------------------------------------------
@@ -384,10 +388,28 @@ def execute(args: argparse.Namespace) -> int:
               'which is not installed', file=sys.stderr)
         return 2
     mode = args.mode or scenario.values['shared']['timing_mode']
-    if 'ROS_DOMAIN_ID' in os.environ:
-        domain_id = int(os.environ['ROS_DOMAIN_ID'])
-    else:
-        domain_id = random.randint(100, 200)
+    # ROS_DOMAIN_ID set: the caller's domain (a test's is locked by its session). Unset: one
+    # of RUN_DOMAINS locked for the whole run, retries included, so that no other run or test
+    # session on this host can take it meanwhile.
+    try:
+        if 'ROS_DOMAIN_ID' in os.environ:
+            domain_id, claim = check_domain_id(os.environ['ROS_DOMAIN_ID']), None
+        else:
+            claim = claim_domain(RUN_DOMAINS, start=random.randrange(len(RUN_DOMAINS)))
+            domain_id = claim.domain_id
+    except DomainError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
+    try:
+        return run_in_domain(args, scenario, mode, duration, domain_id)
+    finally:
+        if claim is not None:
+            claim.release()
+
+
+def run_in_domain(args: argparse.Namespace, scenario: Scenario, mode: str, duration: float,
+                  domain_id: int) -> int:
+    """The run of :func:`execute` in ``domain_id`` (claimed by the caller); the exit code."""
     if args.log_dir:
         log_dir = Path(args.log_dir)
     elif args.out:
@@ -411,6 +433,7 @@ def execute(args: argparse.Namespace) -> int:
             print('run: --pin: only one CPU available, nothing to pin', file=sys.stderr)
     started = time.perf_counter()
     expected = sample_count(scenario, duration) + 1
+    missed_starts: list[str] = []
     for attempt in range(1, ATTEMPTS + 1):
         retry = attempt < ATTEMPTS
         try:
@@ -419,9 +442,12 @@ def execute(args: argparse.Namespace) -> int:
                 log_dir=log_dir, out=args.out, placement=placement)
         except MissedStart as exc:
             if not retry:
-                print(f'error: {exc}', file=sys.stderr)
+                print(f'error: attempt {attempt} of {ATTEMPTS}: {exc}; giving up',
+                      file=sys.stderr)
                 return 1
-            print(f'warning: attempt {attempt}: {exc}; starting again', file=sys.stderr)
+            missed_starts.append(str(exc))
+            print(f'warning: attempt {attempt} of {ATTEMPTS}: {exc}; starting again',
+                  file=sys.stderr)
             remove_output(args.out)
             continue
         except RunError as exc:
@@ -431,6 +457,11 @@ def execute(args: argparse.Namespace) -> int:
             print('interrupted', file=sys.stderr)
             return 130
         break
+    if missed_starts:
+        # Loud, once more after the run: a start-up that works only on a retry is a fault to
+        # look into, not a success to scroll past.
+        print(f'warning: RETRIED: the run needed {attempt} attempts ({len(missed_starts)} '
+              f'missed start(s), see "missed_starts" in the metrics)', file=sys.stderr)
     missed = expected - len(recording.truth)
     if missed:
         print(f'warning: {missed} of {expected} samples were not received; the metrics are '
@@ -445,6 +476,7 @@ def execute(args: argparse.Namespace) -> int:
     metrics.update({'scenario': args.scenario, 'mode': mode, 'samples_received':
                     len(recording.truth), 'unanswered_samples': unanswered,
                     'domain_id': domain_id, 'log_dir': str(log_dir), 'attempts': attempt,
+                    'missed_starts': missed_starts,
                     'wall_time_s': elapsed, 'exit_codes': exits.codes,
                     'stopped_by_signal': exits.signalled})
     if args.out:

@@ -1,0 +1,93 @@
+"""ROS domain ids claimed with lock files, so that runs and test sessions never share one.
+
+Each claim is an exclusive ``flock`` on ``<LOCK_DIR>/<id>.lock``, held for as long as the
+claimant lives (the kernel releases it when the process ends, however it ends, so a crashed
+run never leaks a domain). ``run`` claims from :data:`RUN_DOMAINS` and the test suite (its
+``conftest.py``) from :data:`TEST_DOMAINS`, both through :func:`claim_domain` and the same lock
+directory, so two ``run`` commands, a ``run`` and a test session, or two test sessions on one
+host never put their nodes in one domain. ROS-free, like everything below ``nodes/``.
+"""
+from __future__ import annotations
+
+import fcntl
+import os
+import tempfile
+from pathlib import Path
+from typing import IO
+
+MAX_DOMAIN_ID = 232
+"""The highest id Fast DDS accepts (its port arithmetic overflows beyond it)."""
+TEST_DOMAINS = range(30, 100)
+"""The ids the test suite claims (conftest.py)."""
+RUN_DOMAINS = range(100, 201)
+"""The ids ``run`` claims when ``ROS_DOMAIN_ID`` is unset (``bench`` and the soak script use
+201..230)."""
+LOCK_DIR = Path(tempfile.gettempdir()) / 'friction_control_domains'
+"""Where the lock files live: one directory for every claimant on this host."""
+
+
+class DomainError(RuntimeError):
+    """No domain id could be claimed, or an id is out of range; the message says which."""
+
+
+class DomainClaim:
+    """A claimed domain id; held until :meth:`release` (or the process ends)."""
+
+    def __init__(self, domain_id: int, handle: IO[str]) -> None:
+        self.domain_id = domain_id
+        self._handle: IO[str] | None = handle
+
+    def release(self) -> None:
+        """Give the id back (idempotent)."""
+        if self._handle is not None:
+            self._handle.close()  # closing the file releases its flock
+            self._handle = None
+
+    def __enter__(self) -> 'DomainClaim':
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+
+def check_domain_id(value: int | str, where: str = 'ROS_DOMAIN_ID') -> int:
+    """``value`` as a domain id Fast DDS accepts (0..:data:`MAX_DOMAIN_ID`), or DomainError."""
+    try:
+        domain_id = int(value)
+    except (TypeError, ValueError):
+        raise DomainError(f'{where}: a domain id is an integer in 0..{MAX_DOMAIN_ID}, '
+                          f'got {value!r}') from None
+    if not 0 <= domain_id <= MAX_DOMAIN_ID:
+        raise DomainError(f'{where}: {domain_id} is outside 0..{MAX_DOMAIN_ID} (Fast DDS '
+                          f'refuses higher ids)')
+    return domain_id
+
+
+def claim_domain(ids: range, start: int = 0, lock_dir: Path | None = None) -> DomainClaim:
+    """Lock the first id of ``ids`` nobody on this host holds, looking from ``ids[start %
+    len(ids)]`` round the range; raise DomainError when every one is held.
+
+    :param start: where to start looking, as an offset into ``ids`` (a caller going round the
+        range claim by claim gets a domain back only after all others).
+    :param lock_dir: where the lock files are; default :data:`LOCK_DIR`.
+    """
+    lock_dir = LOCK_DIR if lock_dir is None else lock_dir
+    if not ids or ids[0] < 0 or ids[-1] > MAX_DOMAIN_ID:
+        raise DomainError(f'domain ids {ids.start}..{ids.stop - 1}: not within '
+                          f'0..{MAX_DOMAIN_ID}')
+    lock_dir.mkdir(parents=True, exist_ok=True)
+    for i in range(len(ids)):
+        domain_id = ids[(start + i) % len(ids)]
+        handle = open(lock_dir / f'{domain_id}.lock', 'a+')  # 'w' would truncate a held one
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            continue
+        handle.seek(0)
+        handle.truncate()
+        handle.write(f'{os.getpid()}\n')  # who holds it, for whoever looks
+        handle.flush()
+        return DomainClaim(domain_id, handle)
+    raise DomainError(f'no free ROS domain id in {ids.start}..{ids.stop - 1}: every one is '
+                      f'locked in {lock_dir} by another run or test session')
