@@ -1,5 +1,6 @@
 #!/usr/bin/env python3
-"""Offline simulation speed: control steps per second on a scenario, and cost growth 1x -> 10x.
+"""Offline simulation speed: control steps per second on a scenario, cost growth 1x -> 10x, and
+the plant's general and fast slip methods side by side.
 
 Runs the ROS-free lockstep loop (:func:`friction_control.sim.simulation.simulate`) on the paper's
 Fig. 3 scenario for its duration and for ten times it, best of ``--repeat`` runs each, and
@@ -8,11 +9,18 @@ wall time. A cost that grows linearly with duration gives a growth ratio near 10
 steps per second at both lengths; anything much above 10 means per-step cost rises with time
 (history kept, event searches slowing down).
 
+Then, in the same run, the plant's two methods (``method='general'``: Dormand-Prince everywhere,
+the reference; ``'auto'``: the closed form where it is exact) on the paper's scenario and on
+``config/stribeck_viscous.yaml``, interleaved, best of ``--repeat`` rounds, at three levels: the
+plant core (``StickSlipPlant.advance`` over one sample, replaying the scenario's commands), the
+sampled plant the plant node runs (``SampledPlant.advance_to`` and ``sample``) and the whole
+``simulate`` loop; steps/s of each and the speedup.
+
 Usage (from the package root)::
 
     python benchmarks/bench_offline.py [--scenario FILE] [--duration S] [--repeat N]
 
-Prints a short table, then one JSON object (last line) for scripts.
+Prints short tables, then one JSON object (last line) for scripts.
 """
 from __future__ import annotations
 
@@ -26,6 +34,8 @@ import time
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from friction_control.commands.bench import (OFFLINE_LEVELS,  # noqa: E402
+                                             OFFLINE_METHOD_SCENARIOS, offline_methods)
 from friction_control.sim.metrics import compute_metrics  # noqa: E402
 from friction_control.sim.scenario import Scenario  # noqa: E402
 from friction_control.sim.simulation import simulate  # noqa: E402
@@ -67,6 +77,8 @@ def main(argv: list[str] | None = None) -> int:
     simulate(scenario, duration=min(base, 1.0))  # warm-up: imports, caches
     one = time_run(scenario, base, args.repeat)
     ten = time_run(scenario, 10.0 * base, max(1, args.repeat // 3))
+    methods = [offline_methods(str(ROOT / path), rounds=args.repeat)
+               for path in OFFLINE_METHOD_SCENARIOS]
     result = {
         'scenario': args.scenario,
         'sample_period_s': scenario.sample_period,
@@ -76,6 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         'cpu_cost_growth_10x': ten['cpu_s'] / one['cpu_s'],
         'per_step_cost_ratio_10x': ten['us_per_step'] / one['us_per_step'],
         'realtime_factor_1x': base / one['wall_s'],
+        'methods': methods,
     }
     print(f'offline simulation, {Path(args.scenario).name}, Delta = {scenario.sample_period} s')
     print(f'{"length":>7} {"sim s":>8} {"steps":>8} {"wall s":>8} {"cpu s":>8} '
@@ -87,6 +100,17 @@ def main(argv: list[str] | None = None) -> int:
     print(f'cost growth 1x -> 10x: wall {result["cost_growth_10x"]:.2f}, '
           f'cpu {result["cpu_cost_growth_10x"]:.2f} (linear: 10); '
           f'{result["realtime_factor_1x"]:.0f}x faster than real time')
+    for run in methods:
+        print(f'\nplant methods side by side, {Path(run["scenario"]).name} ({run["steps"]} '
+              f'steps; fast path: {run["integrator"]}; max |dx| between them '
+              f'{run["max_abs_dx_m"]:.1e} m)')
+        print(f'{"level":>14} {"general st/s":>13} {"fast st/s":>10} {"general us":>11} '
+              f'{"fast us":>8} {"speedup":>8}')
+        for level in OFFLINE_LEVELS:
+            fig = run[level]
+            print(f'{level:>14} {fig["general_steps_per_s"]:13.0f} '
+                  f'{fig["fast_steps_per_s"]:10.0f} {fig["general_us_per_step"]:11.2f} '
+                  f'{fig["fast_us_per_step"]:8.2f} {fig["speedup"]:7.2f}x')
     print(json.dumps(result))
     return 0
 

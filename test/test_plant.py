@@ -1,4 +1,8 @@
-"""The event-driven stick-slip plant against exact solutions, scipy, and its own invariants."""
+"""The event-driven stick-slip plant against exact solutions, scipy, and its own invariants.
+
+Every test here runs twice, on the closed-form path (the default, where it applies) and on the
+general Dormand-Prince integrator (``method='general'``): see :func:`plant_method`.
+"""
 import math
 from pathlib import Path
 
@@ -11,11 +15,21 @@ from friction_control.physics.forces import (BandLimitedNoise, PiecewiseLinearFo
 from friction_control.physics.friction import (ConstantLoad, CoulombFriction, FrictionModel,
                                                LinearLoad, PiecewiseLinearLoad, StribeckFriction,
                                                ViscousFriction)
-from friction_control.physics.plant import (IntervalReport, PlantParameters, StickSlipPlant,
-                                            merge_reports)
+from friction_control.physics.plant import (METHODS, IntervalReport, PlantParameters,
+                                            StickSlipPlant, merge_reports)
 from friction_control.sim.scenario import Scenario
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
+
+
+@pytest.fixture(scope='module', params=METHODS, autouse=True)
+def plant_method(request):
+    """Run the module with ``method`` as every plant's default (module scope: hypothesis)."""
+    defaults = StickSlipPlant.__init__.__kwdefaults__
+    saved = defaults['method']
+    defaults['method'] = request.param
+    yield request.param
+    defaults['method'] = saved
 
 
 def coulomb_plant(m, alpha, beta1, phi=1.0, x0=0.0, v0=0.0, force=None, beta2=0.0, mu=1.0,

@@ -20,7 +20,8 @@ ratio, because absolute numbers on a shared 2-core machine mean little:
   stamp to the command's arrival, which is when the plant applies it), samples lost, CPU and
   RSS per node from /proc. Jitter is given as a fraction of the period, like ros2/demos
   pendulum_control (bar: mean < 3 %).
-* **offline**: simulation steps/s at 1x and 10x the scenario's duration (cost growth).
+* **offline**: simulation steps/s at 1x and 10x the scenario's duration (cost growth), and the
+  plant's general and fast slip methods side by side (:func:`offline_methods`).
 * **sweep**: points/s of a small study (:mod:`friction_control.commands.sweep`) on a local
   Dask cluster of 1 and of 2 workers against a plain serial loop of the same points in the
   same run: parallel efficiency and the per-point overhead against the point's own
@@ -73,8 +74,79 @@ def _stats(values: np.ndarray, scale: float = 1.0) -> dict[str, float]:
 
 
 # -- offline -----------------------------------------------------------------------------------
+OFFLINE_METHOD_SCENARIOS = ('config/paper_fig3_full_state.yaml', 'config/stribeck_viscous.yaml')
+"""Where the plant's two slip methods are timed side by side: the paper's scenario (closed
+form) and the full friction law (Stribeck: Dormand-Prince with the plant's own right-hand
+side)."""
+OFFLINE_LEVELS = ('plant', 'sampled_plant', 'simulate')
+"""``plant``: StickSlipPlant.advance over one sample interval, replaying the scenario's own
+commands; ``sampled_plant``: SampledPlant.advance_to and sample (what the plant node runs per
+sample); ``simulate``: the whole offline loop with encoder, reference and controller."""
+
+
+def offline_methods(scenario_path: str, *, duration: float | None = None,
+                    rounds: int = 3) -> dict[str, Any]:
+    """The general and the fast plant method timed side by side on one scenario: steps/s of
+    each level of :data:`OFFLINE_LEVELS`, best of ``rounds`` interleaved rounds, and the
+    ratio fast / general. Also checks that both gave the same trajectory (max |dx|)."""
+    from friction_control.physics.plant import StickSlipPlant
+    from friction_control.sim.scenario import Scenario
+    from friction_control.sim.simulation import SampledPlant, s_to_ns, simulate
+    scenario = Scenario.from_file(scenario_path)
+    duration = scenario.duration if duration is None else duration
+    columns = simulate(scenario, duration)
+    commands = columns['tau2'][:-1].tolist()
+    period_ns = s_to_ns(scenario.sample_period)
+    times_ns = [(k + 1) * period_ns for k in range(len(commands))]
+    times = [t / 1e9 for t in times_ns]
+    pl = scenario.values['plant']
+
+    def plant(method: str) -> float:
+        core = StickSlipPlant(scenario.plant_parameters(), scenario.external_force(),
+                              x0=pl['initial_position_m'], v0=pl['initial_velocity_m_s'],
+                              method=method)
+        started = time.perf_counter()
+        for t_end, tau2 in zip(times, commands):
+            core.advance(t_end, tau2)
+        return time.perf_counter() - started
+
+    def sampled_plant(method: str) -> float:
+        sampled = SampledPlant.from_scenario(scenario, method)
+        started = time.perf_counter()
+        for t_ns, tau2 in zip(times_ns, commands):
+            sampled.sample()
+            sampled.advance_to(t_ns, tau2)
+        sampled.sample()
+        return time.perf_counter() - started
+
+    def whole(method: str) -> float:
+        started = time.perf_counter()
+        simulate(scenario, duration, method=method)
+        return time.perf_counter() - started
+
+    runs = {'plant': plant, 'sampled_plant': sampled_plant, 'simulate': whole}
+    best = {(level, m): float('inf') for level in OFFLINE_LEVELS for m in ('general', 'auto')}
+    for _ in range(rounds):
+        for level, run in runs.items():
+            for method in ('general', 'auto'):
+                best[level, method] = min(best[level, method], run(method))
+    steps = len(commands)
+    out: dict[str, Any] = {
+        'scenario': scenario_path, 'duration_s': duration, 'steps': steps, 'rounds': rounds,
+        'integrator': SampledPlant.from_scenario(scenario).plant.integrator,
+        'max_abs_dx_m': float(max(abs(a - b) for a, b in zip(
+            simulate(scenario, duration, method='general')['x'], columns['x'])))}
+    for level in OFFLINE_LEVELS:
+        general, fast = best[level, 'general'], best[level, 'auto']
+        out[level] = {'general_steps_per_s': steps / general, 'fast_steps_per_s': steps / fast,
+                      'general_us_per_step': 1e6 * general / steps,
+                      'fast_us_per_step': 1e6 * fast / steps, 'speedup': general / fast}
+    return out
+
+
 def bench_offline(scenario_path: str, *, quick: bool) -> dict[str, Any]:
-    """Offline steps/s at 1x and 10x the scenario duration (quick: a tenth of each)."""
+    """Offline steps/s at 1x and 10x the scenario duration (quick: a tenth of each), and the
+    plant's general and fast methods side by side (:func:`offline_methods`)."""
     from friction_control.sim.scenario import Scenario
     from friction_control.sim.simulation import simulate
     scenario = Scenario.from_file(scenario_path)
@@ -89,6 +161,9 @@ def bench_offline(scenario_path: str, *, quick: bool) -> dict[str, Any]:
                              'wall_s': elapsed, 'steps_per_s': len(columns['t']) / elapsed}
     out['cost_growth_10x'] = out['10x']['wall_s'] / out['1x']['wall_s']
     out['realtime_factor_1x'] = out['1x']['duration_s'] / out['1x']['wall_s']
+    out['methods'] = [offline_methods(path, duration=6.0 if quick else None,
+                                      rounds=1 if quick else 3)
+                      for path in OFFLINE_METHOD_SCENARIOS]
     return out
 
 
@@ -530,6 +605,14 @@ def table(result: dict[str, Any]) -> str:
                      f'{_f(off["realtime_factor_1x"], ".0f")}x realtime |')
         lines.append(f'| offline cost 10x duration | {_f(off["10x"]["wall_s"])} s | '
                      f'{_f(off["1x"]["wall_s"])} s | {_f(off["cost_growth_10x"])} |')
+        for run in off.get('methods', []):
+            for level in OFFLINE_LEVELS:
+                fig = run[level]
+                lines.append(
+                    f'| offline {level.replace("_", " ")} steps/s, {Path(run["scenario"]).name}'
+                    f' ({run["integrator"].replace("_", " ")}) | '
+                    f'{_f(fig["fast_steps_per_s"], ".0f")} | general '
+                    f'{_f(fig["general_steps_per_s"], ".0f")} | {_f(fig["speedup"], ".2f")}x |')
     ls = result.get('lockstep')
     if ls:
         c = ls['ceiling']

@@ -4,7 +4,9 @@ Every force is a deterministic function of time (random ones are fixed by a seed
 continuously by the integrator. Forces also say where they are not smooth
 (:meth:`ExternalForce.breakpoints`) and how fast they can change (``bandwidth``, rad/s), so the
 plant can stop its steps at kinks and scan a sticking interval finely enough not to miss a
-break-away.
+break-away. Every force here is, exactly, a sum of sinusoids and piecewise-linear profiles
+(:meth:`ExternalForce.closed_form`, :class:`ForceTerms`); that is what lets the plant solve a slip
+phase in closed form instead of integrating it numerically.
 """
 from __future__ import annotations
 
@@ -28,6 +30,11 @@ class ExternalForce:
         """Times in the open interval ``(t0, t1)`` where the force or its slope jumps."""
         return []
 
+    def closed_form(self) -> 'ForceTerms | None':
+        """This force as sinusoids plus piecewise-linear profiles, exactly; ``None`` if it is
+        not of that form (the plant then integrates numerically)."""
+        return None
+
     def __add__(self, other: 'ExternalForce') -> 'ExternalForce':
         return SumForce((self, other))
 
@@ -38,6 +45,9 @@ class ZeroForce(ExternalForce):
 
     def __call__(self, t: float) -> float:
         return 0.0
+
+    def closed_form(self) -> 'ForceTerms':
+        return ForceTerms()
 
 
 @dataclass(frozen=True)
@@ -54,6 +64,9 @@ class SineForce(ExternalForce):
 
     def __call__(self, t: float) -> float:
         return self.amplitude * math.sin(self.omega * t + self.phase)
+
+    def closed_form(self) -> 'ForceTerms':
+        return ForceTerms(((self.amplitude, self.omega, self.phase),))
 
 
 @dataclass(frozen=True)
@@ -86,6 +99,11 @@ class BandLimitedNoise(ExternalForce):
     def __call__(self, t: float) -> float:
         amplitude = self.std * math.sqrt(2.0 / self.components)
         return amplitude * float(np.sum(np.sin(self._freqs * t + self._phases)))
+
+    def closed_form(self) -> 'ForceTerms':
+        amplitude = self.std * math.sqrt(2.0 / self.components)
+        return ForceTerms(tuple((amplitude, float(w), float(p))
+                                for w, p in zip(self._freqs, self._phases)))
 
 
 @dataclass(frozen=True)
@@ -128,6 +146,37 @@ class PiecewiseLinearForce(ExternalForce):
     def breakpoints(self, t0: float, t1: float) -> list[float]:
         return [t for t in self.times if t0 < t < t1]
 
+    def closed_form(self) -> 'ForceTerms':
+        return ForceTerms(profiles=(self,))
+
+    def piece(self, t_a: float, t_b: float) -> tuple[float, float]:
+        """Value at ``t_a`` and slope of the linear piece that covers ``(t_a, t_b)``.
+
+        ``(t_a, t_b)`` must hold no breakpoint. At a breakpoint ``t_a`` this is the limit from
+        the right, and at ``t_b`` the piece's own value, not the next piece's: what a smooth
+        interval ending at a step needs.
+        """
+        ts, fs = self.times, self.values
+        mid = 0.5 * (t_a + t_b)
+        if mid < ts[0]:
+            return fs[0], 0.0
+        if mid >= ts[-1]:
+            return fs[-1], 0.0
+        i = bisect.bisect_right(ts, mid) - 1
+        if self.hold:
+            return fs[i], 0.0
+        slope = (fs[i + 1] - fs[i]) / (ts[i + 1] - ts[i])
+        return fs[i] + slope * (t_a - ts[i]), slope
+
+    def integral(self, t0: float, t1: float) -> float:
+        """Exact ``int_t0^t1 f dt`` (piece by piece), for ``t1 >= t0``."""
+        cuts = [t0, *self.breakpoints(t0, t1), t1]
+        total = 0.0
+        for a, b in zip(cuts, cuts[1:]):
+            value, slope = self.piece(a, b)
+            total += (b - a) * (value + 0.5 * slope * (b - a))
+        return total
+
 
 def StepForce(time: float, value: float, initial: float = 0.0) -> PiecewiseLinearForce:
     """A step from ``initial`` to ``value`` at ``time`` (a load put on the stage)."""
@@ -149,3 +198,46 @@ class SumForce(ExternalForce):
 
     def breakpoints(self, t0: float, t1: float) -> list[float]:
         return sorted({b for f in self.terms for b in f.breakpoints(t0, t1)})
+
+    def closed_form(self) -> 'ForceTerms | None':  # type: ignore[override]
+        parts = [f.closed_form() for f in self.terms]
+        if any(p is None for p in parts):
+            return None
+        return ForceTerms(sum((p.sines for p in parts), ()),  # type: ignore[union-attr]
+                          sum((p.profiles for p in parts), ()))  # type: ignore[union-attr]
+
+
+@dataclass(frozen=True)
+class ForceTerms:
+    """``tau1(t) = sum_j A_j sin(Omega_j t + phi_j) + sum of piecewise-linear profiles``.
+
+    :param sines: ``(A_j, Omega_j, phi_j)`` of each sinusoid (N, rad/s, rad).
+    :param profiles: the piecewise-linear load profiles.
+    """
+
+    sines: tuple[tuple[float, float, float], ...] = ()
+    profiles: tuple[PiecewiseLinearForce, ...] = ()
+
+    def piece(self, t_a: float, t_b: float) -> tuple[float, float]:
+        """Value at ``t_a`` and slope of the profiles' sum on ``(t_a, t_b)`` (no breakpoint
+        inside): between breakpoints that part of the force is one straight line."""
+        value = slope = 0.0
+        for profile in self.profiles:
+            v, s = profile.piece(t_a, t_b)
+            value += v
+            slope += s
+        return value, slope
+
+    def integral(self, t0: float, t1: float) -> float:
+        """Exact ``int_t0^t1 tau1 dt``; each sinusoid as ``2 A sin(Omega d/2) / Omega`` times
+        the sine at the mid-phase (``d = t1 - t0``), which stays exact as ``Omega -> 0``."""
+        d = t1 - t0
+        mid = 0.5 * (t0 + t1)
+        total = 0.0
+        for amplitude, omega, phase in self.sines:
+            half = 0.5 * omega * d
+            sinc = math.sin(half) / half if half != 0.0 else 1.0
+            total += amplitude * d * sinc * math.sin(omega * mid + phase)
+        for profile in self.profiles:
+            total += profile.integral(t0, t1)
+        return total

@@ -7,6 +7,10 @@ slides (:meth:`FrictionModel.sliding_force`, for ``v != 0`` or for a given direc
 and the static (break-away) limit ``phi(x) (beta1 + beta2)`` that bounds the sticking force at
 ``v = 0`` (:meth:`FrictionModel.static_limit`). The plant resolves which one applies; no
 smoothing of ``sgn`` happens anywhere.
+
+The loads here are piecewise linear in ``x`` (:meth:`ConstantLoad.pieces` and the like), and
+without the Stribeck term the dry part is a constant (:meth:`FrictionModel.constant_dry_force`):
+then a slip phase obeys a linear ODE on each piece, which the plant solves in closed form.
 """
 from __future__ import annotations
 
@@ -17,11 +21,25 @@ from typing import Protocol, Sequence
 
 
 class NormalLoad(Protocol):
-    """Position-dependent normal-load shape ``phi(x) >= 0`` of eq. (3)."""
+    """Position-dependent normal-load shape ``phi(x) >= 0`` of eq. (3).
+
+    A load may also offer ``pieces() -> tuple[LoadPiece, ...]``, ``phi`` as linear pieces;
+    the plant solves slip phases in closed form only on loads that do.
+    """
 
     def __call__(self, x: float) -> float:
         """Return ``phi(x)``."""
         ...
+
+
+@dataclass(frozen=True)
+class LoadPiece:
+    """``phi(x) = p0 + p1 x`` for ``lo <= x <= hi`` (either end may be infinite)."""
+
+    lo: float
+    hi: float
+    p0: float
+    p1: float
 
 
 @dataclass(frozen=True)
@@ -37,6 +55,9 @@ class ConstantLoad:
     def __call__(self, x: float) -> float:
         return self.value
 
+    def pieces(self) -> tuple[LoadPiece, ...]:
+        return (LoadPiece(-math.inf, math.inf, self.value, 0.0),)
+
 
 @dataclass(frozen=True)
 class LinearLoad:
@@ -51,6 +72,17 @@ class LinearLoad:
     def __call__(self, x: float) -> float:
         value = 1.0 + self.k * x
         return value if value > 0.0 else 0.0
+
+    def pieces(self) -> tuple[LoadPiece, ...]:
+        """In contact ``1 + k x``; beyond the cut-off ``x = -1/k`` no load at all."""
+        if self.k == 0.0:
+            return (LoadPiece(-math.inf, math.inf, 1.0, 0.0),)
+        cut = -1.0 / self.k
+        contact = LoadPiece(cut, math.inf, 1.0, self.k) if self.k > 0.0 else LoadPiece(
+            -math.inf, cut, 1.0, self.k)
+        lost = LoadPiece(-math.inf, cut, 0.0, 0.0) if self.k > 0.0 else LoadPiece(
+            cut, math.inf, 0.0, 0.0)
+        return tuple(sorted((contact, lost), key=lambda piece: piece.lo))
 
 
 @dataclass(frozen=True)
@@ -85,6 +117,13 @@ class PiecewiseLinearLoad:
             return self.values[-1]
         i = bisect.bisect_right(xs, x) - 1
         return self.values[i] + self._slopes[i] * (x - xs[i])
+
+    def pieces(self) -> tuple[LoadPiece, ...]:
+        xs, ys = self.x_points, self.values
+        inner = [LoadPiece(x0, x1, y0 - slope * x0, slope)
+                 for x0, x1, y0, slope in zip(xs, xs[1:], ys, self._slopes)]
+        return (LoadPiece(-math.inf, xs[0], ys[0], 0.0), *inner,
+                LoadPiece(xs[-1], math.inf, ys[-1], 0.0))
 
 
 @dataclass(frozen=True)
@@ -130,6 +169,16 @@ class FrictionModel:
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f'friction parameter {name} must be finite and >= 0, '
                                  f'got {value}')
+
+    def constant_dry_force(self) -> float | None:
+        """``beta1 + beta2 exp(-mu |v|)`` when it does not depend on ``v`` (``beta2 = 0`` or
+        ``mu = 0``), else ``None``: the Stribeck term is what makes a slip phase nonlinear."""
+        s = self.stribeck
+        if s.beta2 == 0.0:
+            return self.coulomb.beta1
+        if s.mu == 0.0:
+            return self.coulomb.beta1 + s.beta2
+        return None
 
     def static_limit(self, x: float) -> float:
         """Largest force (N) that sticking can hold at position ``x``: ``phi(x)(beta1+beta2)``."""

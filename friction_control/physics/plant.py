@@ -1,14 +1,15 @@
 """The stage ``m x'' + F(x, x') + alpha x = tau1(t) + tau2``, integrated with exact stick-slip.
 
 The friction ``F`` is discontinuous at ``x' = 0`` (see :mod:`friction_control.physics.friction`),
-so the
-motion is a sequence of smooth phases and the integrator treats it as such (event-driven, as in
-Filippov's construction the paper refers to):
+so the motion is a sequence of smooth phases and the integrator treats it as such (event-driven, as
+in Filippov's construction the paper refers to):
 
 * **slip**: the direction of motion ``s = sgn(v)`` is fixed and the ODE is smooth; it is
   integrated by an adaptive Dormand-Prince 5(4) method until the velocity reaches zero, an
   instant that is located to well below 1e-9 s by regula falsi on fresh Runge-Kutta steps
-  from the start of the step (not on an interpolant);
+  from the start of the step (not on an interpolant). Zero is reached where ``s v`` is <= 0 at
+  a step's end or at an inner minimum of ``s v`` (a dip through zero and back inside one
+  step); from rest the search runs on ``v / t``, so a slip shorter than a step still counts;
 * at ``v = 0`` the applied force ``f = tau1 + tau2 - alpha x`` is compared with the static
   limit ``phi(x)(beta1 + beta2)``: within it the stage **sticks** (``v = 0``, ``x`` frozen,
   friction equal to ``f``), beyond it the stage slips in the direction of ``f``;
@@ -18,14 +19,40 @@ Filippov's construction the paper refers to):
 
 ``tau2`` is held constant over each :meth:`StickSlipPlant.advance` call (zero-order hold);
 ``tau1`` is evaluated continuously. No smoothing of ``sgn`` and no fixed-step chattering.
+
+**Closed form** (``method='auto'``, the default, wherever it applies). Without the Stribeck
+term, with viscous friction only on a constant load, a load that is piecewise linear in ``x``
+and ``tau1`` a sum of sinusoids and piecewise-linear profiles (every force and load of
+:mod:`~friction_control.physics.forces` and :mod:`~friction_control.physics.friction`), a slip
+phase on a piece ``phi = p0 + p1 x`` of the load obeys
+``m x'' + c x' + k x = tau1(t) + tau2 - s beta p0`` with ``c = beta3 p0``,
+``k = alpha + s beta p1`` (``beta`` the constant dry force): linear, constant coefficients. Its
+solution is entire in time, and the plant evaluates it, not an approximation of it: over a step
+no longer than ``1/rho`` (``rho`` bounds the roots of ``m l^2 + c l + k`` and the sinusoids'
+frequencies) the Taylor series of ``x`` about the step's start, whose coefficients follow
+exactly from the ODE, to 28 terms; what they leave out is below ``1/26!`` (2.5e-27) of the
+state's scale, far under rounding. Resonance, critical damping and ``k = 0`` need no special
+case. The series is linear in the step's inputs (``x``, ``v``, the constant force, the profiles'
+value and slope, each sinusoid's phase), so the map over one sample period is a small matrix,
+computed once per direction, load piece and step length, then one product per sample. The
+phase ends where ``v`` reaches zero (as above) or ``x`` leaves the load piece (the contact
+cut-off of eq. 4; the next piece's ODE continues the phase): roots of that series, found by the
+same regula falsi to :data:`EVENT_TIME_TOLERANCE`. Sticking and break-away are the same code as
+below. Everything else (the Stribeck term, viscous friction on a varying load, a force or load
+of another kind) runs the Dormand-Prince integrator, with a right-hand side specialised to the
+plant (the same arithmetic, bit for bit); ``method='general'`` runs the generic one everywhere,
+the reference path.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
-from friction_control.physics.forces import ExternalForce, ZeroForce
-from friction_control.physics.friction import FrictionModel
+import numpy as np
+
+from friction_control.physics.forces import ExternalForce, ForceTerms, SineForce, ZeroForce
+from friction_control.physics.friction import ConstantLoad, FrictionModel, LoadPiece
 
 # Dormand-Prince 5(4) tableau.
 _C2, _C3, _C4, _C5 = 1 / 5, 3 / 10, 4 / 5, 8 / 9
@@ -47,6 +74,9 @@ EVENT_TIME_TOLERANCE = 1e-13
 """Width (s) to which zero-velocity and break-away instants are located."""
 MAX_STEP = 0.05
 """Longest slip step (s): keeps a step from spanning two velocity reversals."""
+METHODS = ('auto', 'general')
+"""``auto``: the closed form wherever it is exact, else Dormand-Prince; ``general``: always
+Dormand-Prince (the reference path)."""
 
 
 @dataclass(frozen=True)
@@ -74,9 +104,12 @@ class PlantParameters:
             raise ValueError(f'force limit must be > 0 N (inf for none), got {self.force_limit}')
 
 
-@dataclass(frozen=True)
-class PlantState:
-    """Where the stage is: time (s), position (m), velocity (m/s), and whether it sticks."""
+class PlantState(NamedTuple):
+    """Where the stage is: time (s), position (m), velocity (m/s), and whether it sticks.
+
+    Records of the sampled loop are named tuples: immutable, and a fifth of a frozen
+    dataclass's cost to build (a sample builds several).
+    """
 
     t: float
     x: float
@@ -84,8 +117,7 @@ class PlantState:
     stuck: bool
 
 
-@dataclass(frozen=True)
-class IntervalReport:
+class IntervalReport(NamedTuple):
     """What happened over one hold interval ``[t_start, t_end]``.
 
     Means are time averages over the interval; ``*_end`` values hold at ``t_end``. ``psi`` is
@@ -118,6 +150,8 @@ def merge_reports(reports: list[IntervalReport]) -> IntervalReport:
     """
     if not reports:
         raise ValueError('no reports to merge')
+    if len(reports) == 1:
+        return reports[0]
     span = reports[-1].t_end - reports[0].t_start
     if span <= 0.0:
         return reports[-1]
@@ -143,6 +177,9 @@ class StickSlipPlant:
     :param t0: initial time (s).
     :param rtol: relative error tolerance of the slip integrator.
     :param atol: absolute error tolerance of the slip integrator.
+    :param method: one of :data:`METHODS`: ``'auto'`` solves slip phases in closed form
+        wherever that is exact (see the module docstring) and integrates the rest;
+        ``'general'`` integrates every slip phase (the reference path).
 
     >>> from friction_control.physics.friction import FrictionModel, CoulombFriction
     >>> plant = StickSlipPlant(PlantParameters(friction=FrictionModel(CoulombFriction(1.0))))
@@ -153,14 +190,31 @@ class StickSlipPlant:
 
     def __init__(self, params: PlantParameters, external_force: ExternalForce | None = None,
                  *, x0: float = 0.0, v0: float = 0.0, t0: float = 0.0,
-                 rtol: float = 1e-11, atol: float = 1e-13) -> None:
+                 rtol: float = 1e-11, atol: float = 1e-13, method: str = 'auto') -> None:
         for name, value in (('x0', x0), ('v0', v0), ('t0', t0)):
             if not math.isfinite(value):
                 raise ValueError(f'initial {name} must be finite, got {value}')
+        if method not in METHODS:
+            raise ValueError(f'plant method must be one of {METHODS}, got {method!r}')
         self.params = params
         self.external_force = external_force if external_force is not None else ZeroForce()
         self.rtol = rtol
         self.atol = atol
+        self.method = method
+        self._closed = _ClosedForm.build(params, self.external_force) if method == 'auto' else None
+        self.integrator = 'closed_form' if self._closed is not None else 'dormand_prince'
+        """What integrates the slip phases: ``'closed_form'`` or ``'dormand_prince'``."""
+        terms = self.external_force.closed_form()
+        self._kinked = terms is None or bool(terms.profiles)
+        """Whether tau1 may have breakpoints (a force without profiles has none)."""
+        if self._closed is not None:
+            self._slip = self._slip_closed
+            self._tau1_integral = self._closed.tau1_integral
+        else:
+            self._slip = self._slip_until
+            self._tau1_integral = self._tau1_quadrature
+            if method == 'auto':
+                self._rhs = _specialised_rhs(params, self.external_force)  # type: ignore
         self._t = float(t0)
         self._x = float(x0)
         self._v = float(v0)
@@ -168,6 +222,8 @@ class StickSlipPlant:
         self._direction = 1.0 if v0 >= 0.0 else -1.0
         self._h = 1e-3
         self._hold_until = -math.inf
+        self._grazes = 0
+        """Grazing break-aways in a row, with no motion between them."""
         self.zero_crossings = 0
         """Number of zero-velocity events so far (stops and reversals)."""
         if self._v == 0.0:
@@ -177,6 +233,10 @@ class StickSlipPlant:
     @property
     def state(self) -> PlantState:
         return PlantState(self._t, self._x, self._v, self._stuck)
+
+    def position_velocity(self) -> tuple[float, float]:
+        """``(x, v)`` now: what a sample reads, without building a :class:`PlantState`."""
+        return self._x, self._v
 
     def friction_now(self, tau2: float) -> float:
         """Friction (N) acting at the current state while the actuator delivers ``tau2``.
@@ -202,17 +262,22 @@ class StickSlipPlant:
         if not (t_end >= self._t):
             raise ValueError(f'cannot integrate backwards from t={self._t} to t={t_end}')
         u = self.saturate(float(tau2))
+        if self._closed is not None and not self._stuck and not self._kinked:
+            report = self._closed_interval(t_end, u)
+            if report is not None:
+                return report
         t_start = self._t
         acc = _Accumulator()
         force = self.external_force
-        stops = [b for b in force.breakpoints(t_start, t_end)] + [t_end]
+        stops = force.breakpoints(t_start, t_end) if self._kinked else []
+        stops.append(t_end)
         for t_stop in stops:
             self._settle(self._t, u)
             while self._t < t_stop:
                 if self._stuck:
                     self._stick_until(t_stop, u, acc)
                 else:
-                    self._slip_until(t_stop, u, acc)
+                    self._slip(t_stop, u, acc)
         span = t_end - t_start
         tau1_end = force(t_end)
         friction_end = self.friction_now(u)
@@ -220,10 +285,9 @@ class StickSlipPlant:
             friction_mean, tau1_mean = acc.friction / span, acc.tau1 / span
         else:
             friction_mean, tau1_mean = friction_end, tau1_end
-        return IntervalReport(t_start=t_start, t_end=t_end, applied_force=u,
-                              friction_mean=friction_mean, tau1_mean=tau1_mean,
-                              friction_end=friction_end, tau1_end=tau1_end,
-                              stuck_time=acc.stuck_time)
+        # Positional: a named tuple's keyword construction costs three times as much.
+        return IntervalReport(t_start, t_end, u, friction_mean, tau1_mean, friction_end,
+                              tau1_end, acc.stuck_time)
 
     # -- modes -----------------------------------------------------------------------------
     def _applied(self, t: float, x: float, u: float) -> float:
@@ -270,7 +334,7 @@ class StickSlipPlant:
         t_end = t_stop if t_break is None else t_break
         span = t_end - self._t
         if span > 0.0:
-            tau1_int = _integrate(force, self._t, t_end, scan)
+            tau1_int = self._tau1_integral(self._t, t_end, scan)
             acc.tau1 += tau1_int
             acc.friction += tau1_int + offset * span
             acc.stuck_time += span
@@ -280,13 +344,144 @@ class StickSlipPlant:
             self._stuck = False
             self._direction = 1.0 if f > 0.0 else -1.0
 
+    def _tau1_quadrature(self, t0: float, t1: float, panel: float) -> float:
+        """``int tau1 dt`` over a sticking interval by Gauss-Legendre panels (general path)."""
+        return _integrate(self.external_force, t0, t1, panel)
+
+    def _end_phase_at_rest(self, from_rest: bool, t_phase: float, u: float) -> None:
+        """After ``v`` reached zero at ``self._t``: stick or go on, as the force decides.
+
+        A grazing break-away (the force touched the limit and fell back before any motion)
+        sticks and holds for a moment, to guarantee progress past this instant. The hold
+        doubles with each graze in a row: a force whose excess over the limit moves nothing
+        (it rounds to no acceleration: a constant force one ulp above the limit, a subnormal
+        command on a frictionless stage) would otherwise re-break every 1e-12 s forever.
+        """
+        self.zero_crossings += 1
+        if from_rest and self._t - t_phase <= EVENT_TIME_TOLERANCE:
+            self._stuck = True
+            self._hold_until = self._t + 10 * EVENT_TIME_TOLERANCE * 2.0 ** min(self._grazes, 64)
+            self._grazes += 1
+        else:
+            self._grazes = 0
+            self._settle(self._t, u)
+
+    def _closed_interval(self, t_end: float, u: float) -> IntervalReport | None:
+        """The whole interval as one closed-form step, when it is one: sliding throughout,
+        within one load piece, no breakpoint, a step length seen before. ``None`` (nothing
+        done) otherwise, and :meth:`advance` takes the general loop. The common case of a
+        sampled run, kept lean: it is most of the plant's cost per sample."""
+        t, x, v = self._t, self._x, self._v
+        h = t_end - t
+        if v == 0.0 or not h > 0.0:
+            return None
+        cf = self._closed
+        s = 1.0 if v > 0.0 else -1.0
+        regime = cf.regime(s, x)
+        rows = regime.propagators.get(h)
+        if rows is None or h > regime.max_step:
+            return None
+        constant = u + regime.offset
+        phases = cf.phase_inputs(t)
+        x1, v1, a1, ix, q1, iq = rows.dot([x, v, constant, 0.0, 0.0, *phases]).tolist()
+        if s * v1 <= 0.0 or s * (x1 - (regime.hi if s > 0.0 else regime.lo)) > 0.0:
+            return None
+        n = cf.n_sines
+        tau1 = (phases[0] if n == 1 else sum(phases[:n])) if n else 0.0
+        if s * (constant + tau1 - regime.c * v - regime.k * x) < 0.0 < s * a1:
+            return None  # |v| has a minimum inside: the general loop checks it
+        self._t, self._x, self._v, self._direction = t_end, x1, v1, s
+        self._grazes = 0
+        # sliding_force's own expression, with the dry force constant.
+        friction_end = cf.load(x1) * (s * cf.dry + cf.beta3 * v1)
+        friction_int = regime.dry_s * (regime.p0 * h + regime.p1 * ix) + regime.beta3_p0 * (
+            x1 - x)
+        return IntervalReport(t, t_end, u, friction_int / h, iq / h, friction_end,
+                              self.external_force(t_end), 0.0)
+
+    def _slip_closed(self, t_stop: float, u: float, acc: '_Accumulator') -> None:
+        """One slip phase in closed form, until ``t_stop``, ``v = 0`` or a new load piece.
+
+        Steps end at ``t_stop`` (or after ``1/rho``); in each, the first instant ``s v``
+        reaches zero (it turns non-positive at the step's end, or through an inner minimum of
+        ``s v``) and the instant ``x`` leaves the load piece (``x`` is monotonic while
+        sliding) are roots of the step's series. A new piece continues the phase.
+        """
+        cf = self._closed
+        s = self._direction
+        t, x, v = self._t, self._x, self._v
+        from_rest = v == 0.0
+        t_phase = t
+        line_value, line_slope = cf.terms.piece(t, t_stop) if cf.profiles else (0.0, 0.0)
+        t_line = t
+        regime = cf.regime(s, x)
+        mass, n = cf.mass, cf.n_sines
+        while t < t_stop:
+            h = t_stop - t
+            if h > regime.max_step:
+                h = regime.max_step
+            if h < 1e-15 * max(1.0, abs(t)):
+                t = t_stop  # remainder below time resolution: nothing to integrate
+                break
+            line = line_value + line_slope * (t - t_line)
+            constant = u + regime.offset
+            phases = cf.phase_inputs(t)
+            inputs = [x, v, constant, line, line_slope, *phases]
+            rows = regime.propagators.get(h)
+            if rows is None:
+                rows = regime.propagator(h)
+            x1, v1, a1, ix, q1, iq = rows.dot(inputs).tolist()
+            series = None
+            tau_stop = None
+            # From rest the sign of s a(0) decides between a slip and a grazing touch: taken
+            # from the very expression the general path uses, so that both decide alike.
+            start = s * self._rhs(t, x, v, s, u)[0] if v == 0.0 else None
+            if s * v1 <= 0.0:
+                series = regime.series(inputs)
+                tau_stop = series.first_stop(s, h, start)
+            elif v != 0.0:  # from rest, s a(0) <= 0 is a grazing touch: the case above
+                tau1 = line + sum(phases[:n]) if n else line
+                start = s * (constant + tau1 - regime.c * v - regime.k * x) / mass
+                if start < 0.0 < s * a1:
+                    # |v| has a minimum inside the step: the phase ends there if it reaches 0.
+                    series = regime.series(inputs)
+                    tau_min = series.acceleration_root(s, h)
+                    if s * series.velocity(tau_min) <= 0.0:
+                        tau_stop = series.first_stop(s, tau_min, None)
+            tau_end = h
+            if tau_stop is not None:
+                tau_end = tau_stop
+                x1, v1, a1, ix, q1, iq = regime.propagator(tau_end).dot(inputs).tolist()
+            bound = regime.hi if s > 0.0 else regime.lo
+            if s * (x1 - bound) > 0.0:
+                # Leaves the load piece first: continue from the boundary on the next one.
+                if series is None:
+                    series = regime.series(inputs)
+                tau_end = series.crossing(bound, s, tau_end)
+                x1, v1, a1, ix, q1, iq = regime.propagator(tau_end).dot(inputs).tolist()
+                acc.friction += regime.friction_integral(tau_end, x1 - x, ix)
+                acc.tau1 += iq
+                t, x, v = t + tau_end, x1, v1
+                regime = cf.regime(s, x, after=regime)
+                continue
+            acc.friction += regime.friction_integral(tau_end, x1 - x, ix)
+            acc.tau1 += iq
+            if tau_stop is not None:
+                self._t, self._x, self._v = t + tau_end, x1, 0.0
+                self._end_phase_at_rest(from_rest, t_phase, u)
+                return
+            t, x, v = t + h, x1, v1
+        self._t, self._x, self._v = t_stop, x, v
+        if v != 0.0:
+            self._grazes = 0  # it moved
+
     def _slip_until(self, t_stop: float, u: float, acc: '_Accumulator') -> None:
         """Integrate one slip phase until ``t_stop`` or until the velocity reaches zero."""
         s = self._direction
         t, x, v = self._t, self._x, self._v
         from_rest = v == 0.0
         self._t_phase = t
-        k1 = None
+        k1 = self._rhs(t, x, v, s, u)
         while t < t_stop:
             h = min(self._h, t_stop - t)
             if h < 1e-15 * max(1.0, abs(t)):
@@ -299,10 +494,19 @@ class StickSlipPlant:
             if ratio > 1.0:
                 self._h = h * max(0.2, 0.9 * ratio ** -0.2)
                 continue
-            if s * v1 <= 0.0:
+            span = h
+            if s * v1 > 0.0 and v != 0.0 and s * k1[0] < 0.0 < s * k7[0]:
+                # |v| has a minimum inside the step; if it reaches zero there, the phase ends
+                # before it (the sign of v at the step's end alone would step over it). Not
+                # from rest: a start with s a <= 0 there is a grazing touch, the case below.
+                h_min = _bracketed_root(
+                    lambda tau: -s * self._rk_step(t, x, v, tau, s, u, k1)[5][0], 0.0, h)
+                if s * self._rk_step(t, x, v, h_min, s, u, k1)[1] <= 0.0:
+                    span = h_min
+            if span < h or s * v1 <= 0.0:
                 # The velocity reached zero inside this step: find the instant.
-                theta = self._locate_stop(t, x, v, h, s, u, k1)
-                hs = theta * h
+                theta = self._locate_stop(t, x, v, span, s, u, k1)
+                hs = theta * span
                 if hs > 0.0:
                     x1, v1, fi, ti, _, _ = self._rk_step(t, x, v, hs, s, u, k1)
                 else:
@@ -310,14 +514,7 @@ class StickSlipPlant:
                 acc.friction += fi
                 acc.tau1 += ti
                 self._t, self._x, self._v = t + hs, x1, 0.0
-                self.zero_crossings += 1
-                if from_rest and self._t - self._t_phase <= EVENT_TIME_TOLERANCE:
-                    # Grazing break-away: the force touched the limit and fell back before
-                    # any motion. Stick, and guarantee progress past this instant.
-                    self._stuck = True
-                    self._hold_until = self._t + 10 * EVENT_TIME_TOLERANCE
-                else:
-                    self._settle(self._t, u)
+                self._end_phase_at_rest(from_rest, self._t_phase, u)
                 return
             acc.friction += fi
             acc.tau1 += ti
@@ -325,22 +522,37 @@ class StickSlipPlant:
             if h == self._h:
                 self._h = min(MAX_STEP, h * min(5.0, 0.9 * max(ratio, 1e-10) ** -0.2))
         self._t, self._x, self._v = t_stop, x, v
+        if v != 0.0:
+            self._grazes = 0  # it moved
 
     def _locate_stop(self, t: float, x: float, v: float, h: float, s: float, u: float,
-                     k1: tuple[float, float, float] | None) -> float:
-        """Fraction of the step ``h`` at which ``s v`` first reaches 0 (Illinois method)."""
+                     k1: tuple[float, float, float]) -> float:
+        """Fraction of the step ``h`` at which ``s v`` first reaches 0 (Illinois method).
+
+        From rest (``v = 0`` at the step's start, after a break-away) the search runs on
+        ``s v / theta``, which starts at ``s a > 0``: on ``s v`` itself, zero at both ends, a
+        short slip that ends inside the step would count as no motion at all.
+        """
         lo, hi = 0.0, 1.0
         g_lo, g_hi = s * v, s * self._rk_step(t, x, v, h, s, u, k1)[1]
+        if v == 0.0:
+            g_lo = s * k1[0]
+
+            def g(theta: float) -> float:
+                return s * self._rk_step(t, x, v, theta * h, s, u, k1)[1] / theta
+        else:
+            def g(theta: float) -> float:
+                return s * self._rk_step(t, x, v, theta * h, s, u, k1)[1]
         if g_lo <= 0.0:
             return 0.0
         side = 0
         for _ in range(200):
             if (hi - lo) * h <= EVENT_TIME_TOLERANCE:
                 break
-            mid = hi - g_hi * (hi - lo) / (g_hi - g_lo)
+            mid = hi - g_hi * (hi - lo) / (g_hi - g_lo) if g_hi != g_lo else 0.5 * (lo + hi)
             if not (lo < mid < hi):
                 mid = 0.5 * (lo + hi)
-            g_mid = s * self._rk_step(t, x, v, mid * h, s, u, k1)[1]
+            g_mid = g(mid)
             if g_mid > 0.0:
                 lo, g_lo = mid, g_mid
                 if side == -1:
@@ -394,7 +606,37 @@ class StickSlipPlant:
         return x_new, v_new, f_int, q_int, (err_x, err_v), k7
 
 
-@dataclass
+def _specialised_rhs(params: PlantParameters, force: ExternalForce):
+    """:meth:`StickSlipPlant._rhs` for this plant as a closure over its constants, with the
+    same arithmetic in the same order (so the same bits) and none of the attribute and method
+    look-ups: the Dormand-Prince path's seven evaluations per step cost about half."""
+    friction = params.friction
+    beta1, beta3 = friction.coulomb.beta1, friction.viscous.beta3
+    beta2, mu = friction.stribeck.beta2, friction.stribeck.mu
+    mass, alpha = params.mass, params.stiffness
+    load = friction.load
+    exp, sin = math.exp, math.sin
+    if isinstance(load, ConstantLoad) and isinstance(force, (SineForce, ZeroForce)):
+        phi = load.value
+        amplitude, omega, phase = ((force.amplitude, force.omega, force.phase)
+                                   if isinstance(force, SineForce) else (0.0, 0.0, 0.0))
+
+        def rhs(t: float, x: float, v: float, s: float,
+                u: float) -> tuple[float, float, float]:
+            tau1 = amplitude * sin(omega * t + phase) if amplitude else 0.0
+            f = phi * (s * (beta1 + beta2 * exp(-mu * abs(v))) + beta3 * v)
+            return (tau1 + u - alpha * x - f) / mass, f, tau1
+        return rhs
+
+    def rhs_any(t: float, x: float, v: float, s: float,
+                u: float) -> tuple[float, float, float]:
+        tau1 = force(t)
+        f = load(x) * (s * (beta1 + beta2 * exp(-mu * abs(v))) + beta3 * v)
+        return (tau1 + u - alpha * x - f) / mass, f, tau1
+    return rhs_any
+
+
+@dataclass(slots=True)
 class _Accumulator:
     """Running time integrals over one hold interval."""
 
@@ -438,5 +680,272 @@ def _integrate(f, t0: float, t1: float, panel: float) -> float:
     return total
 
 
+# -- closed form --------------------------------------------------------------------------
+_TERMS = 28
+"""Taylor terms of a closed-form step; with ``rho tau <= 1`` the first one left out is at most
+``1/26!`` (about 2.5e-27) of the state's scale, in every output including the acceleration."""
+_INV_FACTORIAL = np.array([1.0 / math.factorial(n) for n in range(_TERMS + 1)])
+_EXPONENTS = np.arange(_TERMS + 1, dtype=float)
+_SHIFTS = np.array([[1 + n - shift if n >= shift else 0 for n in range(_TERMS)]
+                    for shift in (0, 1, 2, -1)])
+"""Where each output's weight of ``d_n`` sits in ``[0, tau^0/0!, tau^1/1!, ...]``."""
+_PROPAGATORS_KEPT = 256
+"""Step lengths remembered per regime (lockstep has a handful; realtime any)."""
+
+
+_MAX_RATE = 1e10
+"""Largest rate (1/s) the closed form takes: its coefficients grow like ``rho^n`` (n < 28)."""
+
+
+def _rate(m: float, c: float, k: float) -> float:
+    """A bound on the roots of ``m l^2 + c l + k`` (``c >= 0``): ``sigma + sqrt|sigma^2 - k/m|``
+    with ``sigma = c / 2m``."""
+    sigma = 0.5 * c / m
+    return sigma + math.sqrt(abs(sigma * sigma - k / m))
+
+
+class _Series:
+    """One step's solution as polynomials in ``tau`` (Horner, highest power first)."""
+
+    __slots__ = ('_x', '_v', '_a', '_v_shifted')
+
+    def __init__(self, d: np.ndarray) -> None:
+        inv = _INV_FACTORIAL
+        self._x = (d * inv[:_TERMS])[::-1].tolist()
+        v = d[1:] * inv[:_TERMS - 1]
+        self._v = v[::-1].tolist()
+        self._a = (d[2:] * inv[:_TERMS - 2])[::-1].tolist()
+        # v / tau, for a phase that starts at rest (v(0) = 0): the series of v shifted by one.
+        self._v_shifted = v[:0:-1].tolist()
+
+    @staticmethod
+    def _horner(coefficients: list[float], tau: float) -> float:
+        value = 0.0
+        for c in coefficients:
+            value = value * tau + c
+        return value
+
+    def position(self, tau: float) -> float:
+        return self._horner(self._x, tau)
+
+    def velocity(self, tau: float) -> float:
+        return self._horner(self._v, tau)
+
+    def first_stop(self, s: float, tau_hi: float, start: float | None) -> float:
+        """First ``tau`` in ``(0, tau_hi]`` with ``s v <= 0``, given ``s v(tau_hi) <= 0``.
+
+        From rest (``start`` is then ``s a(0)``) ``v(0) = 0``, so the root is searched on
+        ``v / tau``, which starts at ``s a(0)`` (positive: the force beyond the limit
+        accelerates the stage) and has the sign of ``v`` after it.
+        """
+        horner = self._horner
+        if start is None:
+            coefficients = self._v
+            return _bracketed_root(lambda tau: s * horner(coefficients, tau), 0.0, tau_hi)
+        shifted = self._v_shifted
+        return _bracketed_root(lambda tau: s * horner(shifted, tau), 0.0, tau_hi, start)
+
+    def acceleration_root(self, s: float, tau_hi: float) -> float:
+        """``tau`` in ``(0, tau_hi)`` where ``s a`` turns from negative to positive."""
+        a = self._a
+        horner = self._horner
+        return _bracketed_root(lambda tau: -s * horner(a, tau), 0.0, tau_hi)
+
+    def crossing(self, bound: float, s: float, tau_hi: float) -> float:
+        """First ``tau`` in ``(0, tau_hi]`` where ``x`` passes ``bound`` in direction ``s``."""
+        x = self._x
+        horner = self._horner
+        return _bracketed_root(lambda tau: s * (bound - horner(x, tau)), 0.0, tau_hi)
+
+
+def _bracketed_root(g, lo: float, hi: float, g_lo: float | None = None) -> float:
+    """Where ``g`` turns non-positive in ``(lo, hi]`` (``g(lo) >= 0 >= g(hi)``), located to
+    :data:`EVENT_TIME_TOLERANCE` by the Illinois method; the end at which ``g <= 0``.
+    ``g_lo``: ``g(lo)`` when it is known better than ``g`` computes it."""
+    g_lo, g_hi = g(lo) if g_lo is None else g_lo, g(hi)
+    if g_lo <= 0.0:
+        return lo
+    side = 0
+    for _ in range(200):
+        if hi - lo <= EVENT_TIME_TOLERANCE:
+            break
+        mid = hi - g_hi * (hi - lo) / (g_hi - g_lo) if g_hi != g_lo else 0.5 * (lo + hi)
+        if not (lo < mid < hi):
+            mid = 0.5 * (lo + hi)
+        if mid in (lo, hi):
+            break
+        g_mid = g(mid)
+        if g_mid > 0.0:
+            lo, g_lo = mid, g_mid
+            if side == -1:
+                g_hi *= 0.5
+            side = -1
+        else:
+            hi, g_hi = mid, g_mid
+            if side == 1:
+                g_lo *= 0.5
+            side = 1
+    return hi
+
+
+class _Regime:
+    """A slip phase's linear ODE: direction ``s`` on one load piece ``phi = p0 + p1 x``.
+
+    ``m x'' + c x' + k x = tau1(t) + tau2 + offset``, with ``c = beta3 p0``,
+    ``k = alpha + s beta p1`` and ``offset = -s beta p0`` (``beta`` the constant dry force).
+    Inputs of a step: ``[x0, v0, tau2 + offset, line value, line slope, A_j sin th_j,
+    A_j cos th_j]``; the Taylor coefficients of ``x`` are linear in them (matrix ``_d``).
+    """
+
+    def __init__(self, cf: '_ClosedForm', s: float, piece: LoadPiece, index: int) -> None:
+        self.s = s
+        self.index = index
+        self.lo, self.hi, self.p0, self.p1 = piece.lo, piece.hi, piece.p0, piece.p1
+        m = cf.mass
+        self.c = cf.beta3 * piece.p0
+        self.k = cf.stiffness + s * cf.dry * piece.p1
+        self.offset = -s * cf.dry * piece.p0
+        self.dry_s = s * cf.dry
+        self.beta3_p0 = cf.beta3 * piece.p0
+        omegas = cf.omegas
+        n = len(omegas)
+        self._omegas = np.asarray(omegas, dtype=float)
+        rho = max([_rate(m, self.c, self.k)] + [abs(w) for w in omegas])
+        self.max_step = 1.0 / rho if rho > 0.0 else math.inf
+        """Longest step (s) over which the series converges as fast as ``1/n!``."""
+        width = 5 + 2 * n
+        d = np.zeros((_TERMS, width))
+        d[0, 0] = 1.0
+        d[1, 1] = 1.0
+        for j in range(_TERMS - 2):
+            gamma = np.zeros(width)  # the j-th derivative of the forcing at the step's start
+            if j == 0:
+                gamma[2] = gamma[3] = 1.0
+            elif j == 1:
+                gamma[4] = 1.0
+            power = self._omegas ** j
+            cos_part, sin_part = ((1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0))[j % 4]
+            gamma[5:5 + n] = cos_part * power
+            gamma[5 + n:] = sin_part * power
+            d[j + 2] = (gamma - self.c * d[j + 1] - self.k * d[j]) / m
+        self._d = d
+        self.propagators: dict[float, np.ndarray] = {}
+        """Propagators by step length, for the step lengths seen."""
+
+    def propagator(self, tau: float) -> np.ndarray:
+        """Rows ``x, v, a, int x, tau1, int tau1`` at ``tau`` as linear maps of the inputs."""
+        cached = self.propagators.get(tau)
+        if cached is not None:
+            return cached
+        w = np.zeros(_TERMS + 2)
+        w[1:] = tau ** _EXPONENTS * _INV_FACTORIAL  # w[1 + n] = tau^n / n!, w[0] = 0
+        rows = np.zeros((6, self._d.shape[1]))
+        # x = sum w_n d_n, v = sum w_n d_(n+1), a = sum w_n d_(n+2), int x = sum w_(n+1) d_n.
+        rows[:4] = w[_SHIFTS] @ self._d
+        rows[4, 3], rows[4, 4] = 1.0, tau
+        rows[5, 3], rows[5, 4] = tau, 0.5 * tau * tau
+        n = len(self._omegas)
+        for j, omega in enumerate(self._omegas.tolist()):
+            z = omega * tau
+            half = 0.5 * z
+            sinc_half = math.sin(half) / half if half != 0.0 else 1.0
+            rows[4, 5 + j], rows[4, 5 + n + j] = math.cos(z), math.sin(z)
+            # sin(z) / omega and (1 - cos z) / omega, written to stay exact as omega -> 0.
+            rows[5, 5 + j] = tau * sinc_half * math.cos(half)
+            rows[5, 5 + n + j] = tau * math.sin(half) * sinc_half
+        if len(self.propagators) >= _PROPAGATORS_KEPT:
+            self.propagators.clear()
+        self.propagators[tau] = rows
+        return rows
+
+    def series(self, inputs: list[float]) -> _Series:
+        return _Series(self._d.dot(inputs))
+
+    def friction_integral(self, tau: float, dx: float, ix: float) -> float:
+        """``int F dt`` over a step: ``s beta (p0 tau + p1 int x) + beta3 p0 dx``."""
+        return self.dry_s * (self.p0 * tau + self.p1 * ix) + self.beta3_p0 * dx
+
+
+class _ClosedForm:
+    """What the closed form needs of a plant, and its regimes (built on first use)."""
+
+    def __init__(self, params: PlantParameters, terms: ForceTerms, dry: float,
+                 pieces: tuple[LoadPiece, ...]) -> None:
+        self.mass = params.mass
+        self.stiffness = params.stiffness
+        self.dry = dry
+        self.beta3 = params.friction.viscous.beta3
+        self.load = params.friction.load
+        self.terms = terms
+        self.pieces = pieces
+        self.omegas = tuple(w for _, w, _ in terms.sines)
+        self._amplitudes = np.array([a for a, _, _ in terms.sines])
+        self._omega_array = np.array(self.omegas)
+        self._phases = np.array([p for _, _, p in terms.sines])
+        self._sines = terms.sines
+        self.n_sines = len(terms.sines)
+        self.profiles = bool(terms.profiles)
+        self._regimes: dict[tuple[float, int], _Regime] = {}
+        self._last: dict[float, _Regime] = {}
+
+    @classmethod
+    def build(cls, params: PlantParameters, force: ExternalForce) -> '_ClosedForm | None':
+        """The closed form of this plant, or ``None`` where a slip phase is not linear."""
+        friction = params.friction
+        terms = force.closed_form()
+        dry = friction.constant_dry_force()
+        pieces_of = getattr(friction.load, 'pieces', None)
+        if terms is None or dry is None or pieces_of is None:
+            return None
+        pieces = tuple(pieces_of())
+        if friction.viscous.beta3 != 0.0 and any(p.p1 != 0.0 for p in pieces):
+            return None  # phi(x) beta3 v: the product of two states
+        closed = cls(params, terms, dry, pieces)
+        rates = [abs(w) for w in closed.omegas] + [
+            _rate(params.mass, friction.viscous.beta3 * p.p0,
+                  params.stiffness + s * dry * p.p1) for p in pieces for s in (-1.0, 1.0)]
+        if max(rates, default=0.0) > _MAX_RATE:
+            return None  # the series' coefficients (rho^n) would overflow
+        return closed
+
+    def regime(self, s: float, x: float, after: _Regime | None = None) -> _Regime:
+        """The regime sliding in direction ``s`` from ``x`` (at a piece's end: the next one)."""
+        pieces = self.pieces
+        if after is not None:
+            index = after.index + (1 if s > 0.0 else -1)
+        else:
+            last = self._last.get(s)
+            if last is not None and (last.lo <= x < last.hi if s > 0.0
+                                     else last.lo < x <= last.hi):
+                return last
+            index = next((i for i, p in enumerate(pieces)
+                          if (p.lo <= x < p.hi if s > 0.0 else p.lo < x <= p.hi)), 0)
+        key = (s, index)
+        regime = self._regimes.get(key)
+        if regime is None:
+            regime = self._regimes[key] = _Regime(self, s, pieces[index], index)
+        self._last[s] = regime
+        return regime
+
+    def phase_inputs(self, t: float) -> list[float]:
+        """``A_j sin th_j`` then ``A_j cos th_j``, ``th_j = Omega_j t + phi_j``."""
+        n = self.n_sines
+        if n == 0:
+            return []
+        if n == 1:
+            ((a, w, p),) = self._sines
+            theta = w * t + p
+            return [a * math.sin(theta), a * math.cos(theta)]
+        if n <= 4:
+            sines = [a * math.sin(w * t + p) for a, w, p in self._sines]
+            return sines + [a * math.cos(w * t + p) for a, w, p in self._sines]
+        theta = self._omega_array * t + self._phases
+        return (self._amplitudes * np.sin(theta)).tolist() + (
+            self._amplitudes * np.cos(theta)).tolist()
+
+    def tau1_integral(self, t0: float, t1: float, panel: float) -> float:
+        return self.terms.integral(t0, t1)
+
+
 __all__ = ['PlantParameters', 'PlantState', 'IntervalReport', 'StickSlipPlant',
-           'merge_reports', 'EVENT_TIME_TOLERANCE']
+           'merge_reports', 'EVENT_TIME_TOLERANCE', 'METHODS']

@@ -9,7 +9,7 @@ no rounding differs between the offline loop and the nodes.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -33,12 +33,12 @@ def s_to_ns(seconds: float) -> int:
     return int(round(seconds * 1e9))
 
 
-@dataclass(frozen=True)
-class GroundTruth:
+class GroundTruth(NamedTuple):
     """What the plant really did, for analysis and for the oracle baseline only.
 
     Instantaneous values at ``t``; ``applied_force``, ``psi_mean`` and ``stuck_time`` refer to
-    the interval since the previous sample.
+    the interval since the previous sample. A named tuple, like the plant's records: one is
+    built every sample.
     """
 
     t: float
@@ -68,8 +68,9 @@ class SampledPlant:
 
     def __init__(self, params: PlantParameters, external_force: ExternalForce,
                  encoder: Encoder, *, x0: float = 0.0, v0: float = 0.0,
-                 t0_ns: int = 0) -> None:
-        self.plant = StickSlipPlant(params, external_force, x0=x0, v0=v0, t0=ns_to_s(t0_ns))
+                 t0_ns: int = 0, method: str = 'auto') -> None:
+        self.plant = StickSlipPlant(params, external_force, x0=x0, v0=v0, t0=ns_to_s(t0_ns),
+                                    method=method)
         self.encoder = encoder
         self.t_ns = t0_ns
         self._reports: list[IntervalReport] = []
@@ -81,10 +82,12 @@ class SampledPlant:
                                     tau1_end=external_force(t0), stuck_time=0.0)
 
     @classmethod
-    def from_scenario(cls, scenario: Scenario) -> 'SampledPlant':
+    def from_scenario(cls, scenario: Scenario, method: str = 'auto') -> 'SampledPlant':
+        """The scenario's plant; ``method`` as :class:`StickSlipPlant`'s (``'general'``: the
+        reference integrator everywhere)."""
         pl = scenario.values['plant']
         return cls(scenario.plant_parameters(), scenario.external_force(), scenario.encoder(),
-                   x0=pl['initial_position_m'], v0=pl['initial_velocity_m_s'])
+                   x0=pl['initial_position_m'], v0=pl['initial_velocity_m_s'], method=method)
 
     def advance_to(self, t_ns: int, tau2: float) -> None:
         """Integrate to ``t_ns`` holding ``tau2`` (already validated as finite)."""
@@ -99,14 +102,12 @@ class SampledPlant:
             self._last = merge_reports(self._reports)
             self._reports = []
         rep = self._last
-        state = self.plant.state
+        x, v = self.plant.position_velocity()
         t = ns_to_s(self.t_ns)
         known = rep.t_end > rep.t_start
-        meas = self.encoder.measure(t, state.x, state.v,
-                                    rep.applied_force if known else math.nan)
-        truth = GroundTruth(t=t, x=state.x, v=state.v, friction=rep.friction_end,
-                            tau1=rep.tau1_end, applied_force=rep.applied_force,
-                            psi_mean=rep.psi_mean, stuck_time=rep.stuck_time)
+        meas = self.encoder.measure(t, x, v, rep.applied_force if known else math.nan)
+        truth = GroundTruth(t, x, v, rep.friction_end, rep.tau1_end, rep.applied_force,
+                            rep.tau1_mean - rep.friction_mean, rep.stuck_time)
         return meas, truth
 
 
@@ -122,17 +123,19 @@ def sample_time_ns(k: int, period_ns: int) -> int:
 
 def simulate(scenario: Scenario, duration: float | None = None,
              controller: Controller | None = None,
-             reference: Reference | None = None) -> dict[str, np.ndarray]:
+             reference: Reference | None = None,
+             method: str = 'auto') -> dict[str, np.ndarray]:
     """Run the scenario's closed (or open) loop offline; one row per sample.
 
     The scenario's ``timing_mode`` is irrelevant here: this is the lockstep sequence. With
     ``controller=None`` the scenario's own controller is used; ``law: none`` is open loop
-    (``tau2 = 0``).
+    (``tau2 = 0``). ``method`` selects the plant's slip integration (see
+    :class:`~friction_control.physics.plant.StickSlipPlant`).
     """
     duration = scenario.duration if duration is None else duration
     period_ns = s_to_ns(scenario.sample_period)
     n = last_sample_index(duration, period_ns)
-    plant = SampledPlant.from_scenario(scenario)
+    plant = SampledPlant.from_scenario(scenario, method=method)
     ref = reference if reference is not None else scenario.reference()
     ctrl = controller if controller is not None else scenario.controller()
     rows = np.empty((n + 1, len(COLUMNS)))
