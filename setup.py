@@ -14,6 +14,7 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
         ('share/' + package_name + '/config/studies', glob('config/studies/*.yaml')),
+        ('share/' + package_name + '/config/suite', glob('config/suite/*.yaml')),
         ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
     ],
     install_requires=['setuptools', 'numpy', 'PyYAML', 'mcap>=1.6', 'mcap-ros2-support',

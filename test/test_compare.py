@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from friction_control.commands.cli import main
-from friction_control.commands.compare import RUNS, compare, format_table
+from friction_control.commands.compare import BASELINES, RUNS, compare, format_table
 from friction_control.sim.scenario import Scenario
 
 PAPER = 'config/paper_fig3_full_state.yaml'
@@ -37,7 +37,7 @@ def test_orderings(paper_comparison) -> None:
     assert max(rms[k] for k in RUNS if k != 'pd') < 0.1 * rms['pd']
     assert rms['force_balance'] > 1.25 * rms['ideal']
     # the target: the best estimator within 1.25 x ideal at no more than 1.2 x its force
-    best = min((k for k in RUNS if k not in ('ideal', 'pd')), key=rms.__getitem__)
+    best = min((k for k in RUNS if k not in BASELINES), key=rms.__getitem__)
     assert rms[best] <= 1.25 * rms['ideal']
     assert m[best]['rms_control_force_n'] <= 1.2 * m['ideal']['rms_control_force_n']
 
@@ -64,6 +64,28 @@ def test_cli_json_and_figure(tmp_path: Path, capsys) -> None:
 
 
 def test_cli_rejects_unknown_runs_and_bad_duration(capsys) -> None:
-    assert main(['compare', PAPER, '--estimators', 'kalman', '--duration', '2']) == 2
-    assert 'kalman' in capsys.readouterr().err
+    assert main(['compare', PAPER, '--estimators', 'luenberger', '--duration', '2']) == 2
+    assert 'luenberger' in capsys.readouterr().err
     assert main(['compare', PAPER, '--duration', '-1']) == 2
+
+
+def test_kalman_configuration_beats_both_oracles_on_the_paper(paper_comparison) -> None:
+    rms = {k: v['rms_tracking_error_m'] for k, v in paper_comparison.metrics.items()}
+    assert rms['ideal_hold'] < 0.4 * rms['ideal']
+    assert rms['kalman'] < 0.1 * rms['ideal_hold']
+    force = paper_comparison.ratios('kalman')
+    assert force['rms_control_force_n'] <= 1.1 and force['control_total_variation_n'] <= 3.0
+
+
+def test_cli_mass_ratios_and_tradeoff(capsys) -> None:
+    assert main(['compare', PAPER, '--mass-ratios', '1', '2.5', '--duration', '8',
+                 '--window-start', '4']) == 0
+    out = capsys.readouterr().out
+    assert '| m_hat / m |' in out and 'unstable' in out.splitlines()[-1]
+    assert main(['compare', PAPER, '--mass-ratios', '0', '--duration', '4']) == 2
+    assert 'mass ratios' in capsys.readouterr().err
+    assert main(['compare', PAPER, '--tradeoff', '--duration', '6', '--window-start', '3',
+                 '--json']) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert {r['run'] for r in rows} == {'eso', 'eso + hold prediction', 'kalman',
+                                        'kalman, no friction jumps'}

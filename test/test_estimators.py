@@ -12,10 +12,11 @@ from friction_control.control.laws import (ForceBalanceController, ForceBalanceE
                                            TrackingGains)
 from friction_control.physics.encoder import Measurement
 from friction_control.control.estimators import (GUARDS, DisturbanceObserver,
-                                                 ExtendedStateObserver, ModelResidualEstimator,
-                                                 PredictiveEstimator, current_observer_gain, expm,
-                                                 zoh_discretize)
-from friction_control.physics.friction import FrictionModel, CoulombFriction
+                                                 ExtendedStateObserver, KalmanEstimator,
+                                                 ModelResidualEstimator, PredictiveEstimator,
+                                                 current_observer_gain, expm,
+                                                 process_noise_covariance, zoh_discretize)
+from friction_control.physics.friction import FrictionModel, CoulombFriction, LinearLoad
 from friction_control.sim.scenario import Scenario
 from friction_control.sim.simulation import simulate
 
@@ -43,6 +44,7 @@ def estimators(mass: float = 1.0, alpha: float = 1.0) -> dict[str, object]:
         'dob': DisturbanceObserver(mass, alpha, pole=0.6, order=2),
         'predictive': PredictiveEstimator(mass, alpha, pole=0.3),
         'model_residual': ModelResidualEstimator(mass, alpha, ZERO_MODEL, pole=0.3),
+        'kalman': KalmanEstimator(mass, alpha, process_noise=1e3, position_noise=1e-7),
     }
 
 
@@ -91,7 +93,8 @@ def test_observer_gain_places_arbitrary_poles() -> None:
 
 
 # -- steady disturbance, no bias -----------------------------------------------------------
-@pytest.mark.parametrize('name', ['eso1', 'eso2', 'dob', 'predictive', 'model_residual'])
+@pytest.mark.parametrize('name', ['eso1', 'eso2', 'dob', 'predictive', 'model_residual',
+                                  'kalman'])
 def test_steady_disturbance_is_estimated_without_bias(name: str) -> None:
     load = 0.7
     scenario = frictionless({'profile_times_s': [0.0], 'profile_values_n': [load]}, 8.0)
@@ -135,7 +138,7 @@ def test_eso_step_follows_the_triple_pole_response() -> None:
     assert abs(frac[-1] - 1.0) < 1e-6
 
 
-@pytest.mark.parametrize('name', ['eso2', 'predictive'])
+@pytest.mark.parametrize('name', ['eso2', 'predictive', 'kalman'])
 def test_ramp_disturbance_is_predicted_without_lag(name: str) -> None:
     """Type-2 estimators: over the hold interval, a ramp is met, not lagged by a sample."""
     slope = 0.5
@@ -232,6 +235,7 @@ def test_dob_with_half_pole_is_the_paper_balance() -> None:
                                       ('dob', DisturbanceObserver),
                                       ('predictive', PredictiveEstimator),
                                       ('model_residual', ModelResidualEstimator),
+                                      ('kalman', KalmanEstimator),
                                       ('force_balance', ForceBalanceEstimator)])
 def test_estimator_parameter_builds_the_estimator(name: str, cls: type) -> None:
     scenario = Scenario.from_dict({'controller': {'ros__parameters': {'estimator': name}}})
@@ -244,7 +248,7 @@ def test_estimator_parameter_builds_the_estimator(name: str, cls: type) -> None:
 def test_unknown_estimator_is_rejected() -> None:
     from friction_control.sim.scenario import ScenarioError
     with pytest.raises(ScenarioError, match='estimator'):
-        Scenario.from_dict({'controller': {'ros__parameters': {'estimator': 'kalman'}}})
+        Scenario.from_dict({'controller': {'ros__parameters': {'estimator': 'luenberger'}}})
 
 
 # -- robustness ----------------------------------------------------------------------------
@@ -254,7 +258,7 @@ bounded = st.floats(min_value=-10.0, max_value=10.0, allow_nan=False)
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.tuples(bounded, bounded, st.floats(-100.0, 100.0),
                           st.floats(1e-3, 0.05)), min_size=4, max_size=60),
-       st.sampled_from(['eso1', 'eso2', 'dob', 'predictive', 'model_residual']),
+       st.sampled_from(['eso1', 'eso2', 'dob', 'predictive', 'model_residual', 'kalman']),
        st.booleans())
 def test_no_nan_under_random_bounded_inputs(samples: list[tuple[float, float, float, float]],
                                             name: str, with_velocity: bool) -> None:
@@ -274,3 +278,82 @@ def test_no_nan_under_random_bounded_inputs(samples: list[tuple[float, float, fl
         outputs.append(est.update(meas, force))  # type: ignore[attr-defined]
     for e in outputs[3:]:
         assert math.isfinite(e.psi_hat) and math.isfinite(e.velocity)
+
+
+# -- the Kalman filter and its friction jumps ----------------------------------------------
+def test_kalman_measurement_noise_is_noise_plus_quantisation() -> None:
+    kf = KalmanEstimator(1.0, 1.0, process_noise=1e3, position_noise=2e-5,
+                         counts_per_metre=1e5)
+    assert kf.measurement_variance == pytest.approx(4e-10 + 1e-10 / 12.0)
+    for bad in ({'process_noise': 0.0}, {'position_noise': 0.0},
+                {'counts_per_metre': -1.0}, {'position_noise': math.nan}):
+        kwargs = dict(process_noise=1e3, position_noise=1e-7, counts_per_metre=0.0)
+        kwargs.update(bad)
+        with pytest.raises(ValueError):
+            KalmanEstimator(1.0, 1.0, **kwargs)
+
+
+def test_process_noise_of_a_white_jerk_matches_its_integral() -> None:
+    """Van Loan's Q for a white third derivative: its (psi, psi) entry is q dt^5 / 20."""
+    a = np.diag([1.0, 1.0], 1)
+    q = process_noise_covariance(a, np.array([0.0, 0.0, 1.0]), 7.0, 0.1)
+    assert q[0, 0] == pytest.approx(7.0 * 0.1 ** 5 / 20.0, rel=1e-12)
+    assert q[2, 2] == pytest.approx(0.7, rel=1e-12)
+
+
+def test_kalman_bandwidth_follows_the_encoder_noise() -> None:
+    """Noise-aware: the stationary gain on the disturbance falls as the noise grows."""
+    gains = []
+    for noise in (1e-7, 1e-5, 1e-4):
+        kf = KalmanEstimator(1.0, 1.0, process_noise=1e3, position_noise=noise)
+        kf.update(Measurement(t=0.0, x=0.0), 0.0)
+        for k in range(1, 400):
+            kf.update(Measurement(t=k * DT, x=0.0), 0.0)
+        p = kf.covariance
+        gains.append(p[2, 0] / (p[0, 0] + kf.measurement_variance))
+    assert gains[0] > 2.5 * gains[1] > 6.25 * gains[2] > 0.0
+
+
+def moving_filter(v: float, friction: FrictionModel | None = None) -> KalmanEstimator:
+    """A filter that has seen the stage slide at a constant speed ``v`` (no load)."""
+    kf = KalmanEstimator(1.0, 0.0, process_noise=1e3, position_noise=1e-7, friction=friction)
+    for k in range(50):
+        kf.update(Measurement(t=k * DT, x=v * k * DT), 0.0)
+    return kf
+
+
+def test_kalman_jumps_by_twice_the_static_limit_at_a_planned_reversal() -> None:
+    friction = FrictionModel(coulomb=CoulombFriction(0.8), load=LinearLoad(0.5))
+    kf = moving_filter(0.004, friction)
+    x = kf.state[0]
+    smooth = kf.predict_hold(DT, 0.0, True)  # no crossing planned: no jump
+    theta = 0.004 / 0.01  # v + a Delta crosses zero at 40 % of the interval for a = -1
+    jumped = kf.predict_hold(DT, -1.0, True)
+    assert jumped - smooth == pytest.approx(2.0 * 0.8 * (1.0 + 0.5 * x) * (1.0 - theta),
+                                            rel=1e-6)
+    assert kf.predict_hold(DT, -1.0, True) == pytest.approx(smooth, abs=1e-9)  # one per reversal
+    assert kf.predict_hold(DT, -1.0, False) == pytest.approx(smooth, abs=1e-9)  # a stop: none
+    assert kf.predict_hold(DT, -1.0, True) == pytest.approx(jumped)  # the next reversal
+    plain = moving_filter(0.004)
+    assert plain.predict_hold(DT, -1.0, True) == pytest.approx(smooth, abs=1e-6)
+    # the state takes the jump when it advances over the interval (the same sample moves
+    # a filter without the jump less: the difference is most of the jump)
+    for f in (kf, plain):
+        f.update(Measurement(t=50 * DT, x=x + 0.5 * 0.004 * DT), 0.0)
+    assert kf.state[2] - plain.state[2] > 0.5 * 2.0 * 0.8
+
+
+def test_kalman_jumps_at_once_for_a_crossing_it_did_not_foresee() -> None:
+    """Planned to keep moving, the stage went back anyway: once the filter's velocity has
+    changed sign, the jump is made at the next sample (and only once)."""
+    kf = moving_filter(0.002, FrictionModel(coulomb=CoulombFriction(1.0)))
+    plain = moving_filter(0.002)
+    x = kf.state[0]
+    differences = []
+    for k in range(6):
+        outputs = [f.predict_hold(DT, 0.0, True) for f in (kf, plain)]
+        differences.append(outputs[0] - outputs[1])
+        for f in (kf, plain):
+            f.update(Measurement(t=(50 + k) * DT, x=x - 0.01 * k * DT), 0.0)
+    first = next(d for d in differences if abs(d) > 1e-9)
+    assert first == pytest.approx(2.0, abs=0.01)  # +2 F_s: the stage now moves backwards

@@ -89,3 +89,63 @@ def test_model_plus_residual_estimates_only_what_the_model_misses(stribeck) -> N
     assert hold_error(residual, 20.0) < 0.5 * hold_error(paper, 20.0)
     assert np.all(np.isfinite(residual['tau2']))
     assert math.isfinite(float(np.max(np.abs(residual['x'] - residual['y']))))
+
+
+# -- telling the truth ---------------------------------------------------------------------
+def test_absent_stribeck_term_is_reported_unidentifiable_not_fitted() -> None:
+    """The paper's friction has no Stribeck term: beta2 and mu are reported as not
+    identifiable (no value, no interval), not as a negative beta2 with a narrow interval,
+    and beta1 comes out right instead of absorbing a collinear beta2."""
+    scenario = Scenario.from_file('config/paper_fig3_full_state.yaml')
+    result = identify_from_run(scenario, simulate(scenario, 30.0))
+    for name in ('beta2', 'mu'):
+        par = result.parameters[name]
+        assert par.status == 'unidentifiable' and not par.identified
+        assert math.isnan(par.value) and 'not' in par.note
+    assert result['beta1'] == pytest.approx(1.0, abs=1e-4)
+    assert result['k'] == pytest.approx(1.5, abs=1e-4)
+    assert all(result.parameters[n].value >= 0.0 for n in ('beta1', 'beta3'))
+    assert 'not identifiable' in result.table(true_parameters(scenario.friction()))
+    assert result.model().stribeck.beta2 == 0.0
+
+
+def test_fit_is_constrained_to_a_friction_law() -> None:
+    """beta1, beta2, beta3 >= 0 whatever the noise: a parameter the data push below 0 is
+    held at its bound and reported so, with the one-sided interval [0, upper]."""
+    scenario = Scenario.from_file('config/paper_fig3_position_only.yaml')
+    scenario.set('plant', 'encoder.position_noise_m', 1e-4)
+    scenario.set('plant', 'encoder.seed', 3)
+    cols = simulate(scenario, 30.0)
+    result = identify(cols, 1.0, 1.0, shape='linear', load_frequencies=[1.25],
+                      min_speed=0.05)
+    for name in ('beta1', 'beta3'):
+        par = result.parameters[name]
+        assert par.value >= 0.0
+        if par.status == 'at_bound':
+            assert par.interval[0] == 0.0 and par.interval[1] > 0.0
+    assert result.interval_method == 'noise model'
+    assert result.noise_std['position'] == pytest.approx(1e-4, rel=0.1)
+
+
+def test_intervals_cover_the_truth_at_their_stated_rate() -> None:
+    """A seeded Monte Carlo of 50 noisy runs (velocity noise 2 mm/s on the Stribeck +
+    viscous scenario; one trajectory, 50 realisations of the encoder noise): the 95 %
+    intervals of beta1, beta2, mu and beta3 cover the true values 90-99 % of the time."""
+    scenario = Scenario.from_file('config/stribeck_viscous.yaml')
+    cols = simulate(scenario, 40.0)
+    truth = true_parameters(scenario.friction())
+    rng = np.random.default_rng(20260)
+    covered = {name: 0 for name in ('beta1', 'beta2', 'mu', 'beta3')}
+    runs = 50
+    for _ in range(runs):
+        noisy = dict(cols)
+        noisy['x_meas'] = cols['x'] + 1e-5 * rng.standard_normal(len(cols['x']))
+        noisy['v_meas'] = cols['v'] + 2e-3 * rng.standard_normal(len(cols['v']))
+        result = identify(noisy, 2.0, 0.5, shape='constant', load_frequencies=[0.5],
+                          min_speed=0.02)
+        for name in covered:
+            covered[name] += result.parameters[name].covers(truth[name])
+    rates = {name: n / runs for name, n in covered.items()}
+    pooled = sum(covered.values()) / (runs * len(covered))
+    assert 0.90 <= pooled <= 0.99, rates
+    assert min(rates.values()) >= 0.88, rates

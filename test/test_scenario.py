@@ -32,7 +32,8 @@ def test_config_directory_is_populated():
     every scenario test above and below parametrizes over what is there, so this is what
     catches a file gone missing."""
     shipped = {p.relative_to(CONFIG).as_posix() for p in CONFIG.rglob('*')
-               if p.is_file() and p.suffix in ('.yaml', '.yml')}
+               if p.is_file() and p.suffix in ('.yaml', '.yml')
+               and p.parent != CONFIG / 'suite'}  # the benchmark suite: test_suite.py
     assert shipped == SHIPPED
     assert {f.relative_to(CONFIG).as_posix() for f in FILES + STUDIES} == shipped
 

@@ -150,7 +150,7 @@ BAD = [
      'sample_period_s: must be <= 1.0'),
     ({'axes': [{'parameter': 'plant.encoder.position_noise_m', 'values': ['1e-6']}]},
      'write 1.0e+6'),
-    ({'axes': [{'parameter': 'controller.estimator', 'values': ['kalman']}]},
+    ({'axes': [{'parameter': 'controller.estimator', 'values': ['luenberger']}]},
      "must be one of ['force_balance'"),
     ({'axes': [{'parameter': 'controller.g1', 'values': [1.0, 1.0]}]}, 'has a value twice'),
     ({'axes': [{'parameter': 'controller.g1', 'values': [1.0]},

@@ -1,48 +1,81 @@
-"""``compare``: every estimator, the sampled ideal control and the PD baseline on one scenario.
+"""``compare``: every estimator and the baselines on one scenario, or on a benchmark suite.
 
 All runs are offline (:func:`friction_control.sim.simulation.simulate`) on the same plant, load,
 encoder noise seed and reference; only the controller differs. Estimator tuning comes from the
 scenario's ``controller`` section (defaults from :mod:`friction_control.sim.parameters`), so a
-scenario file can tune what it compares. The model-plus-residual compensator needs a friction
-model: by default it is identified (:func:`friction_control.control.identification.identify`) from
-a calibration run of the paper's estimator on the same scenario, the way one would commission a
-real stage; ``--model scenario`` uses the ``model.*`` parameters instead.
+scenario file can tune what it compares; the controller's nominal model is its own
+(``model_mass_kg``, ``model_alpha_n_per_m``), the oracles' is the plant's. Per run:
+
+* ``ideal``: the sampled ideal control (eq. 6), ``ideal_hold``: the hold-interval ideal control
+  ``psi(t_k) + psi'(t_k) Delta / 2`` (a stronger oracle), ``pd``: no compensation;
+* ``kalman`` is the package's one configuration for every scenario: the Kalman estimator with
+  ``hold_prediction`` on, told the plant's encoder (noise and resolution, as a user reads them
+  off the data sheet) when the file leaves ``kalman.position_noise_m`` and
+  ``kalman.counts_per_m`` at their defaults;
+* ``model_residual`` and ``kalman`` need a friction model: by default it is identified
+  (:func:`friction_control.control.identification.identify`) from a calibration run of the
+  paper's estimator on the same scenario with another encoder noise seed, the way one would
+  commission a real stage; ``--model scenario`` uses the ``model.*`` parameters instead.
 
 Figures of merit are :func:`friction_control.sim.metrics.compute_metrics`, plus
 ``rms_hold_error_n``: the RMS of ``psi_mean(k+1) - psi_hat(k)``, the estimate against the mean
 disturbance over the interval it is actually applied in. (``rms_estimation_error_n`` compares
 with ``psi`` at the sample instant, which penalises an estimator for predicting.)
+
+``--suite`` runs a directory of scenario files (``config/suite/``) and prints one table, every
+figure as a ratio to the sampled ideal control, with the goals checked; ``--mass-ratios`` runs
+the scenario with the controller's nominal mass at multiples of the plant's.
 """
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import math
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from friction_control.control.laws import (Controller, ForceBalanceController, IdealController,
+from friction_control.control.laws import (Controller, ForceBalanceController,
+                                           HoldIntervalIdealController, IdealController,
                                            PDController)
 from friction_control.control.estimators import ESTIMATORS, build_estimator, model_from_values
-from friction_control.physics.friction import FrictionModel
+from friction_control.physics.friction import CoulombFriction, FrictionModel
 from friction_control.control.identification import IdentificationResult, identify, true_parameters
 from friction_control.sim.metrics import compute_metrics
 from friction_control.commands.cli import add_scenario_arguments, load_scenario
-from friction_control.sim.scenario import Scenario
+from friction_control.sim.parameters import spec
+from friction_control.sim.scenario import Scenario, ScenarioError, nominal_model
 from friction_control.sim.simulation import simulate
 
-BASELINES = ('ideal', 'pd')
+BASELINES = ('ideal', 'ideal_hold', 'pd')
 RUNS = ESTIMATORS + BASELINES
 """Everything ``compare`` can run, by name."""
+NEEDS_MODEL = ('model_residual', 'kalman')
+"""Runs that use a friction model (identified, or the scenario's ``model.*``)."""
+SUITE_RUNS = ('ideal', 'ideal_hold', 'pd', 'force_balance', 'eso', 'kalman')
+"""What ``compare --suite`` runs on every scenario: the baselines, the paper's estimator, the
+observer of the paper's comparison, and the package's configuration."""
 
 TABLE_COLUMNS = (
     ('rms_tracking_error_m', 'RMS e (m)'), ('max_tracking_error_m', 'max |e| (m)'),
     ('rms_estimation_error_n', 'RMS psi err (N)'), ('max_estimation_error_n', 'max psi err (N)'),
     ('rms_hold_error_n', 'RMS hold err (N)'), ('rms_control_force_n', 'RMS tau2 (N)'),
     ('control_total_variation_n', 'TV tau2 (N)'), ('stuck_fraction', 'stuck'))
+
+RATIOS = (('rms_tracking_error_m', 'RMS e'), ('max_tracking_error_m', 'max e'),
+          ('rms_control_force_n', 'RMS force'), ('control_total_variation_n', 'force TV'))
+"""The suite's figures, each as a ratio to the sampled ideal control's."""
+GOALS = {'rms_tracking_error_m': 0.5, 'rms_control_force_n': 1.1,
+         'control_total_variation_n': 3.0}
+"""The suite's goal for one configuration on every row: ratio to the sampled ideal at most."""
+STRETCH_ERROR = 0.25
+"""The stretch goal for the RMS tracking error ratio."""
+DIVERGED_M = 1.0
+"""An RMS tracking error above this (m), or not finite, counts as an unstable loop."""
 
 
 @dataclass
@@ -53,6 +86,13 @@ class Comparison:
     metrics: dict[str, dict[str, Any]]
     trajectories: dict[str, dict[str, np.ndarray]]
     identification: IdentificationResult | None = None
+    title: str = ''
+
+    def ratios(self, run: str, reference: str = 'ideal') -> dict[str, float]:
+        """The suite's figures of ``run`` as ratios to ``reference``'s."""
+        m, ref = self.metrics[run], self.metrics[reference]
+        return {key: float(m[key]) / float(ref[key]) if float(ref[key]) > 0.0 else math.nan
+                for key, _ in RATIOS}
 
 
 def hold_error(columns: Mapping[str, np.ndarray], window_start: float) -> float:
@@ -65,18 +105,21 @@ def hold_error(columns: Mapping[str, np.ndarray], window_start: float) -> float:
 
 def identify_from_run(scenario: Scenario, columns: Mapping[str, np.ndarray]
                       ) -> IdentificationResult:
-    """Identify the friction law from a run of ``scenario``.
+    """Identify the friction law from a run of ``scenario``, with the controller's model.
 
     The load shape fitted is the scenario's (constant, or linear for anything else); the
-    Stribeck and viscous terms are fitted whenever the run can show them; the frequency of a
-    sinusoidal external load, if any, is taken as known (its amplitude and phase are fitted).
+    Stribeck and viscous terms are tried whenever the run can show them (and reported as not
+    identifiable when it cannot); the frequency of a sinusoidal external load, if any, is
+    taken as known (its amplitude and phase are fitted). Mass and spring constant are the
+    nominal ones: what the controller believes.
     """
     sh, pl = scenario.values['shared'], scenario.values['plant']
     shape = 'constant' if sh['normal_load.shape'] == 'constant' else 'linear'
     freq = pl['external_force.sine_frequency_rad_s']
     freqs = [freq] if pl['external_force.sine_amplitude_n'] != 0.0 and freq > 0.0 else []
-    return identify(columns, sh['mass_kg'], sh['alpha_n_per_m'], shape=shape,
-                    load_frequencies=freqs, min_speed=_noise_speed(scenario))
+    mass, alpha = nominal_model(sh, scenario.values['controller'])
+    return identify(columns, mass, alpha, shape=shape, load_frequencies=freqs,
+                    min_speed=_noise_speed(scenario))
 
 
 def _noise_speed(scenario: Scenario) -> float:
@@ -92,15 +135,32 @@ def _noise_speed(scenario: Scenario) -> float:
     return max(0.005, 5.0 * noise)
 
 
+def calibration(scenario: Scenario, duration: float | None = None
+                ) -> tuple[IdentificationResult, dict[str, np.ndarray]]:
+    """Commission the stage: a run of the paper's estimator with another encoder noise seed
+    (when the encoder is noisy), and the friction law identified from it."""
+    run = copy.deepcopy(scenario)
+    seed = run.values['plant']['encoder.seed']
+    run.set('plant', 'encoder.seed', (seed + 1) % 2 ** 31)
+    columns = simulate(run, duration, controller=build_run('force_balance', run))
+    return identify_from_run(run, columns), columns
+
+
 def build_run(name: str, scenario: Scenario, model: FrictionModel | None = None
               ) -> Controller:
     """The controller of run ``name`` on ``scenario`` (tuning from its controller section)."""
     sh, c = scenario.values['shared'], dict(scenario.values['controller'])
-    m, alpha, gains = sh['mass_kg'], sh['alpha_n_per_m'], scenario.gains()
+    m, alpha = nominal_model(sh, c)
+    gains = scenario.gains()
     limit = c['force_limit_n'] or math.inf
     variant = c['variant']
     if name == 'ideal':
-        return IdealController(m, alpha, gains, scenario.friction(), force_limit=limit)
+        return IdealController(sh['mass_kg'], sh['alpha_n_per_m'], gains, scenario.friction(),
+                               force_limit=limit)
+    if name == 'ideal_hold':
+        return HoldIntervalIdealController(sh['mass_kg'], sh['alpha_n_per_m'], gains,
+                                           scenario.friction(), scenario.external_force(),
+                                           scenario.sample_period, force_limit=limit)
     if name == 'pd':
         return PDController(m, alpha, gains, variant=variant, force_limit=limit)
     if name not in ESTIMATORS:
@@ -111,11 +171,24 @@ def build_run(name: str, scenario: Scenario, model: FrictionModel | None = None
         c['predictive.guard_speed_m_s'] = speed if _noisy(scenario) else 0.0
     if name == 'model_residual' and c['model.rest_speed_m_s'] == 0.0:
         c['model.rest_speed_m_s'] = speed if _noisy(scenario) else 0.0
+    if name == 'kalman':
+        _encoder_for_kalman(scenario, c)
     estimator = build_estimator(m, alpha, scenario.sample_period, c)
-    if name == 'model_residual' and model is not None:
-        estimator.model = model  # type: ignore[union-attr]
+    if name in NEEDS_MODEL and model is not None:
+        setattr(estimator, 'model' if name == 'model_residual' else 'friction', model)
     return ForceBalanceController(m, alpha, gains, variant=variant, balance=c['balance'],
-                                  force_limit=limit, estimator=estimator)
+                                  force_limit=limit, estimator=estimator,
+                                  hold_prediction=name == 'kalman' or c['hold_prediction'])
+
+
+def _encoder_for_kalman(scenario: Scenario, values: dict[str, Any]) -> None:
+    """Give the filter the plant's encoder where the file left the filter's at its default."""
+    pl = scenario.values['plant']
+    if values['kalman.position_noise_m'] == spec('controller', 'kalman.position_noise_m').default:
+        values['kalman.position_noise_m'] = max(values['kalman.position_noise_m'],
+                                                pl['encoder.position_noise_m'])
+    if values['kalman.counts_per_m'] == 0.0:
+        values['kalman.counts_per_m'] = pl['encoder.counts_per_m']
 
 
 def _noisy(scenario: Scenario) -> bool:
@@ -134,7 +207,7 @@ def compare(scenario: Scenario, runs: Sequence[str] = RUNS, *, duration: float |
     :param duration: simulated time (s); default the scenario's.
     :param window_start: start of the metric window (s); default 20 s.
     :param model_source: ``'identified'`` (from a calibration run of the paper's estimator)
-        or ``'scenario'`` (the ``model.*`` parameters) for ``model_residual``.
+        or ``'scenario'`` (the ``model.*`` parameters) for ``model_residual`` and ``kalman``.
     """
     unknown = [r for r in runs if r not in RUNS]
     if unknown:
@@ -145,22 +218,25 @@ def compare(scenario: Scenario, runs: Sequence[str] = RUNS, *, duration: float |
     metrics: dict[str, dict[str, Any]] = {}
     ident = None
     model = None
-    if 'model_residual' in runs:
+    if any(r in NEEDS_MODEL for r in runs):
         if model_source == 'identified':
-            calibration = (trajectories.get('force_balance') if 'force_balance' in trajectories
-                           else simulate(scenario, duration,
-                                         controller=build_run('force_balance', scenario)))
-            ident = identify_from_run(scenario, calibration)
+            ident, _ = calibration(scenario, duration)
             model = ident.model()
         else:
             model = model_from_values(scenario.values['controller'])
-    for name in runs:
-        cols = simulate(scenario, duration, controller=build_run(name, scenario, model))
-        result = compute_metrics(cols, window_start)
-        result['rms_hold_error_n'] = hold_error(cols, float(result['window_start_s']))
-        trajectories[name] = cols
-        metrics[name] = result
-    return Comparison(scenario.source, metrics, trajectories, ident)
+    with np.errstate(over='ignore', invalid='ignore'):
+        for name in runs:
+            cols = simulate(scenario, duration, controller=build_run(name, scenario, model))
+            result = compute_metrics(cols, window_start)
+            result['rms_hold_error_n'] = hold_error(cols, float(result['window_start_s']))
+            trajectories[name] = cols
+            metrics[name] = result
+    return Comparison(scenario.source, metrics, trajectories, ident,
+                      title=_title(scenario.source))
+
+
+def _title(source: str) -> str:
+    return Path(source).stem if source.endswith('.yaml') else source
 
 
 def format_table(comparison: Comparison, reference: str = 'ideal') -> str:
@@ -179,6 +255,303 @@ def format_table(comparison: Comparison, reference: str = 'ideal') -> str:
             cells.append(f'{m["rms_control_force_n"] / ref["rms_control_force_n"]:.3g}')
         lines.append(f'| {name} | ' + ' | '.join(cells) + ' |')
     return '\n'.join(lines)
+
+
+# -- the benchmark suite -------------------------------------------------------------------
+@dataclass
+class SuiteResult:
+    """A suite's comparisons, one per scenario file, in file order."""
+
+    comparisons: list[Comparison] = field(default_factory=list)
+
+    def goals(self, run: str = 'kalman') -> dict[str, dict[str, bool]]:
+        """Per scenario, whether ``run`` meets each goal (:data:`GOALS`) and the stretch."""
+        out = {}
+        for c in self.comparisons:
+            r = c.ratios(run)
+            met = {key: bool(r[key] <= limit) for key, limit in GOALS.items()}
+            met['stretch'] = bool(r['rms_tracking_error_m'] <= STRETCH_ERROR)
+            out[c.title] = met
+        return out
+
+
+def suite_files(directory: str | Path) -> list[Path]:
+    """The suite's scenario files, sorted by name; a clear error if there are none."""
+    path = Path(directory)
+    if not path.is_dir():
+        raise ValueError(f'{path}: not a directory of scenario files')
+    files = sorted(path.glob('*.yaml'))
+    if not files:
+        raise ValueError(f'{path}: no scenario files (*.yaml)')
+    return files
+
+
+def run_suite(files: Sequence[str | Path], runs: Sequence[str] = SUITE_RUNS, *,
+              duration: float | None = None, window_start: float | None = None
+              ) -> SuiteResult:
+    """:func:`compare` on every file (``ideal`` is always run: it is the reference)."""
+    runs = list(runs) if 'ideal' in runs else ['ideal', *runs]
+    result = SuiteResult()
+    for path in files:
+        scenario = Scenario.from_file(path)
+        result.comparisons.append(compare(scenario, runs, duration=duration,
+                                          window_start=window_start))
+    return result
+
+
+def format_suite_table(suite: SuiteResult, run: str = 'kalman') -> str:
+    """One Markdown table: per scenario the sampled ideal's figures, then every run's ratios
+    to them; ``run``'s cells in bold where they miss a goal."""
+    lines = ['| scenario | run | ' + ' | '.join(label for _, label in RATIOS) + ' |',
+             '|---|---|' + '---|' * len(RATIOS)]
+    for c in suite.comparisons:
+        ideal = c.metrics['ideal']
+        cells = [f'{ideal[key]:.3g} {"m" if key.endswith("_m") else "N"}' for key, _ in RATIOS]
+        lines.append(f'| `{c.title}` | ideal (absolute) | ' + ' | '.join(cells) + ' |')
+        for name in c.metrics:
+            if name == 'ideal':
+                continue
+            r = c.ratios(name)
+            cells = []
+            for key, _ in RATIOS:
+                text = _ratio_text(r[key])
+                missed = name == run and key in GOALS and not r[key] <= GOALS[key]
+                cells.append(f'**{text}**' if missed else text)
+            lines.append(f'| | {name} | ' + ' | '.join(cells) + ' |')
+    return '\n'.join(lines)
+
+
+def _ratio_text(value: float) -> str:
+    if not math.isfinite(value) or value > 1e6:
+        return 'unstable'
+    return f'{value:.3g}'
+
+
+def format_goals(suite: SuiteResult, run: str = 'kalman') -> str:
+    """A line per goal: on how many rows ``run`` meets it, and where it does not."""
+    goals = suite.goals(run)
+    names = {'rms_tracking_error_m': f'RMS e <= {GOALS["rms_tracking_error_m"]} x ideal',
+             'rms_control_force_n': f'RMS force <= {GOALS["rms_control_force_n"]} x ideal',
+             'control_total_variation_n':
+                 f'force TV <= {GOALS["control_total_variation_n"]} x ideal',
+             'stretch': f'stretch: RMS e <= {STRETCH_ERROR} x ideal'}
+    lines = []
+    for key, label in names.items():
+        missed = [row for row, met in goals.items() if not met[key]]
+        lines.append(f'{run}: {label}: {len(goals) - len(missed)}/{len(goals)} rows'
+                     + (f' (missed: {", ".join(missed)})' if missed else ''))
+    return '\n'.join(lines)
+
+
+def write_suite_figure(suite: SuiteResult, path: str) -> None:
+    """Per figure of merit a panel: every run's ratio to the sampled ideal on every scenario
+    (log scale), the goal drawn as a line."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    rows = [c.title for c in suite.comparisons]
+    runs = [r for r in suite.comparisons[0].metrics if r != 'ideal']
+    fig, axes = plt.subplots(1, len(RATIOS), figsize=(4.2 * len(RATIOS), 0.32 * len(rows) + 1.8),
+                             sharey=True)
+    y = np.arange(len(rows))
+    height = 0.8 / len(runs)
+    for ax, (key, label) in zip(axes, RATIOS):
+        for i, name in enumerate(runs):
+            values = [min(max(c.ratios(name)[key], 1e-4), 1e4) if name in c.metrics else np.nan
+                      for c in suite.comparisons]
+            ax.barh(y + (i - (len(runs) - 1) / 2) * height, values, height, label=name)
+        if key in GOALS:
+            ax.axvline(GOALS[key], color='k', lw=1.0, ls='--')
+        ax.axvline(1.0, color='0.5', lw=0.6)
+        ax.set_xscale('log')
+        ax.set_title(f'{label} / sampled ideal')
+        ax.grid(True, axis='x', lw=0.3)
+    axes[0].set_yticks(y, rows, fontsize=8)
+    axes[0].invert_yaxis()
+    axes[-1].legend(loc='lower right', fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# -- model mismatch: the nominal mass ------------------------------------------------------
+def mass_ratio_sweep(scenario: Scenario, ratios: Sequence[float],
+                     runs: Sequence[str] = ('force_balance', 'eso', 'kalman'), *,
+                     duration: float | None = None, window_start: float | None = None
+                     ) -> dict[float, dict[str, float]]:
+    """RMS tracking error over the sampled ideal's for a nominal mass ``ratio x`` the plant's.
+
+    The friction model the Kalman filter needs is identified once, with the plant's mass, so
+    the sweep shows what the mass alone does. A loop whose error is not finite or above
+    :data:`DIVERGED_M` counts as unstable (``inf``).
+    """
+    bad = [r for r in ratios if not (math.isfinite(r) and r > 0.0)]
+    if bad or not ratios:
+        raise ValueError(f'mass ratios must be finite and > 0, got {list(ratios)}')
+    ideal = compare(scenario, ['ideal'], duration=duration, window_start=window_start)
+    reference = ideal.metrics['ideal']['rms_tracking_error_m']
+    model = calibration(scenario, duration)[0].model() if 'kalman' in runs else None
+    out: dict[float, dict[str, float]] = {}
+    for ratio in ratios:
+        run = copy.deepcopy(scenario)
+        run.set('controller', 'model_mass_kg', ratio * run.values['shared']['mass_kg'])
+        row = {}
+        for name in runs:
+            with np.errstate(over='ignore', invalid='ignore'):
+                try:
+                    cols = simulate(run, duration, controller=build_run(name, run, model))
+                    error = float(compute_metrics(cols, window_start)['rms_tracking_error_m'])
+                except (ValueError, FloatingPointError, OverflowError):
+                    error = math.inf
+            row[name] = error / reference if math.isfinite(error) and error < DIVERGED_M \
+                else math.inf
+        out[float(ratio)] = row
+    return out
+
+
+def format_mass_sweep(sweep: Mapping[float, Mapping[str, float]]) -> str:
+    runs = list(next(iter(sweep.values())))
+    lines = ['| m_hat / m | ' + ' | '.join(f'{r}: RMS e / ideal' for r in runs) + ' |',
+             '|---|' + '---|' * len(runs)]
+    for ratio, row in sweep.items():
+        lines.append(f'| {ratio:g} | ' + ' | '.join(_ratio_text(row[r]) for r in runs) + ' |')
+    return '\n'.join(lines)
+
+
+# -- the noise trade-off -------------------------------------------------------------------
+TRADEOFF_BANDWIDTHS = (20.0, 30.0, 50.0, 80.0, 120.0, 200.0, 300.0)
+TRADEOFF_PROCESS_NOISE = (1e1, 1e2, 1e3, 1e4, 1e5)
+
+
+def tradeoff(scenario: Scenario, bandwidths: Sequence[float] = TRADEOFF_BANDWIDTHS,
+             process_noise: Sequence[float] = TRADEOFF_PROCESS_NOISE, *,
+             duration: float | None = None, window_start: float | None = None
+             ) -> list[dict[str, Any]]:
+    """Error against force activity on one scenario: the ESO over its bandwidth (with and
+    without the hold-interval command), the Kalman configuration over its process noise
+    (with the identified friction jumps, and without any). Each row: the setting and the
+    suite's ratios to the sampled ideal control."""
+    ideal = compare(scenario, ['ideal'], duration=duration, window_start=window_start)
+    reference = ideal.metrics['ideal']
+    model = calibration(scenario, duration)[0].model()
+    rows: list[dict[str, Any]] = []
+
+    def measure(label: str, setting: float, controller: Controller) -> None:
+        with np.errstate(over='ignore', invalid='ignore'):
+            m = compute_metrics(simulate(scenario, duration, controller=controller),
+                                window_start)
+        rows.append({'run': label, 'setting': setting,
+                     **{key: float(m[key]) / float(reference[key]) for key, _ in RATIOS}})
+
+    for hold in (False, True):
+        for w in bandwidths:
+            run = copy.deepcopy(scenario)
+            run.set('controller', 'eso.bandwidth_rad_s', w)
+            run.set('controller', 'hold_prediction', hold)
+            measure('eso + hold prediction' if hold else 'eso', w, build_run('eso', run))
+    for jumps in (True, False):
+        for q in process_noise:
+            run = copy.deepcopy(scenario)
+            run.set('controller', 'kalman.process_noise', q)
+            measure('kalman' if jumps else 'kalman, no friction jumps', q,
+                    build_run('kalman', run, model if jumps else FrictionModel(
+                        coulomb=CoulombFriction(0.0))))
+    return rows
+
+
+def format_tradeoff(rows: Sequence[Mapping[str, Any]]) -> str:
+    lines = ['| run | setting | ' + ' | '.join(f'{label} / ideal' for _, label in RATIOS) + ' |',
+             '|---|---|' + '---|' * len(RATIOS)]
+    for row in rows:
+        unit = 'rad/s' if row['run'].startswith('eso') else 'N^2 s^-5'
+        lines.append(f'| {row["run"]} | {row["setting"]:g} {unit} | '
+                     + ' | '.join(_ratio_text(row[key]) for key, _ in RATIOS) + ' |')
+    return '\n'.join(lines)
+
+
+# -- command line --------------------------------------------------------------------------
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    add_scenario_arguments(parser)
+    parser.add_argument('--estimators', nargs='+', default=None, metavar='RUN',
+                        help=f'what to run, from {", ".join(RUNS)} (default: all; with '
+                        f'--suite: {", ".join(SUITE_RUNS)})')
+    parser.add_argument('--model', choices=('identified', 'scenario'), default='identified',
+                        help='friction model of model_residual and kalman: identified from a '
+                        "calibration run (default) or the scenario's model.* parameters")
+    parser.add_argument('--figure', metavar='FILE.png', help='write the error traces (with '
+                        '--suite: the ratios of every scenario) here')
+    parser.add_argument('--suite', action='store_true', help='SCENARIO is a directory of '
+                        'scenario files (config/suite): one table of ratios to the sampled '
+                        'ideal control, and the goals checked')
+    parser.add_argument('--mass-ratios', nargs='+', type=float, metavar='R',
+                        help="run with the controller's nominal mass at R times the plant's "
+                        '(force_balance, eso, kalman)')
+    parser.add_argument('--tradeoff', action='store_true', help='error against force '
+                        'activity: eso over its bandwidth, kalman over its process noise, '
+                        'with and without friction jumps')
+
+
+def execute(args: argparse.Namespace) -> int:
+    if args.duration is not None and not args.duration > 0.0:
+        print(f'error: --duration must be > 0 s, got {args.duration}', file=sys.stderr)
+        return 2
+    try:
+        if args.suite:
+            return _execute_suite(args)
+        scenario = load_scenario(args)
+        if scenario is None:
+            return 2
+        if args.tradeoff:
+            rows = tradeoff(scenario, duration=args.duration, window_start=args.window_start)
+            print(json.dumps(rows, indent=2) if args.json else format_tradeoff(rows))
+            return 0
+        if args.mass_ratios:
+            sweep = mass_ratio_sweep(scenario, args.mass_ratios, duration=args.duration,
+                                     window_start=args.window_start)
+            print(json.dumps({str(k): v for k, v in sweep.items()}, indent=2) if args.json
+                  else format_mass_sweep(sweep))
+            return 0
+        result = compare(scenario, args.estimators or list(RUNS), duration=args.duration,
+                         window_start=args.window_start, model_source=args.model)
+    except (ValueError, ScenarioError) as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
+    if args.json:
+        out: dict[str, Any] = {'scenario': args.scenario, 'runs': result.metrics}
+        if result.identification is not None:
+            out['identification'] = {
+                n: {'value': p.value, 'ci95': list(p.interval), 'unit': p.unit,
+                    'status': p.status}
+                for n, p in result.identification.parameters.items()}
+        print(json.dumps(out, indent=2))
+    else:
+        print(f'scenario: {args.scenario}')
+        print(format_table(result))
+        if result.identification is not None:
+            print('\nfriction identified from a calibration run of force_balance '
+                  '(model of model_residual and kalman):')
+            print(result.identification.table(true_parameters(scenario.friction())))
+    if args.figure:
+        write_figure(result, args.figure)
+    return 0
+
+
+def _execute_suite(args: argparse.Namespace) -> int:
+    suite = run_suite(suite_files(args.scenario), args.estimators or SUITE_RUNS,
+                      duration=args.duration, window_start=args.window_start)
+    if args.json:
+        print(json.dumps({c.title: {'ideal': c.metrics['ideal'],
+                                    'ratios': {r: c.ratios(r) for r in c.metrics}}
+                          for c in suite.comparisons}, indent=2))
+    else:
+        print(format_suite_table(suite))
+        if 'kalman' in suite.comparisons[0].metrics:
+            print()
+            print(format_goals(suite))
+    if args.figure:
+        write_suite_figure(suite, args.figure)
+    return 0
 
 
 def write_figure(comparison: Comparison, path: str) -> None:
@@ -200,9 +573,11 @@ def write_figure(comparison: Comparison, path: str) -> None:
                 label=f'x - y, RMS {1e3 * m["rms_tracking_error_m"]:.3g} mm')
         ax.axvspan(m['window_start_s'], m['window_end_s'], color='0.92', zorder=0,
                    label='metric window')
-        lo, hi = np.percentile(err_mm[cols['t'] >= m['window_start_s']], [0.5, 99.5])
-        pad = 0.15 * (hi - lo) + 1e-6
-        ax.set_ylim(lo - pad, hi + pad)
+        window = err_mm[cols['t'] >= m['window_start_s']]
+        if np.all(np.isfinite(window)):
+            lo, hi = np.percentile(window, [0.5, 99.5])
+            pad = 0.15 * (hi - lo) + 1e-6
+            ax.set_ylim(lo - pad, hi + pad)
         ax.set_title(name)
         ax.set_xlabel('time t (s)')
         ax.set_ylabel('tracking error (mm)')
@@ -214,42 +589,3 @@ def write_figure(comparison: Comparison, path: str) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
-
-
-def configure_parser(parser: argparse.ArgumentParser) -> None:
-    add_scenario_arguments(parser)
-    parser.add_argument('--estimators', nargs='+', default=list(RUNS), metavar='RUN',
-                        help=f'what to run, from {", ".join(RUNS)} (default: all)')
-    parser.add_argument('--model', choices=('identified', 'scenario'), default='identified',
-                        help='friction model of model_residual: identified from a calibration '
-                        "run (default) or the scenario's model.* parameters")
-    parser.add_argument('--figure', metavar='FILE.png', help='write the error traces here')
-
-
-def execute(args: argparse.Namespace) -> int:
-    scenario = load_scenario(args)
-    if scenario is None:
-        return 2
-    try:
-        result = compare(scenario, args.estimators, duration=args.duration,
-                         window_start=args.window_start, model_source=args.model)
-    except ValueError as exc:
-        print(f'error: {exc}', file=sys.stderr)
-        return 2
-    if args.json:
-        out: dict[str, Any] = {'scenario': args.scenario, 'runs': result.metrics}
-        if result.identification is not None:
-            out['identification'] = {
-                n: {'value': p.value, 'ci95': list(p.interval), 'unit': p.unit}
-                for n, p in result.identification.parameters.items()}
-        print(json.dumps(out, indent=2))
-    else:
-        print(f'scenario: {args.scenario}')
-        print(format_table(result))
-        if result.identification is not None:
-            print('\nmodel_residual: friction identified from a calibration run of '
-                  'force_balance')
-            print(result.identification.table(true_parameters(scenario.friction())))
-    if args.figure:
-        write_figure(result, args.figure)
-    return 0

@@ -26,6 +26,10 @@ error. The estimators:
   :mod:`friction_control.control.identification`) supplies the part of ``psi`` that jumps at
   reversals, including the direction change predicted inside the next hold interval; the
   predictive tracker estimates only the smooth residual the model misses.
+* :class:`KalmanEstimator`: a Kalman filter on position whose disturbance model is smooth
+  between velocity reversals and jumps by twice a friction model's static limit at each
+  reversal the controller plans: the noise-aware, friction-aware hybrid (its gain follows the
+  encoder's noise and Delta; the jumps need no bandwidth).
 
 The linear algebra uses numpy only (:func:`expm` by scaling and squaring).
 """
@@ -44,7 +48,7 @@ from friction_control.physics.encoder import Measurement
 from friction_control.physics.friction import (ConstantLoad, CoulombFriction, FrictionModel,
                                                LinearLoad, StribeckFriction, ViscousFriction)
 
-ESTIMATORS = ('force_balance', 'eso', 'dob', 'predictive', 'model_residual')
+ESTIMATORS = ('force_balance', 'eso', 'dob', 'predictive', 'model_residual', 'kalman')
 """Names accepted by the controller parameter ``estimator``."""
 
 
@@ -563,6 +567,181 @@ class ModelResidualEstimator(_TrackedBalance):
         return Estimate(self._psi_hat, velocity)
 
 
+# -- Kalman filter with friction jumps -----------------------------------------------------
+def process_noise_covariance(a: np.ndarray, g: np.ndarray, spectral_density: float,
+                             dt: float) -> np.ndarray:
+    """Covariance of the state noise over ``dt`` for ``x' = A x + G w``, ``w`` white with
+    spectral density ``q`` (Van Loan's method: one matrix exponential)."""
+    n = a.shape[0]
+    g = np.asarray(g, dtype=float).reshape(n, -1)
+    block = np.zeros((2 * n, 2 * n))
+    block[:n, :n] = -a
+    block[:n, n:] = spectral_density * (g @ g.T)
+    block[n:, n:] = a.T
+    e = expm(block * dt)
+    phi = e[n:, n:].T
+    q = phi @ e[:n, n:]
+    return 0.5 * (q + q.T)
+
+
+class KalmanEstimator:
+    """Kalman filter on position, disturbance smooth between reversals, friction jumps at them.
+
+    State ``[x, v, psi, psi', psi'']`` of ``m x'' = -alpha x + psi + u`` with the third
+    derivative of ``psi`` white noise of spectral density ``q`` (N^2 s^-5), discretised exactly
+    for the actual sample interval with the applied force held (ZOH); the measurement is the
+    encoder's position with variance ``position_noise^2 + 1/(12 counts_per_metre^2)`` (noise
+    plus quantisation). The filter's bandwidth is then not a setting: it follows from ``q``,
+    the encoder and Delta (about ``(q / (m^2 R Delta))^(1/10)``), high for a fine encoder, low
+    for a noisy one.
+
+    Velocity reversals are where a smooth model fails: dry friction jumps by twice its static
+    limit. The controller tells the filter (:meth:`predict_hold`) its planned acceleration and
+    whether the reference reverses; when the filter's velocity is then predicted to cross zero
+    inside the coming hold interval, at the fraction ``theta`` of it, the mean disturbance over
+    the interval includes the jump ``J = -2 s_new F_s(x)`` for the part ``1 - theta`` after the
+    crossing (``F_s`` the friction model's static limit, ``s_new`` the new direction), and the
+    filter's disturbance state jumps by ``J`` when it advances over that interval. With
+    ``friction=None`` (or a zero model) there are no jumps: a plain Kalman filter.
+
+    The filter ignores a velocity sensor: a disturbance estimated from position also repays,
+    through the state error, the impulse a late estimate misses, which is what lets the loop
+    beat the sampled ideal control (fed the measured velocity, the filter's estimate is closer
+    to psi but the loop tracks worse; see docs/method.md).
+
+    :param mass: m (kg), nominal.
+    :param stiffness: alpha (N/m), nominal.
+    :param process_noise: q (N^2 s^-5), > 0.
+    :param position_noise: standard deviation of the position noise (m), > 0 (an ideal
+        encoder is still given a small one: the filter's gain stays finite).
+    :param counts_per_metre: encoder resolution (counts/m), 0 for none.
+    :param friction: the friction model whose static limit sets the jump at a reversal.
+    """
+
+    def __init__(self, mass: float, stiffness: float, *, process_noise: float,
+                 position_noise: float, counts_per_metre: float = 0.0,
+                 friction: FrictionModel | None = None) -> None:
+        self.mass = _check_positive('mass', mass)
+        if not (math.isfinite(stiffness) and stiffness >= 0.0):
+            raise ValueError(f'stiffness alpha must be finite and >= 0 N/m, got {stiffness}')
+        self.stiffness = float(stiffness)
+        self.process_noise = _check_positive('Kalman process noise q (N^2 s^-5)', process_noise)
+        self.position_noise = _check_positive('Kalman position noise (m)', position_noise)
+        if not (math.isfinite(counts_per_metre) and counts_per_metre >= 0.0):
+            raise ValueError(f'encoder resolution must be finite and >= 0 counts/m, got '
+                             f'{counts_per_metre}')
+        self.counts_per_metre = float(counts_per_metre)
+        quantum = 1.0 / counts_per_metre if counts_per_metre > 0.0 else 0.0
+        self.measurement_variance = position_noise ** 2 + quantum ** 2 / 12.0
+        self.friction = friction
+        a = np.zeros((5, 5))
+        a[0, 1] = 1.0
+        a[1, 0] = -self.stiffness / self.mass
+        a[1, 2] = 1.0 / self.mass
+        a[2, 3] = a[3, 4] = 1.0
+        b = np.zeros((5, 1))
+        b[1, 0] = 1.0 / self.mass
+        self._a, self._b = a, b
+        self._g = np.eye(5)[:, 4:]
+        self._cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self.reset()
+
+    def matrices(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(Phi, Gamma, Q)`` for a sample interval of ``dt`` seconds (cached per ns)."""
+        key = int(round(dt * 1e9))
+        if key not in self._cache:
+            if len(self._cache) > 64:
+                self._cache.clear()  # jittery timing: keep the cache bounded
+            phi, gamma = zoh_discretize(self._a, self._b, dt)
+            q = process_noise_covariance(self._a, self._g, self.process_noise, dt)
+            self._cache[key] = (phi, gamma[:, 0], q)
+        return self._cache[key]
+
+    @property
+    def state(self) -> np.ndarray:
+        """Current estimate ``[x, v, psi, psi', psi'']`` (copy), NaN before the first sample."""
+        return self._z.copy()
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """Covariance of :attr:`state` (copy)."""
+        return self._p.copy()
+
+    def reset(self) -> None:
+        self._z = np.full(5, math.nan)
+        self._p = np.full((5, 5), math.nan)
+        self._t = math.nan
+        self._jump: tuple[float, float] | None = None
+        self._reversal_done = False
+        self._v_before = math.nan
+
+    def update(self, meas: Measurement, applied_force: float) -> Estimate:
+        if not math.isfinite(self._t):
+            self._z = np.array([meas.x, meas.v if meas.v is not None else 0.0, 0.0, 0.0, 0.0])
+            # wide priors on what one sample cannot tell: velocity, disturbance and its rates
+            self._p = np.diag([self.measurement_variance, 1.0, 100.0, 100.0, 100.0])
+            self._t = meas.t
+            return Estimate(math.nan, float(self._z[1]), float(self._z[0]))
+        dt = meas.t - self._t
+        if not dt > 0.0:
+            raise ValueError(f'samples must advance in time, got dt = {dt} s')
+        phi, gamma, q = self.matrices(dt)
+        u = applied_force if math.isfinite(applied_force) else 0.0
+        self._v_before = float(self._z[1])
+        z = phi @ self._z + gamma * u
+        if self._jump is not None:
+            jump, theta = self._jump
+            z = z + gamma * (jump * (1.0 - theta))  # it acted after the crossing
+            z[2] += jump
+            self._jump = None
+        p = phi @ self._p @ phi.T + q
+        gain = p[:, 0] / (p[0, 0] + self.measurement_variance)
+        self._z = z + gain * (meas.x - z[0])
+        p = p - np.outer(gain, p[0, :])
+        self._p = 0.5 * (p + p.T)
+        self._t = meas.t
+        return Estimate(self._smooth_mean(dt), float(self._z[1]), float(self._z[0]))
+
+    def _smooth_mean(self, dt: float) -> float:
+        """Mean over the coming interval of the smooth disturbance (quadratic extrapolation)."""
+        z = self._z
+        return float(z[2] + z[3] * dt / 2.0 + z[4] * dt * dt / 6.0)
+
+    def predict_hold(self, interval: float, acceleration: float, reversal: bool) -> float:
+        """Mean of ``psi`` over the coming hold interval of ``interval`` seconds.
+
+        :param acceleration: the acceleration the controller commands (m/s^2).
+        :param reversal: whether the reference reverses now (the controller's judgement):
+            only then is a velocity zero crossing taken as a reversal, not at a stop. One
+            reversal of the reference makes one jump: a noisy velocity estimate that crosses
+            zero again while the flag lasts does not jump back. A crossing the prediction
+            missed (the velocity estimate changed sign over the last interval) jumps at once.
+        """
+        self._jump = None
+        if not reversal:
+            self._reversal_done = False
+        if not math.isfinite(self._t):
+            return math.nan
+        mean = self._smooth_mean(interval)
+        if not reversal or self._reversal_done or self.friction is None:
+            return mean
+        v0 = float(self._z[1])
+        limit = self.friction.static_limit(float(self._z[0]))
+        if self._v_before * v0 < 0.0:  # crossed already, unforeseen: the friction has turned
+            jump = -2.0 * _sign(v0) * limit
+            self._z[2] += jump
+            self._reversal_done = jump != 0.0
+            return mean + jump
+        v1 = v0 + acceleration * interval
+        if not (v0 * v1 < 0.0 and limit > 0.0):
+            return mean
+        theta = v0 / (v0 - v1)
+        jump = -2.0 * _sign(v1) * limit
+        self._jump = (jump, theta)
+        self._reversal_done = True
+        return mean + jump * (1.0 - theta)
+
+
 def build_estimator(mass: float, stiffness: float, sample_period: float,
                     values: Mapping[str, Any]) -> DisturbanceEstimator | None:
     """The estimator the controller parameters name (``estimator`` and its tuning).
@@ -590,6 +769,11 @@ def build_estimator(mass: float, stiffness: float, sample_period: float,
         return ModelResidualEstimator(mass, stiffness, model_from_values(values),
                                       variant=variant, pole=values['model.pole'],
                                       rest_speed=values['model.rest_speed_m_s'])
+    if name == 'kalman':
+        return KalmanEstimator(mass, stiffness, process_noise=values['kalman.process_noise'],
+                               position_noise=values['kalman.position_noise_m'],
+                               counts_per_metre=values['kalman.counts_per_m'],
+                               friction=model_from_values(values))
     raise ValueError(f'estimator must be one of {ESTIMATORS}, got {name!r}')
 
 

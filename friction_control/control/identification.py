@@ -1,4 +1,4 @@
-"""Friction identification: least squares on the force balance of a recorded or simulated run.
+"""Friction identification: constrained least squares on the force balance of a run.
 
 The exact force balance of each sample window (the paper's eq. 10 with the force actually
 applied) measures the window mean of ``psi = tau1 - F``. Over windows in which the stage slides
@@ -11,12 +11,42 @@ is linear in ``beta1, beta2, beta3`` and in the external-load terms, nonlinear o
 and in the load slope ``k`` of ``phi(x) = 1 + k x`` (clipped at 0 as
 :class:`friction_control.physics.friction.LinearLoad` is). The external load ``tau1`` is unknown;
 it is modelled as a constant ``c0`` plus, optionally, sinusoids of *given* frequencies whose
-amplitudes and phases are fitted (the frequencies of a known vibration source, say). The fit is
-separable least squares: a grid over the nonlinear parameters with the linear ones solved exactly,
-then Gauss-Newton (Levenberg-Marquardt) on all of them jointly. Confidence intervals come from the
-Jacobian at the optimum, ``cov = s^2 (J^T J)^-1``, with the residual variance inflated by ``(1 +
-rho) / (1 - rho)`` for the lag-one autocorrelation ``rho`` of the residuals (consecutive windows
-are not independent); they are asymptotic, normal-theory intervals.
+amplitudes and phases are fitted (the frequencies of a known vibration source, say).
+
+What the fit does, and why:
+
+* **constrained**: ``beta1, beta2, beta3 >= 0`` (friction opposes motion; a negative Stribeck
+  or viscous term is not a friction law). The fit is separable (variable projection): for
+  given ``mu`` and ``k`` the linear parameters are the exact nonnegative least-squares
+  solution (every active set of the betas tried, the best feasible kept), and ``mu``, ``k``
+  are found by a grid and a bounded simplex search on that profile;
+* **honest about identifiability**: without a Stribeck term in the data, ``beta2 exp(-mu|v|)``
+  is collinear with ``beta1`` (``mu -> 0``) or with nothing at all (``mu -> inf``); a fit then
+  returns nonsense with a narrow interval. The Stribeck pair is therefore kept only if ``beta2``
+  is positive with an interval that excludes 0 and above :data:`STRIBECK_NEGLIGIBLE` of the
+  static friction, and ``mu`` is well inside its search range with an interval that excludes
+  0, or if the fit without it leaves residuals the noise cannot explain (the term is there,
+  only imprecise); otherwise it is refitted without, and ``beta2``, ``mu`` are reported as
+  *not identifiable* (no value, no interval), with the reason;
+* **fitted where the noise is white**: a window's balance error is a difference of white
+  encoder noise, so the balance is summed within each run of consecutive windows
+  (:class:`_Integrator`) before least squares, which is then close to generalised least
+  squares (the plain windows weigh the noise's high frequencies, which say nothing about a
+  smooth law, and leave the Stribeck decay against viscous friction poorly determined);
+* **intervals from the noise that produced the data**: each window's balance is a fixed
+  linear combination of a few encoder samples, and neighbouring windows share samples, so
+  their errors are correlated in a known way (the second difference of white position noise
+  is MA(2), its long-run sum telescopes). The covariance is the exact sandwich
+  ``A^-1 Jt^T T (sum_s sigma_s^2 C_s C_s^T) T^T Jt A^-1`` (``T`` the summation, ``Jt = T J``,
+  ``A = Jt^T Jt``, ``C_s`` the windows' coefficients on noise source ``s``: position, and
+  velocity when measured), with the noise variances estimated from the residuals by the
+  method of moments; on a linear load the Coulomb regressor ``phi(xbar)`` is built from the
+  same noisy positions, and that path is included. If the integrated residuals are
+  correlated (a Ljung-Box test), the data contain something the model does not (no noise, or
+  a misspecified law); the intervals then fall back to a
+  heteroskedasticity-and-autocorrelation-consistent (Newey-West, Bartlett kernel, Andrews'
+  bandwidth) estimate and :attr:`IdentificationResult.interval_method` says so. A parameter
+  held at its bound 0 is reported with the one-sided interval ``[0, z sigma]``.
 
 With a constant normal load, ``phi`` and the betas are not separately identifiable: the fit
 reports ``phi = 1`` and betas that are ``phi * beta`` (compare to the true products).
@@ -27,9 +57,11 @@ columns with the same names): ``t``, ``x_meas``, ``v_meas`` (NaN without a veloc
 """
 from __future__ import annotations
 
+import dataclasses
+import itertools
 import math
 from dataclasses import dataclass, field
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -39,6 +71,16 @@ from friction_control.physics.friction import (ConstantLoad, CoulombFriction, Fr
 SHAPES = ('constant', 'linear')
 Z95 = 1.959963984540054
 """Two-sided 95 % normal quantile."""
+LJUNG_BOX_LAGS = 10
+LJUNG_BOX_LIMIT = 29.588
+"""99.9 % quantile of chi-square with 10 degrees of freedom: residual correlation beyond the
+windows' overlap above this means the noise model does not explain the residuals."""
+STRIBECK_NEGLIGIBLE = 0.01
+"""A Stribeck term below this fraction of the static friction ``beta1 + beta2`` is dropped:
+its ``mu`` would be fitted to the model's quadrature error, not to friction."""
+ESTIMATED, AT_BOUND, UNIDENTIFIABLE = 'estimated', 'at_bound', 'unidentifiable'
+UNITS = {'beta1': 'N', 'beta2': 'N', 'beta3': 'N s/m', 'c0': 'N', 'mu': 's/m', 'k': '1/m'}
+NONNEGATIVE = ('beta1', 'beta2', 'beta3')
 
 
 @dataclass(frozen=True)
@@ -47,8 +89,24 @@ class BalanceData:
 
     :param psi: window-mean ``psi`` from the balance (N).
     :param t: window centre times (s).
-    :param parts: per window, the (weight, x, v) points over which the friction regressors
-        are averaged (the window's endpoints, or its sub-interval midpoints for position only).
+    :param weights: per window, the weights of the (x, v) points over which the friction
+        regressors are averaged (the window's endpoints, or its sub-interval midpoints for
+        position only).
+    :param x: those points' positions (m).
+    :param v: those points' velocities (m/s).
+    :param xbar: the window-mean position the balance uses (m): the Coulomb regressor
+        ``phi(xbar) sgn(v)`` is then the exact window mean for a linear load.
+    :param ends: the positions at the window's samples (m), two (full state) or three: where
+        a linear load's cut-off ``phi = 0`` falls inside a window, its mean there is the
+        kernel mean of the clipped load along the line through them.
+    :param span: per window the length (s) of the balance's averaging kernel, a box of that
+        width (full state) or a hat, a box convolved with itself (position only; its order
+        is the width of the noise coefficients minus one): the load sinusoids' regressors are
+        their exact kernel means, ``sinc(w span / 2)^order`` times the value at the centre.
+    :param noise: per noise source (``'position'``, ``'velocity'``), the windows'
+        coefficients on consecutive samples, shape ``(windows, width)``.
+    :param first: index of the first sample each window's coefficients apply to.
+    :param samples: number of samples of the run.
     """
 
     psi: np.ndarray
@@ -56,6 +114,12 @@ class BalanceData:
     weights: np.ndarray
     x: np.ndarray
     v: np.ndarray
+    xbar: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    span: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    ends: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    noise: dict[str, np.ndarray] = field(default_factory=dict)
+    first: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    samples: int = 0
 
 
 def balance_windows(columns: Mapping[str, np.ndarray], mass: float, stiffness: float, *,
@@ -81,6 +145,7 @@ def balance_windows(columns: Mapping[str, np.ndarray], mass: float, stiffness: f
     if len(t) < 4:
         raise ValueError('identification needs at least 4 samples')
     m, alpha = float(mass), float(stiffness)
+    noise: dict[str, np.ndarray] = {}
     if np.all(np.isfinite(v)):
         dt = np.diff(t)
         accel = np.diff(v) / dt
@@ -91,6 +156,13 @@ def balance_windows(columns: Mapping[str, np.ndarray], mass: float, stiffness: f
         vs = np.column_stack([v[:-1], v[1:]])
         ws = np.full_like(xs, 0.5)
         end = t[1:]
+        dv = m / dt - alpha * dt / 12.0
+        noise['velocity'] = np.column_stack([-dv, dv])
+        noise['position'] = np.column_stack([np.full_like(dt, 0.5 * alpha),
+                                             np.full_like(dt, 0.5 * alpha)])
+        first = np.arange(len(dt))
+        span = dt
+        ends = np.column_stack([x[:-1], x[1:]])
     else:
         d = np.diff(t)
         d0, d1 = d[:-1], d[1:]
@@ -104,24 +176,51 @@ def balance_windows(columns: Mapping[str, np.ndarray], mass: float, stiffness: f
         vs = np.column_stack([vel[:-1], vel[1:]])
         ws = np.column_stack([d0, d1]) / (d0 + d1)[:, None]
         end = t[2:]
+        a0, a2 = 2.0 / (d0 * (d0 + d1)), 2.0 / (d1 * (d0 + d1))
+        noise['position'] = np.column_stack([m * a0 + alpha / 12.0,
+                                             -m * (a0 + a2) + 10.0 * alpha / 12.0,
+                                             m * a2 + alpha / 12.0])
+        first = np.arange(len(d0))
+        span = 0.5 * (d0 + d1)
+        ends = np.column_stack([x[:-2], x[1:-1], x[2:]])
     keep = (np.isfinite(psi) & (vs[:, 0] * vs[:, 1] > 0.0)
             & (np.min(np.abs(vs), axis=1) > min_speed) & (end >= t_start))
     return BalanceData(psi=psi[keep], t=centre[keep], weights=ws[keep], x=xs[keep],
-                       v=vs[keep])
+                       v=vs[keep], xbar=x_mean[keep], span=span[keep], ends=ends[keep],
+                       noise={s: c[keep] for s, c in noise.items()},
+                       first=first[keep], samples=len(t))
 
 
 @dataclass(frozen=True)
 class Parameter:
-    """One identified parameter: estimate and 95 % confidence half-width (same unit)."""
+    """One identified parameter: estimate and 95 % confidence interval (same unit).
+
+    :param status: ``'estimated'`` (interval ``value +- half_width``), ``'at_bound'`` (held at
+        its bound 0 by the constraint; interval ``[0, half_width]``) or ``'unidentifiable'``
+        (the data cannot determine it: value and interval NaN, see ``note``).
+    """
 
     name: str
     value: float
     half_width: float
     unit: str
+    status: str = ESTIMATED
+    note: str = ''
 
     @property
     def interval(self) -> tuple[float, float]:
+        if self.status == AT_BOUND:
+            return 0.0, self.half_width
         return self.value - self.half_width, self.value + self.half_width
+
+    @property
+    def identified(self) -> bool:
+        return self.status != UNIDENTIFIABLE
+
+    def covers(self, true: float) -> bool:
+        """Whether the 95 % interval contains ``true`` (False when not identifiable)."""
+        lo, hi = self.interval
+        return self.identified and lo <= true <= hi
 
 
 @dataclass(frozen=True)
@@ -134,6 +233,11 @@ class IdentificationResult:
     :param windows: number of balance windows used.
     :param residual_rms: RMS of the fit residual (N).
     :param residual_autocorrelation: lag-one autocorrelation of the residual.
+    :param interval_method: ``'noise model'`` (exact sandwich for the encoder's noise) or
+        ``'HAC'`` (the residuals are correlated beyond what the noise explains).
+    :param noise_std: the noise standard deviations estimated from the residuals (m for
+        position, m/s for velocity).
+    :param notes: what the fit had to decide (terms dropped, fallbacks), for the reader.
     """
 
     parameters: dict[str, Parameter]
@@ -141,22 +245,26 @@ class IdentificationResult:
     windows: int
     residual_rms: float
     residual_autocorrelation: float
-    extras: dict[str, float] = field(default_factory=dict)
+    interval_method: str = 'noise model'
+    noise_std: dict[str, float] = field(default_factory=dict)
+    notes: tuple[str, ...] = ()
 
     def __getitem__(self, name: str) -> float:
         return self.parameters[name].value
 
     def model(self) -> FrictionModel:
-        """The identified friction law as a :class:`FrictionModel` (negative fits clipped)."""
+        """The identified friction law as a :class:`FrictionModel` (unidentified terms 0)."""
         p = self.parameters
 
-        def nonneg(name: str, default: float = 0.0) -> float:
-            return max(0.0, p[name].value) if name in p else default
+        def value(name: str, default: float = 0.0) -> float:
+            par = p.get(name)
+            return par.value if par is not None and par.identified else default
 
+        beta2 = value('beta2')
         load = LinearLoad(p['k'].value) if self.shape == 'linear' else ConstantLoad(1.0)
-        return FrictionModel(coulomb=CoulombFriction(nonneg('beta1')),
-                             stribeck=StribeckFriction(nonneg('beta2'), nonneg('mu', 1.0)),
-                             viscous=ViscousFriction(nonneg('beta3')), load=load)
+        return FrictionModel(coulomb=CoulombFriction(value('beta1')),
+                             stribeck=StribeckFriction(beta2, value('mu', 1.0) if beta2 else 1.0),
+                             viscous=ViscousFriction(value('beta3')), load=load)
 
     def table(self, truth: Mapping[str, float] | None = None) -> str:
         """Markdown table of estimate, 95 % interval and (if given) the true value."""
@@ -168,17 +276,26 @@ class IdentificationResult:
         lines = [head, rule]
         for name, par in self.parameters.items():
             lo, hi = par.interval
-            row = (f'| `{name}` | {par.value:.5g} | [{lo:.5g}, {hi:.5g}] | {par.unit} |')
+            if par.status == UNIDENTIFIABLE:
+                row = f'| `{name}` | not identifiable | | {par.unit} |'
+            elif par.status == AT_BOUND:
+                row = f'| `{name}` | 0 (at bound) | [0, {hi:.5g}] | {par.unit} |'
+            else:
+                row = f'| `{name}` | {par.value:.5g} | [{lo:.5g}, {hi:.5g}] | {par.unit} |'
             if truth is not None:
-                if name in truth:
+                if name in truth and par.identified:
                     true = truth[name]
                     rel = (f'{100.0 * (par.value - true) / true:+.2f} %' if true != 0.0
                            else f'{par.value - true:+.3g}')
                     row += f' {true:.5g} | {rel} |'
+                elif name in truth:
+                    row += f' {truth[name]:.5g} | |'
                 else:
                     row += ' | |'
             lines.append(row)
-        return '\n'.join(lines)
+        out = '\n'.join(lines)
+        extra = [f'intervals: {self.interval_method}'] + list(self.notes)
+        return out + '\n\n' + '\n'.join(f'- {n}' for n in extra)
 
 
 def true_parameters(model: FrictionModel) -> dict[str, float]:
@@ -211,35 +328,388 @@ class _Regression:
             self.linear_names += [f'a_{w:g}', f'b_{w:g}']
         self.nonlinear_names = (['mu'] if stribeck else []) + (
             ['k'] if shape == 'linear' else [])
+        self.nonneg = [i for i, n in enumerate(self.linear_names) if n in NONNEGATIVE]
+        self.transform = _Integrator(data.first, max(c.shape[1] for c in data.noise.values())
+                                     - 1 if data.noise else 0)
+        self.target = self.transform.apply(data.psi)
 
     def columns(self, nonlinear: np.ndarray) -> np.ndarray:
         d = self.data
         values = dict(zip(self.nonlinear_names, nonlinear))
         if self.shape == 'linear':
-            phi = np.maximum(0.0, 1.0 + values['k'] * d.x)
+            k = values['k']
+            phi = np.maximum(0.0, 1.0 + k * d.x)
+            u = 1.0 + k * d.ends
+            lo, hi = np.min(u, axis=1), np.max(u, axis=1)
+            phi_bar = np.where(lo >= 0.0, 1.0 + k * d.xbar, 0.0)
+            straddle = (lo < 0.0) & (hi > 0.0)
+            if np.any(straddle):
+                phi_bar[straddle] = _clipped_kernel_mean(u[straddle])
         else:
-            phi = np.ones_like(d.x)
+            phi, phi_bar = np.ones_like(d.x), np.ones_like(d.xbar)
         s = np.sign(d.v)
-        cols = [-np.sum(d.weights * phi * s, axis=1)]
+        cols = [-phi_bar * s[:, 0]]
         if self.stribeck:
-            cols.append(-np.sum(d.weights * phi * s * np.exp(-values['mu'] * np.abs(d.v)),
-                                axis=1))
+            decay = np.exp(-min(values['mu'], 1e6) * np.abs(d.v))
+            cols.append(-np.sum(d.weights * phi * s * decay, axis=1))
         if self.viscous:
             cols.append(-np.sum(d.weights * phi * d.v, axis=1))
         cols.append(np.ones(len(d.psi)))
+        order = max((c.shape[1] - 1 for c in d.noise.values()), default=1)
         for w in self.frequencies:
-            cols += [np.sin(w * d.t), np.cos(w * d.t)]
+            half = 0.5 * w * d.span
+            mean = np.where(half != 0.0, np.sin(half) / np.where(half != 0.0, half, 1.0),
+                            1.0) ** order
+            cols += [mean * np.sin(w * d.t), mean * np.cos(w * d.t)]
         return np.column_stack(cols)
 
     def solve_linear(self, nonlinear: np.ndarray) -> tuple[np.ndarray, float]:
-        a = self.columns(nonlinear)
-        theta, *_ = np.linalg.lstsq(a, self.data.psi, rcond=None)
-        r = self.data.psi - a @ theta
-        return theta, float(r @ r)
+        """Nonnegative least squares in the betas on the integrated balance (exact: the
+        best feasible active set)."""
+        return _nonnegative_lstsq(self.transform.apply(self.columns(nonlinear)), self.target,
+                                  self.nonneg)
 
-    def residual(self, params: np.ndarray) -> np.ndarray:
+    def model(self, params: np.ndarray) -> np.ndarray:
         n_lin = len(self.linear_names)
-        return self.data.psi - self.columns(params[n_lin:]) @ params[:n_lin]
+        return self.columns(params[n_lin:]) @ params[:n_lin]
+
+
+class _Integrator:
+    """The balance integrated within each run of consecutive windows, start values removed.
+
+    A window's balance error is a difference (full state: first, of the velocity noise;
+    position only: second, of the position noise) of white encoder noise, so least squares on
+    the windows themselves weighs the noise's high frequencies, which carry nothing about a
+    smooth friction law, and determines the law's shape (the Stribeck decay against viscous
+    friction) poorly. Summing ``order`` times within each run of windows that share samples
+    turns the error back into about white noise (least squares is then close to generalised
+    least squares: the impulse, or for position only the displacement, balance); each run's
+    unknown start values (a polynomial of degree ``order - 1`` in the window index) are
+    projected out. ``order = 0`` leaves the windows as they are.
+    """
+
+    def __init__(self, first: np.ndarray, order: int) -> None:
+        self.order = order
+        self.size = len(first)
+        breaks = np.flatnonzero(np.diff(first) != 1) + 1
+        starts, ends = np.r_[0, breaks], np.r_[breaks, len(first)]
+        self.runs: list[tuple[int, int, np.ndarray]] = []
+        for a, b in zip(starts, ends):
+            if b - a > order + 1:
+                basis = np.vander(np.linspace(-1.0, 1.0, b - a), order, increasing=True)
+                q, _ = np.linalg.qr(basis) if order else (np.zeros((b - a, 0)), None)
+                self.runs.append((int(a), int(b), q))
+
+    def apply(self, m: np.ndarray) -> np.ndarray:
+        """Rows of ``m`` (one per window) to the integrated, start-free rows of every run."""
+        out = []
+        for a, b, q in self.runs:
+            y = m[a:b]
+            for _ in range(self.order):
+                y = np.cumsum(y, axis=0)
+            out.append(y - q @ (q.T @ y))
+        return np.concatenate(out) if out else m[:0]
+
+    def adjoint(self, m: np.ndarray) -> np.ndarray:
+        """The transpose of :meth:`apply`: integrated rows back onto the windows."""
+        out = np.zeros((self.size,) + m.shape[1:])
+        offset = 0
+        for a, b, q in self.runs:
+            y = m[offset:offset + b - a]
+            offset += b - a
+            y = y - q @ (q.T @ y)
+            for _ in range(self.order):
+                y = np.cumsum(y[::-1], axis=0)[::-1]
+            out[a:b] = y
+        return out
+
+
+_NODES = (np.arange(64) + 0.5) / 64.0
+
+
+def _clipped_kernel_mean(u: np.ndarray) -> np.ndarray:
+    """Kernel mean of ``max(0, u(t))`` for ``u`` linear between a window's samples: a box
+    over two samples, a hat (rising, then falling) over three; by a 64-point midpoint rule
+    per interval, for the few windows the load's cut-off falls in."""
+    if u.shape[1] == 2:
+        line = u[:, :1] + (u[:, 1:] - u[:, :1]) * _NODES
+        return np.mean(np.maximum(0.0, line), axis=1)
+    rise = u[:, :1] + (u[:, 1:2] - u[:, :1]) * _NODES
+    fall = u[:, 1:2] + (u[:, 2:] - u[:, 1:2]) * _NODES
+    return (np.mean(np.maximum(0.0, rise) * _NODES, axis=1)
+            + np.mean(np.maximum(0.0, fall) * (1.0 - _NODES), axis=1))
+
+
+def _nonnegative_lstsq(a: np.ndarray, b: np.ndarray, nonneg: Sequence[int]
+                       ) -> tuple[np.ndarray, float]:
+    """``min |a x - b|^2`` with ``x_i >= 0`` for ``i`` in ``nonneg`` (a few indices).
+
+    The optimum of this convex problem is the unconstrained solution on some set of free
+    variables with the others at 0; every such set is tried and the best feasible one kept.
+    """
+    best_x, best_rss = np.zeros(a.shape[1]), math.inf
+    for k in range(len(nonneg) + 1):
+        for fixed in itertools.combinations(nonneg, k):
+            free = [i for i in range(a.shape[1]) if i not in fixed]
+            sol, *_ = np.linalg.lstsq(a[:, free], b, rcond=None)
+            if any(sol[free.index(i)] < 0.0 for i in nonneg if i in free):
+                continue
+            x = np.zeros(a.shape[1])
+            x[free] = sol
+            r = b - a @ x
+            rss = float(r @ r)
+            if rss < best_rss:
+                best_x, best_rss = x, rss
+        if math.isfinite(best_rss) and k == 0:
+            break  # the unconstrained solution is feasible: it is the optimum
+    return best_x, best_rss
+
+
+def _bounded_simplex(fun: Callable[[np.ndarray], float], x0: np.ndarray, lo: np.ndarray,
+                     hi: np.ndarray, scale: np.ndarray, iterations: int = 80) -> np.ndarray:
+    """Nelder-Mead on a box (points clipped into it); for the one or two nonlinear
+    parameters of the profile, started from the best grid point."""
+    n = len(x0)
+    clip = lambda p: np.minimum(hi, np.maximum(lo, p))  # noqa: E731
+    simplex = [clip(x0)] + [clip(x0 + scale * np.eye(n)[i]) for i in range(n)]
+    values = [fun(p) for p in simplex]
+    for _ in range(iterations):
+        order = np.argsort(values)
+        simplex = [simplex[i] for i in order]
+        values = [values[i] for i in order]
+        if abs(values[-1] - values[0]) <= 1e-12 * max(1.0, abs(values[0])):
+            break
+        centroid = np.mean(simplex[:-1], axis=0)
+        reflected = clip(centroid + (centroid - simplex[-1]))
+        fr = fun(reflected)
+        if fr < values[0]:
+            expanded = clip(centroid + 2.0 * (centroid - simplex[-1]))
+            fe = fun(expanded)
+            simplex[-1], values[-1] = (expanded, fe) if fe < fr else (reflected, fr)
+        elif fr < values[-2]:
+            simplex[-1], values[-1] = reflected, fr
+        else:
+            contracted = clip(centroid + 0.5 * (simplex[-1] - centroid))
+            fc = fun(contracted)
+            if fc < values[-1]:
+                simplex[-1], values[-1] = contracted, fc
+            else:
+                simplex = [simplex[0] + 0.5 * (p - simplex[0]) for p in simplex]
+                values = [values[0]] + [fun(p) for p in simplex[1:]]
+    return simplex[int(np.argmin(values))]
+
+
+@dataclass
+class _Fit:
+    reg: _Regression
+    params: np.ndarray
+    residual: np.ndarray
+    cov: np.ndarray
+    at_bound: list[int]
+    method: str
+    noise_std: dict[str, float]
+
+
+def _fit(data: BalanceData, shape: str, stribeck: bool, viscous: bool,
+         frequencies: Sequence[float], mu_range: tuple[float, float],
+         k_range: tuple[float, float]) -> _Fit:
+    reg = _Regression(data, shape, stribeck, viscous, frequencies)
+    n_lin, n_nl = len(reg.linear_names), len(reg.nonlinear_names)
+    if len(data.psi) < 3 * (n_lin + n_nl):
+        raise ValueError(f'only {len(data.psi)} sliding windows: too few to identify '
+                         f'{n_lin + n_nl} parameters')
+    # the nonlinear parameters in search coordinates: log mu, k
+    lo, hi, grids = [], [], []
+    if stribeck:
+        lo.append(math.log(mu_range[0]))
+        hi.append(math.log(mu_range[1]))
+        grids.append(np.linspace(lo[-1], hi[-1], 17))
+    if shape == 'linear':
+        lo.append(k_range[0])
+        hi.append(k_range[1])
+        grids.append(np.linspace(k_range[0], k_range[1], 11))
+
+    def natural(p: np.ndarray) -> np.ndarray:
+        q = np.array(p, dtype=float)
+        if stribeck:
+            q[0] = math.exp(q[0])
+        return q
+
+    def profile(p: np.ndarray) -> float:
+        return reg.solve_linear(natural(p))[1]
+
+    if n_nl:
+        points = np.array(np.meshgrid(*grids)).reshape(n_nl, -1).T
+        best = min(points, key=profile)
+        lo_a, hi_a = np.array(lo), np.array(hi)
+        start = _bounded_simplex(profile, best, lo_a, hi_a, (hi_a - lo_a) / 40.0)
+        nonlinear = natural(start)
+    else:
+        nonlinear = np.zeros(0)
+    theta, _ = reg.solve_linear(nonlinear)
+    params = np.concatenate([theta, nonlinear])
+    residual = data.psi - reg.model(params)
+    at_bound = [i for i in reg.nonneg if theta[i] == 0.0]
+    jac = _model_jacobian(reg, params)
+    cov, method, noise = _covariance(_with_regressor_noise(data, reg, params), reg.transform,
+                                     jac, residual)
+    return _Fit(reg, params, residual, cov, at_bound, method, noise)
+
+
+def _with_regressor_noise(data: BalanceData, reg: _Regression, params: np.ndarray
+                          ) -> BalanceData:
+    """The windows' noise coefficients including the path through the regressors.
+
+    On a linear load the Coulomb regressor ``phi(xbar) sgn(v)`` is built from the same noisy
+    positions as the balance (errors in variables), so a window's residual responds to a
+    sample's position noise by the balance's coefficient minus the model's: ``beta1 k sgn(v)``
+    times the sample's weight in ``xbar``. (The Stribeck and viscous regressors' share, through
+    the velocities, is left out: it is far smaller.)
+    """
+    if reg.shape != 'linear' or 'position' not in data.noise:
+        return data
+    values = dict(zip(reg.linear_names + reg.nonlinear_names, params))
+    k, beta1 = values['k'], values['beta1']
+    width = data.noise['position'].shape[1]
+    weights = np.array([0.5, 0.5]) if width == 2 else np.array([1.0, 10.0, 1.0]) / 12.0
+    sliding = np.min(1.0 + k * data.ends, axis=1) >= 0.0
+    gain = np.where(sliding, beta1 * k * np.sign(data.v[:, 0]), 0.0)
+    noise = dict(data.noise)
+    noise['position'] = data.noise['position'] + gain[:, None] * weights[None, :]
+    return dataclasses.replace(data, noise=noise)
+
+
+def _model_jacobian(reg: _Regression, params: np.ndarray) -> np.ndarray:
+    """d model / d params: the linear columns exactly, the nonlinear ones by central
+    differences (steps scaled to each parameter)."""
+    n_lin = len(reg.linear_names)
+    cols = reg.columns(params[n_lin:])
+    jac = [cols]
+    for i in range(n_lin, len(params)):
+        h = 1e-6 * max(1.0, abs(params[i]))
+        up, down = params.copy(), params.copy()
+        up[i] += h
+        down[i] -= h
+        jac.append(((reg.model(up) - reg.model(down)) / (2.0 * h))[:, None])
+    return np.hstack(jac)
+
+
+def _noise_products(data: BalanceData, jac: np.ndarray) -> dict[str, np.ndarray]:
+    """``J^T C_s`` per noise source: each column of J spread back onto the samples."""
+    out = {}
+    for source, coef in data.noise.items():
+        width = coef.shape[1]
+        jt_c = np.zeros((jac.shape[1], data.samples + width))
+        for j in range(width):
+            np.add.at(jt_c.T, data.first + j, jac * coef[:, j:j + 1])
+        out[source] = jt_c
+    return out
+
+
+def _covariance(data: BalanceData, transform: _Integrator, jac: np.ndarray,
+                residual: np.ndarray) -> tuple[np.ndarray, str, dict[str, float]]:
+    """Covariance of the estimate: the noise model's exact sandwich, or HAC if it fails.
+
+    The estimate is least squares on the integrated balance, ``(Jt^T Jt)^-1 Jt^T T e``
+    (``Jt = T J``), and the balance error ``e`` is a known linear map of the encoder's noise,
+    so its covariance follows exactly from the noise variances. Every parameter's column
+    stays in, also for one held at its bound 0: the others' intervals then allow for it
+    being positive (fixing it would narrow them around the value the bound forces).
+    """
+    jt = transform.apply(jac)
+    rt = transform.apply(residual)
+    n, p = jt.shape
+    a_inv = np.linalg.pinv(jt.T @ jt)
+    noise_std = _noise_variances(data, residual)
+    if _ljung_box(rt, 1) <= LJUNG_BOX_LIMIT:
+        products = _noise_products(data, transform.adjoint(jt))
+        meat = sum(v * v * (products[s] @ products[s].T) for s, v in noise_std.items())
+        return a_inv @ meat @ a_inv, 'noise model', noise_std
+    scores = jt * rt[:, None]
+    rho = min(max(_autocorrelation(rt, 1), -0.97), 0.97)
+    alpha = 4.0 * rho * rho / ((1.0 - rho) ** 2 * (1.0 + rho) ** 2)
+    lags = int(min(max(math.ceil(1.1447 * (alpha * n) ** (1.0 / 3.0)), 1), n // 4))
+    meat = scores.T @ scores
+    for lag in range(1, lags + 1):
+        gamma = scores[lag:].T @ scores[:-lag]
+        meat = meat + (1.0 - lag / (lags + 1.0)) * (gamma + gamma.T)
+    return a_inv @ meat @ a_inv, 'HAC', noise_std
+
+
+def _noise_variances(data: BalanceData, residual: np.ndarray) -> dict[str, float]:
+    """Noise standard deviation per source, by the method of moments on the residuals.
+
+    The residual power and the product of neighbouring windows, which share samples, are
+    linear in the sources' variances (the few degrees of freedom the fit absorbs are
+    neglected against thousands of windows); a source whose
+    share of that product is not significant (below 3 standard errors) is taken as 0 and
+    the others refitted from the power alone.
+    """
+    sources = list(data.noise)
+    adjacent = np.flatnonzero(np.diff(data.first) == 1)
+    power = np.zeros(len(sources))
+    overlap = np.zeros(len(sources))
+    for k, s in enumerate(sources):
+        coef = data.noise[s]
+        power[k] = float(np.sum(coef * coef))
+        overlap[k] = float(np.sum(coef[adjacent, 1:] * coef[adjacent + 1, :-1]))
+    e0 = float(residual @ residual)
+    e1 = float(residual[adjacent] @ residual[adjacent + 1])
+    active = list(range(len(sources)))
+    variances = np.zeros(len(sources))
+    if len(active) > 1:
+        try:
+            sol = np.linalg.solve(np.array([power, overlap]), np.array([e0, e1]))
+        except np.linalg.LinAlgError:
+            sol = np.full(len(sources), -1.0)
+        standard_error = e0 / math.sqrt(max(len(residual), 1))
+        active = [k for k in active if sol[k] > 0.0
+                  and abs(sol[k] * overlap[k]) > 3.0 * standard_error]
+        if not active:
+            active = [int(np.argmax(power))]
+    if len(active) == 1:
+        variances[active[0]] = max(e0 / power[active[0]], 0.0)
+    else:
+        variances[active] = np.linalg.solve(np.array([power[active], overlap[active]]),
+                                            np.array([e0, e1]))
+    return {s: math.sqrt(max(v, 0.0)) for s, v in zip(sources, variances)}
+
+
+def _autocorrelation(r: np.ndarray, lag: int) -> float:
+    if len(r) <= lag + 1:
+        return 0.0
+    r = r - np.mean(r)
+    denominator = float(r @ r)
+    return float(r[lag:] @ r[:-lag]) / denominator if denominator > 0.0 else 0.0
+
+
+def _ljung_box(r: np.ndarray, first_lag: int) -> float:
+    """Ljung-Box statistic of :data:`LJUNG_BOX_LAGS` lags from ``first_lag`` on."""
+    n = len(r)
+    lags = range(first_lag, first_lag + LJUNG_BOX_LAGS)
+    return n * (n + 2) * sum(_autocorrelation(r, k) ** 2 / (n - k) for k in lags if n > k)
+
+
+def _stribeck_problem(fit: _Fit, mu_range: tuple[float, float]) -> str:
+    """Why the fitted Stribeck pair cannot be trusted ('' if it can)."""
+    names = fit.reg.linear_names + fit.reg.nonlinear_names
+    i_b, i_mu = names.index('beta2'), names.index('mu')
+    beta2, mu = fit.params[i_b], fit.params[i_mu]
+    hw_b = Z95 * math.sqrt(fit.cov[i_b, i_b]) if np.isfinite(fit.cov[i_b, i_b]) else math.inf
+    hw_mu = (Z95 * math.sqrt(fit.cov[i_mu, i_mu]) if np.isfinite(fit.cov[i_mu, i_mu])
+             else math.inf)
+    log_span = math.log(mu_range[1] / mu_range[0])
+    if i_b in fit.at_bound or beta2 - hw_b <= 0.0:
+        return 'beta2 is not distinguishable from 0'
+    beta1 = fit.params[names.index('beta1')]
+    if beta2 < STRIBECK_NEGLIGIBLE * (beta1 + beta2):
+        return (f'beta2 is below {100 * STRIBECK_NEGLIGIBLE:g} % of the static friction: '
+                f'its decay mu means nothing')
+    if min(math.log(mu / mu_range[0]), math.log(mu_range[1] / mu)) < 0.02 * log_span:
+        return f'mu ran to the end of its search range {mu_range}'
+    if not hw_mu < mu:
+        return 'the interval of mu includes 0'
+    return ''
 
 
 def identify(columns: Mapping[str, np.ndarray], mass: float, stiffness: float, *,
@@ -247,102 +717,64 @@ def identify(columns: Mapping[str, np.ndarray], mass: float, stiffness: float, *
              load_frequencies: Sequence[float] = (), min_speed: float = 0.005,
              t_start: float = 5.0, mu_range: tuple[float, float] = (0.05, 100.0),
              k_range: tuple[float, float] = (-5.0, 5.0)) -> IdentificationResult:
-    """Fit the friction law of eqs. (2)-(4) to a run's force balance.
+    """Fit the friction law of eqs. (2)-(4) to a run's force balance (see the module doc).
 
     :param columns: trajectory columns (``t``, ``x_meas``, ``v_meas``, ``applied``).
-    :param mass: m (kg), known (assumption ii).
-    :param stiffness: alpha (N/m), known.
+    :param mass: m (kg), as the controller knows it (assumption ii).
+    :param stiffness: alpha (N/m), as the controller knows it.
     :param shape: normal-load shape: ``'constant'`` or ``'linear'`` (``1 + k x``).
-    :param stribeck: fit the Stribeck term (``beta2``, ``mu``).
+    :param stribeck: try the Stribeck term (``beta2``, ``mu``); it is dropped and reported
+        as not identifiable when the data cannot determine it.
     :param viscous: fit the viscous term (``beta3``).
     :param load_frequencies: known frequencies (rad/s) of a periodic external load whose
         amplitudes and phases are fitted along; a constant load is always fitted.
     :param min_speed: windows with a speed at or below this (m/s) are not used.
     :param t_start: windows before this time (s) are not used.
-    :param mu_range: search range of ``mu`` (s/m).
+    :param mu_range: search range of ``mu`` (s/m), both ends > 0.
     :param k_range: search range of ``k`` (1/m).
     """
     if shape not in SHAPES:
         raise ValueError(f'load shape must be one of {SHAPES}, got {shape!r}')
+    if not (0.0 < mu_range[0] < mu_range[1] and math.isfinite(mu_range[1])):
+        raise ValueError(f'mu_range must be two finite values 0 < low < high, got {mu_range}')
+    if not k_range[0] < k_range[1]:
+        raise ValueError(f'k_range must be (low, high) with low < high, got {k_range}')
     data = balance_windows(columns, mass, stiffness, min_speed=min_speed, t_start=t_start)
-    reg = _Regression(data, shape, stribeck, viscous, load_frequencies)
-    n_lin, n_nl = len(reg.linear_names), len(reg.nonlinear_names)
-    if len(data.psi) < 3 * (n_lin + n_nl):
-        raise ValueError(f'only {len(data.psi)} sliding windows: too few to identify '
-                         f'{n_lin + n_nl} parameters')
-    # Grid over the nonlinear parameters, linear ones solved exactly.
-    grids = []
+    fit = _fit(data, shape, stribeck, viscous, load_frequencies, mu_range, k_range)
+    notes: list[str] = []
+    dropped = ''
     if stribeck:
-        grids.append(np.geomspace(mu_range[0], mu_range[1], 41))
-    if shape == 'linear':
-        grids.append(np.linspace(k_range[0], k_range[1], 41))
-    best = (math.inf, np.zeros(0))
-    for point in (np.array(p) for p in np.array(np.meshgrid(*grids)).reshape(n_nl, -1).T) \
-            if n_nl else [np.zeros(0)]:
-        _, rss = reg.solve_linear(point)
-        if rss < best[0]:
-            best = (rss, point)
-    theta, _ = reg.solve_linear(best[1])
-    params = _levenberg_marquardt(reg.residual, np.concatenate([theta, best[1]]))
-    r = reg.residual(params)
-    jac = _jacobian(reg.residual, params)
-    dof = max(1, len(r) - len(params))
-    s2 = float(r @ r) / dof
-    rho = float(np.corrcoef(r[:-1], r[1:])[0, 1]) if len(r) > 2 else 0.0
-    rho = min(max(rho, 0.0), 0.99)
-    inflation = (1.0 + rho) / (1.0 - rho)
-    cov = s2 * inflation * np.linalg.pinv(jac.T @ jac)
-    units = {'beta1': 'N', 'beta2': 'N', 'beta3': 'N s/m', 'c0': 'N', 'mu': 's/m', 'k': '1/m'}
-    names = reg.linear_names + reg.nonlinear_names
-    order = [n for n in ('beta1', 'beta2', 'mu', 'beta3', 'k') if n in names] + [
-        n for n in names if n not in ('beta1', 'beta2', 'mu', 'beta3', 'k')]
-    out = {}
-    for name in order:
-        i = names.index(name)
-        out[name] = Parameter(name, float(params[i]), Z95 * math.sqrt(max(cov[i, i], 0.0)),
-                              units.get(name, 'N'))
-    return IdentificationResult(parameters=out, shape=shape, windows=len(r),
-                                residual_rms=math.sqrt(float(r @ r) / len(r)),
-                                residual_autocorrelation=rho)
-
-
-def _jacobian(fun, p: np.ndarray) -> np.ndarray:
-    """Forward-difference Jacobian of ``fun`` at ``p`` (steps scaled to each entry)."""
-    f0 = fun(p)
-    jac = np.empty((len(f0), len(p)))
-    for i in range(len(p)):
-        h = 1e-7 * max(1.0, abs(p[i]))
-        q = p.copy()
-        q[i] += h
-        jac[:, i] = (fun(q) - f0) / h
-    return jac
-
-
-def _levenberg_marquardt(fun, p0: np.ndarray, iterations: int = 100) -> np.ndarray:
-    """Minimise ``|fun(p)|^2`` from ``p0`` (small problems; numeric Jacobian)."""
-    p = p0.astype(float).copy()
-    r = fun(p)
-    cost = float(r @ r)
-    lam = 1e-3
-    for _ in range(iterations):
-        jac = _jacobian(fun, p)
-        jtj = jac.T @ jac
-        g = jac.T @ r
-        improved = False
-        for _ in range(20):
-            step = np.linalg.solve(jtj + lam * np.diag(np.diag(jtj) + 1e-12), -g)
-            q = p + step
-            rq = fun(q)
-            cq = float(rq @ rq)
-            if math.isfinite(cq) and cq < cost:
-                improved = True
-                break
-            lam *= 10.0
-        if not improved:
-            break
-        rel = (cost - cq) / max(cost, 1e-300)
-        p, r, cost = q, rq, cq
-        lam = max(lam / 10.0, 1e-12)
-        if rel < 1e-12:
-            break
-    return p
+        dropped = _stribeck_problem(fit, mu_range)
+        if dropped:
+            reduced = _fit(data, shape, False, viscous, load_frequencies, mu_range, k_range)
+            if reduced.method == 'HAC' and fit.method == 'noise model':
+                # the data reject the law without it: the term is there, only imprecise
+                notes.append(f'Stribeck term imprecise ({dropped}) but needed: the fit '
+                             f'without it leaves residuals the noise cannot explain')
+                dropped = ''
+            else:
+                fit = reduced
+                notes.append(f'Stribeck term not identifiable ({dropped}): refitted '
+                             f'without it')
+    if fit.method == 'HAC':
+        notes.append('residuals correlated beyond the encoder noise (no noise, or a law the '
+                     'data reject): intervals from HAC, not the noise model')
+    names = fit.reg.linear_names + fit.reg.nonlinear_names
+    found = {}
+    for i, name in enumerate(names):
+        var = fit.cov[i, i]
+        hw = Z95 * math.sqrt(var) if np.isfinite(var) and var >= 0.0 else math.inf
+        status = AT_BOUND if i in fit.at_bound else ESTIMATED
+        found[name] = Parameter(name, float(fit.params[i]), hw, UNITS.get(name, 'N'), status)
+    if dropped:
+        for name in ('beta2', 'mu'):
+            found[name] = Parameter(name, math.nan, math.nan, UNITS[name], UNIDENTIFIABLE,
+                                    dropped)
+    order = [n for n in ('beta1', 'beta2', 'mu', 'beta3', 'k') if n in found] + [
+        n for n in found if n not in ('beta1', 'beta2', 'mu', 'beta3', 'k')]
+    r = fit.residual
+    return IdentificationResult(parameters={n: found[n] for n in order}, shape=shape,
+                                windows=len(r), residual_rms=math.sqrt(float(r @ r) / len(r)),
+                                residual_autocorrelation=_autocorrelation(r, 1),
+                                interval_method=fit.method, noise_std=fit.noise_std,
+                                notes=tuple(notes))

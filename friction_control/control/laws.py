@@ -20,6 +20,11 @@ Conventions (derived, not copied; the paper sets m = 1):
   ``psi_hat_k = (psi_k + psi_hat_{k-1}) / 2`` (the printed ``0.5 psi_hat_{k-1} - 0.5 psi_k``
   would estimate ``-psi`` in steady state), a first-order filter with pole 0.5 on top of the
   dead-beat estimate.
+* the command is held over ``[t_k, t_k + Delta]`` (zero-order hold), so a command computed for
+  ``t_k`` lags the continuous law by half a sample. ``hold_prediction`` evaluates the law at
+  the interval's centre instead: state and reference predicted by ``Delta / 2``, ``psi`` as
+  its mean over the interval (:class:`HoldPredictor`), which removes that lag from every term
+  (the spring, the reference feed-forward and the feedback, not only ``psi``).
 """
 from __future__ import annotations
 
@@ -29,6 +34,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from friction_control.physics.encoder import Measurement
+from friction_control.physics.forces import ExternalForce
 from friction_control.physics.friction import FrictionModel
 from friction_control.physics.reference import ReferenceSample
 
@@ -62,10 +68,13 @@ class Estimate:
 
     :param psi_hat: estimate of ``psi = tau1 - F`` (N), or NaN while not yet available.
     :param velocity: velocity used by the tracking law (m/s): measured or estimated.
+    :param position: position used by the tracking law (m) when the estimator filters it;
+        None: the measured one.
     """
 
     psi_hat: float
     velocity: float
+    position: float | None = None
 
 
 class DisturbanceEstimator(Protocol):
@@ -78,6 +87,15 @@ class DisturbanceEstimator(Protocol):
 
     def reset(self) -> None:
         """Forget all history (after a gap or a restart)."""
+        ...
+
+
+class HoldPredictor(Protocol):
+    """An estimator that can predict ``psi`` over the coming hold interval from the plan."""
+
+    def predict_hold(self, interval: float, acceleration: float, reversal: bool) -> float:
+        """Mean of ``psi`` over the next ``interval`` seconds (N), given the acceleration the
+        controller commands and whether its reference reverses now; call after ``update``."""
         ...
 
 
@@ -259,18 +277,31 @@ class ForceBalanceController(_TrackingController):
     """Eqs. (9)-(10): cancel the estimated ``psi`` and track with the linear law.
 
     ``tau2 = m v + alpha x1 - psi_hat``. Until the estimator has enough samples to difference,
-    ``psi_hat`` counts as 0 (no compensation).
+    ``psi_hat`` counts as 0 (no compensation). The position in the law is the estimator's
+    (:attr:`Estimate.position`) when it filters one, else the measured one.
+
+    With ``hold_prediction`` the law is evaluated at the centre of the hold interval
+    ``[t_k, t_k + Delta]`` (``Delta`` the last sample interval): position and velocity
+    predicted with the commanded acceleration, the reference with its jerk (from the
+    difference of the last two references' accelerations), and ``psi`` as the estimator's
+    mean over the interval (:meth:`HoldPredictor.predict_hold`; ``psi_hat`` for one that
+    cannot predict). The reference is said to reverse when its velocity changes sign within
+    ``[t_k - Delta, t_k + 2 Delta]``.
 
     :param estimator: any :class:`DisturbanceEstimator`; default the paper's.
+    :param hold_prediction: command for the centre of the hold interval (see above).
     """
 
     def __init__(self, mass: float, stiffness: float, gains: TrackingGains, *,
                  variant: str = 'full_state', balance: str = 'applied',
                  force_limit: float = math.inf,
-                 estimator: DisturbanceEstimator | None = None) -> None:
+                 estimator: DisturbanceEstimator | None = None,
+                 hold_prediction: bool = False) -> None:
         super().__init__(mass, stiffness, gains, force_limit)
         self.estimator = estimator if estimator is not None else ForceBalanceEstimator(
             mass, stiffness, variant=variant, balance=balance)
+        self.hold_prediction = bool(hold_prediction)
+        self._previous: tuple[float, ReferenceSample] | None = None
 
     def update(self, meas: Measurement, ref: ReferenceSample,
                oracle: Oracle | None = None) -> ControlOutput:
@@ -280,15 +311,45 @@ class ForceBalanceController(_TrackingController):
         """
         applied = meas.applied_force if math.isfinite(meas.applied_force) else self.last_command
         est = self.estimator.update(meas, applied)
-        psi_hat = est.psi_hat if math.isfinite(est.psi_hat) else 0.0
-        return self._command(meas.x, est.velocity, ref, -psi_hat, psi_hat)
+        x1 = meas.x if est.position is None else est.position
+        previous, self._previous = self._previous, (meas.t, ref)
+        if not (self.hold_prediction and previous is not None and meas.t > previous[0]):
+            psi_hat = est.psi_hat if math.isfinite(est.psi_hat) else 0.0
+            return self._command(x1, est.velocity, ref, -psi_hat, psi_hat)
+        interval = meas.t - previous[0]
+        jerk = (ref.ydd - previous[1].ydd) / interval
+        x2 = est.velocity
+        planned = tracking_law(ref, x1, x2, self.gains)
+        predict = getattr(self.estimator, 'predict_hold', None)
+        psi_hat = (predict(interval, planned, _reverses(ref, jerk, interval))
+                   if predict is not None else est.psi_hat)
+        psi_hat = psi_hat if math.isfinite(psi_hat) else 0.0
+        h = 0.5 * interval
+        x_mid = x1 + h * (x2 + 0.5 * h * planned)
+        v_mid = x2 + h * planned
+        ref_mid = ReferenceSample(ref.y + h * (ref.yd + h * (ref.ydd / 2.0 + h * jerk / 6.0)),
+                                  ref.yd + h * (ref.ydd + h * jerk / 2.0), ref.ydd + h * jerk)
+        v = tracking_law(ref_mid, x_mid, v_mid, self.gains)
+        tau2 = _saturate(self.mass * v + self.stiffness * x_mid - psi_hat, self._force_limit)
+        self.last_command = tau2
+        return ControlOutput(tau2=tau2, psi_hat=psi_hat, tracking_error=x1 - ref.y,
+                             velocity=x2, desired_acceleration=v)
 
     def reset(self) -> None:
         super().reset()
         self.estimator.reset()
+        self._previous = None
 
     def _forget(self) -> None:
         self.estimator.reset()
+        self._previous = None
+
+
+def _reverses(ref: ReferenceSample, jerk: float, interval: float) -> bool:
+    """Whether the reference velocity changes sign within ``[-1, 2]`` intervals of now."""
+    taus = (-interval, 0.0, interval, 2.0 * interval)
+    speeds = [ref.yd + tau * (ref.ydd + 0.5 * tau * jerk) for tau in taus]
+    return any(a * b < 0.0 for a, b in zip(speeds, speeds[1:]))
 
 
 class PDController(_TrackingController):
@@ -357,4 +418,47 @@ class IdealController(_TrackingController):
         return self._command(x1, x2, ref, -psi, psi)
 
 
-Controller = ForceBalanceController | PDController | IdealController
+class HoldIntervalIdealController(IdealController):
+    """The sampled ideal control with the hold lag of ``psi`` removed: a stronger oracle.
+
+    It applies ``psi(t_k) + psi'(t_k) Delta / 2``, the mean of ``psi`` over the coming hold
+    interval to first order. ``psi' = tau1' - dF/dt``: ``tau1'`` from the known load by a
+    forward difference (the right derivative, which a step at ``t_k`` does not disturb), ``dF/dt``
+    along the motion commanded (position moving with ``x2``, velocity with the desired
+    acceleration; from rest, in the direction of that acceleration). A jump of the friction
+    inside the interval is not predicted, as the sampled ideal control does not predict it.
+
+    :param external_force: the external force ``tau1(t)`` (the oracle knows it).
+    :param sample_period: Delta (s), the length of the hold interval.
+    """
+
+    def __init__(self, mass: float, stiffness: float, gains: TrackingGains,
+                 friction: FrictionModel, external_force: ExternalForce, sample_period: float,
+                 *, force_limit: float = math.inf) -> None:
+        super().__init__(mass, stiffness, gains, friction, force_limit=force_limit)
+        if not (math.isfinite(sample_period) and sample_period > 0.0):
+            raise ValueError(f'sample period must be finite and > 0 s, got {sample_period}')
+        self.external_force = external_force
+        self.sample_period = float(sample_period)
+
+    def update(self, meas: Measurement, ref: ReferenceSample,
+               oracle: Oracle | None = None) -> ControlOutput:
+        if oracle is None:
+            raise ValueError('the ideal control needs the ground truth (tau1, x, v)')
+        x1, x2 = oracle.x, oracle.v
+        v = tracking_law(ref, x1, x2, self.gains)
+        h = 1e-6
+        load_rate = (self.external_force(meas.t + h) - self.external_force(meas.t)) / h
+        if x2 != 0.0 or v != 0.0:
+            direction = 1.0 if (x2 > 0.0 or (x2 == 0.0 and v > 0.0)) else -1.0
+            friction = self.friction.sliding_force(x1, x2, direction)
+            friction_rate = (self.friction.sliding_force(x1 + h * x2, x2 + h * v, direction)
+                             - friction) / h
+        else:
+            friction = friction_rate = 0.0
+        psi = oracle.tau1 - friction + (load_rate - friction_rate) * self.sample_period / 2.0
+        return self._command(x1, x2, ref, -psi, psi)
+
+
+Controller = (ForceBalanceController | PDController | IdealController
+              | HoldIntervalIdealController)

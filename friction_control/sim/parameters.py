@@ -218,6 +218,14 @@ SPECS: dict[str, tuple[ParameterSpec, ...]] = {
         _p('balance', 'applied', 'Force in the balance: applied (mean force actually applied '
            'over the differencing window, exact) or paper (eq. 11 averaging)',
            choices=('applied', 'paper')),
+        _p('model_mass_kg', 0.0, 'Nominal mass m_hat (kg) the force_balance and pd laws and '
+           "every estimator assume; 0: the plant's mass_kg (a perfect model). The ideal law, "
+           "an oracle, always uses the plant's", 0.0, 1e9),
+        _p('model_alpha_n_per_m', -1.0, 'Nominal spring constant alpha_hat (N/m) they assume; '
+           "negative: the plant's alpha_n_per_m (0 is a model without a spring)", -1.0, 1e9),
+        _p('hold_prediction', False, 'Evaluate the tracking law at the centre of the hold '
+           'interval [t_k, t_k + Delta]: state and reference predicted by Delta/2, psi as its '
+           'mean over the interval (removes the half-sample lag of the zero-order hold)'),
         # No lower bound in the descriptor: g <= 0 is rejected by the core's stability check,
         # whose message says why (rclpy's range check would only say "out of range").
         _p('g1', 2.0, 'Tracking gain g1 (1/s); must be > 0: the error dynamics '
@@ -235,8 +243,10 @@ SPECS: dict[str, tuple[ParameterSpec, ...]] = {
            "force_balance (the paper's, eq. 10, with balance and variant); eso (extended "
            'state observer on position, poles at -eso.bandwidth_rad_s); dob (balance plus '
            'low-pass Q filter); predictive (balance extrapolated over the hold interval); '
-           'model_residual (friction model model.* plus a predicted residual)',
-           choices=('force_balance', 'eso', 'dob', 'predictive', 'model_residual')),
+           'model_residual (friction model model.* plus a predicted residual); kalman '
+           "(Kalman filter on position, psi''' white, jumps of twice model.*'s static limit "
+           'at planned reversals; use with hold_prediction)',
+           choices=('force_balance', 'eso', 'dob', 'predictive', 'model_residual', 'kalman')),
         _p('eso.bandwidth_rad_s', 300.0, 'ESO bandwidth omega_o (rad/s): every observer pole '
            'at -omega_o, discretised as exp(-omega_o Delta)', 1e-3, 1e6),
         _p('eso.disturbance_order', 2, 'ESO disturbance model: 1 constant psi, 2 ramp (also '
@@ -252,20 +262,28 @@ SPECS: dict[str, tuple[ParameterSpec, ...]] = {
            'trend) or none (extrapolate through)', choices=('impulse', 'reset', 'none')),
         _p('predictive.guard_speed_m_s', 0.0, 'Predictive: speed at or below which the stage '
            'counts as reversing or at rest (m/s); above the velocity noise', 0.0, 1e3),
-        _p('model.beta1_n', 0.0, 'Model-residual: Coulomb friction of the model (N), e.g. '
-           'identified', 0.0, 1e9),
-        _p('model.beta2_n', 0.0, 'Model-residual: Stribeck friction of the model (N)',
+        _p('model.beta1_n', 0.0, 'Friction model of model_residual and of the kalman jumps: '
+           'Coulomb friction (N), e.g. identified', 0.0, 1e9),
+        _p('model.beta2_n', 0.0, 'Friction model: Stribeck friction (N)', 0.0, 1e9),
+        _p('model.mu_s_per_m', 1.0, 'Friction model: Stribeck slip constant (s/m)',
            0.0, 1e9),
-        _p('model.mu_s_per_m', 1.0, 'Model-residual: Stribeck slip constant of the model (s/m)',
+        _p('model.beta3_n_s_per_m', 0.0, 'Friction model: viscous friction (N s/m)',
            0.0, 1e9),
-        _p('model.beta3_n_s_per_m', 0.0, 'Model-residual: viscous friction of the model '
-           '(N s/m)', 0.0, 1e9),
-        _p('model.load_k_per_m', 0.0, 'Model-residual: normal load of the model, '
-           'phi = 1 + k x cut at 0 (1/m); 0 for a constant phi = 1', -1e9, 1e9),
+        _p('model.load_k_per_m', 0.0, 'Friction model: normal load, phi = 1 + k x cut at 0 '
+           '(1/m); 0 for a constant phi = 1', -1e9, 1e9),
         _p('model.pole', 0.0, 'Model-residual: z-plane pole of the residual tracker '
            '(dimensionless)', 0.0, 0.999),
         _p('model.rest_speed_m_s', 0.0, 'Model-residual: speed at or below which the stage '
            'counts as at rest (m/s); above the velocity noise', 0.0, 1e3),
+        _p('kalman.process_noise', 1e3, "Kalman: spectral density q of psi''' (N^2 s^-5), "
+           'the one tuning of the filter; its bandwidth follows from q, the encoder and '
+           'Delta', 1e-9, 1e15),
+        _p('kalman.position_noise_m', 1e-7, "Kalman: standard deviation of the encoder's "
+           'position noise the filter assumes (m); the default stands for an ideal encoder '
+           '(compare takes the plant encoder when this is left at its default)', 1e-12, 1.0),
+        _p('kalman.counts_per_m', 0.0, 'Kalman: encoder resolution the filter assumes '
+           '(counts/m), quantisation counted as noise of variance 1/(12 counts^2); 0 for '
+           'none (compare takes the plant encoder when this is 0)', 0.0, 1e12),
     ),
     'reference': (
         _cpu_affinity(),

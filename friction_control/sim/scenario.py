@@ -246,7 +246,7 @@ def build_controller(shared: Mapping[str, Any], values: Mapping[str, Any],
         gains = TrackingGains(values['g1'], values['g2'])
     except ValueError as exc:
         raise ScenarioError(f'{source}: controller.{exc}') from None
-    mass, alpha = shared['mass_kg'], shared['alpha_n_per_m']
+    mass, alpha = nominal_model(shared, values)
     limit = values['force_limit_n'] or math.inf
     law = values['law']
     if law == 'force_balance':
@@ -254,7 +254,23 @@ def build_controller(shared: Mapping[str, Any], values: Mapping[str, Any],
         estimator = build_estimator(mass, alpha, shared['sample_period_s'], values)
         return ForceBalanceController(mass, alpha, gains, variant=values['variant'],
                                       balance=values['balance'], force_limit=limit,
-                                      estimator=estimator)
+                                      estimator=estimator,
+                                      hold_prediction=values.get('hold_prediction', False))
     if law == 'pd':
         return PDController(mass, alpha, gains, variant=values['variant'], force_limit=limit)
-    return IdealController(mass, alpha, gains, friction, force_limit=limit)
+    # the oracle knows the plant: its own mass and spring, never the nominal ones
+    return IdealController(shared['mass_kg'], shared['alpha_n_per_m'], gains, friction,
+                           force_limit=limit)
+
+
+def nominal_model(shared: Mapping[str, Any], values: Mapping[str, Any]) -> tuple[float, float]:
+    """The mass (kg) and spring constant (N/m) the controller assumes.
+
+    ``model_mass_kg`` (0: unset) and ``model_alpha_n_per_m`` (negative: unset) stand for the
+    plant's ``mass_kg`` and ``alpha_n_per_m`` until set: a model the user knows, which real
+    users never know exactly.
+    """
+    mass = values.get('model_mass_kg', 0.0)
+    alpha = values.get('model_alpha_n_per_m', -1.0)
+    return (mass if mass > 0.0 else shared['mass_kg'],
+            alpha if alpha >= 0.0 else shared['alpha_n_per_m'])

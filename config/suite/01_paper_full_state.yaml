@@ -1,0 +1,37 @@
+# The paper's Fig. 3 scenario as config/paper_fig3_full_state.yaml: m = 1, alpha = 1,
+# Coulomb friction on phi = 1 + 1.5 x, tau1 = 1.9 sin(1.25 t), Delta = 10 ms, y = sin t,
+# position and velocity measured. Here alpha = m Omega_bar^2, so the spring's hold lag cancels
+# the reference feed-forward's.
+/**:
+  ros__parameters:
+    sample_period_s: 0.01
+    duration_s: 60.0
+    mass_kg: 1.0
+    alpha_n_per_m: 1.0
+    friction:
+      beta1_n: 1.0
+      beta2_n: 0.0
+      beta3_n_s_per_m: 0.0
+    normal_load:
+      shape: linear
+      k_per_m: 1.5
+    measure_velocity: true
+plant:
+  ros__parameters:
+    initial_position_m: 0.0
+    initial_velocity_m_s: 0.0
+    external_force:
+      sine_amplitude_n: 1.9
+      sine_frequency_rad_s: 1.25
+controller:
+  ros__parameters:
+    law: force_balance
+    variant: full_state
+    balance: applied
+    g1: 2.0
+    g2: 1.0
+reference:
+  ros__parameters:
+    shape: sine
+    amplitude_m: 1.0
+    frequency_rad_s: 1.0
