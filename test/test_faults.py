@@ -489,6 +489,21 @@ def test_stale_shm_segments_are_removed_and_live_ones_kept(tmp_path: Path) -> No
         'fastrtps_young', 'fastrtps_young_el']
 
 
+def _flock_holders(path: Path) -> set[int]:
+    """Process ids holding a flock on ``path``, from /proc/locks (empty if it is gone)."""
+    try:
+        inode = path.stat().st_ino
+        lines = Path('/proc/locks').read_text().splitlines()
+    except OSError:
+        return set()
+    holders = set()
+    for line in lines:
+        fields = line.split()
+        if len(fields) > 5 and fields[1] == 'FLOCK' and fields[5].endswith(f':{inode}'):
+            holders.add(int(fields[4]))
+    return holders
+
+
 @pytest.mark.skipif(not Path('/dev/shm').is_dir(), reason='needs /dev/shm (Linux)')
 def test_a_sigkilled_nodes_segments_are_recognised_as_stale(node_env: dict[str, str]) -> None:
     """Fast DDS's own lock files: held while the node lives, free once it is killed."""
@@ -503,8 +518,10 @@ def test_a_sigkilled_nodes_segments_are_recognised_as_stale(node_env: dict[str, 
         mine: set[str] = set()
         while not mine and time.monotonic() < deadline:
             time.sleep(0.2)
+            # Only the segments this node holds: another test's node may still be leaving.
             mine = {p.name[:-len('_el')] for p in shm.glob('fastrtps_*_el')
-                    if p.name not in before and not p.name.startswith('fastrtps_port')}
+                    if p.name not in before and not p.name.startswith('fastrtps_port')
+                    and proc.pid in _flock_holders(p)}
         assert mine, 'the node made no shared-memory segment'
         assert remove_stale_shm_segments(shm, min_age_s=0.0, only=mine) == []  # alive
     finally:
