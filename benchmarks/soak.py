@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import random
 import sys
 import tempfile
 import time
@@ -27,6 +26,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from friction_control.commands.domains import BENCH_DOMAINS, domain_for_run  # noqa: E402
 from friction_control.commands.rigs.pipeline import Rig, proc_stats  # noqa: E402
 
 NODES = ('plant', 'controller', 'reference', 'recorder')
@@ -55,7 +55,8 @@ def main(argv: list[str] | None = None) -> int:
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     duration = 60.0 * args.minutes
     log_dir = Path(args.log_dir or tempfile.mkdtemp(prefix='friction_control_soak_'))
-    domain = int(os.environ.get('ROS_DOMAIN_ID', random.randint(201, 230)))
+    # Held until this returns, so no run or test session on this host shares it.
+    domain, _claim = domain_for_run(BENCH_DOMAINS)
     out = log_dir / 'soak.mcap'
     rig = Rig(args.scenario, mode='realtime', duration=duration, domain_id=domain,
               log_dir=log_dir, collect=False)

@@ -359,6 +359,35 @@ def test_command_timeout_zeroes_the_force(ros_context: Any) -> None:
         plant.destroy_node()
 
 
+def test_realtime_plant_rejects_commands_stamped_after_its_newest_sample(
+        ros_context: Any) -> None:
+    """A stranger answers every sample with 5 N stamped 1e5 s ahead, and the real controller
+    with 1 N stamped with the sample: the plant applies only the 1 N (a command stamped after
+    its newest sample answers none) and counts and reports the others."""
+    far = 100_000 * 1_000_000_000
+
+    def answer(k: int) -> list[JointState] | None:
+        rogue = command([5.0])
+        rogue.header.stamp = ns_to_stamp(time.time_ns() + far)
+        return [rogue, command([1.0])]
+
+    plant, fake, executor = plant_with_fake(ros_context, answer, duration=0.5,
+                                            timing_mode='realtime')
+    try:
+        assert spin_until(executor, lambda: plant.done and len(fake.truth) == 51)
+        truth = [fake.truth[k] for k in sorted(fake.truth)]  # keyed by wall stamp here
+        applied = {row['applied_force'] for row in truth[2:]}
+        assert applied == {1.0}  # the mean force over each interval: 1 N throughout
+        assert plant.future_commands >= 49
+        level, message, values = plant.health()
+        assert level == DiagnosticStatus.WARN and 'future commands so far' in message
+        assert values['future_commands'] == plant.future_commands
+    finally:
+        executor.shutdown()
+        fake.destroy_node()
+        plant.destroy_node()
+
+
 # -- controller: buffering by stamp ------------------------------------------------------------
 class Feeder(Node):
     """Publishes encoder samples and references to a controller and records its answers."""
@@ -445,6 +474,84 @@ def test_realtime_controller_extrapolates_then_holds_the_reference(ros_context: 
         level, message, values = controller.health()
         assert level == DiagnosticStatus.WARN and 'holding the last one' in message
         assert values['holding_reference'] and values['answered_samples'] == 2
+    finally:
+        executor.shutdown()
+        feeder.destroy_node()
+        controller.destroy_node()
+
+
+def test_realtime_controller_drops_samples_that_come_before_any_reference(
+        ros_context: Any) -> None:
+    """A realtime controller (re)started while the plant runs gets samples before it gets a
+    reference: it drops each at once (counted), so that the first reference is answered at
+    the next sample, not with a backlog of stale answers (which, kept, made every callback walk
+    all of them and starved the reference's own callback)."""
+    controller, feeder, executor = controller_and_feeder(ros_context, 'realtime')
+    ms = 1_000_000
+    try:
+        for k in range(1, 51):
+            feeder.sample(k * 10 * ms, 0.0, 0.0)
+        assert spin_until(executor, lambda: controller.unanswered == 50)
+        assert feeder.commands == [] and not controller._samples
+        feeder.ref(505 * ms, 1.0)
+        spin_until(executor, lambda: False, 0.2)
+        assert feeder.commands == []  # nothing of the 50 is answered late
+        feeder.sample(510 * ms, 0.0, 0.0)
+        assert spin_until(executor, lambda: len(feeder.commands) == 1)
+        spin_until(executor, lambda: False, 0.2)
+        assert [s for s, _ in feeder.commands] == [510 * ms]
+        _, _, values = controller.health()
+        assert values['unanswered_samples'] == 50 and values['answered_samples'] == 1
+    finally:
+        executor.shutdown()
+        feeder.destroy_node()
+        controller.destroy_node()
+
+
+def test_realtime_controller_rejects_stamps_from_the_future(ros_context: Any) -> None:
+    """One reference and one sample stamped 1e5 s ahead (a stranger on the domain): both
+    rejected and counted, WARN naming them; the real ones go on being answered, with the real
+    reference, not the stranger's y = 3 m."""
+    controller, feeder, executor = controller_and_feeder(ros_context, 'realtime')
+    s = 1_000_000_000
+    try:
+        now = controller.get_clock().now().nanoseconds
+        feeder.ref(now + 100_000 * s, 3.0)
+        feeder.sample(now + 100_000 * s, 0.0, 0.0)
+        assert spin_until(executor, lambda: controller.health()[2]['future_stamped_samples']
+                          == 1 and controller.health()[2]['future_stamped_references'] == 1)
+        feeder.ref(now, 1.0)
+        spin_until(executor, lambda: False, 0.2)
+        feeder.sample(now + s // 100, 0.0, 0.0)  # 10 ms later: within the tolerance
+        assert spin_until(executor, lambda: len(feeder.states) == 1)
+        assert feeder.states[0][1]['y'] == pytest.approx(1.0, abs=1e-12)
+        assert [stamp for stamp, _ in feeder.commands] == [now + s // 100]
+        level, message, _ = controller.health()
+        assert level == DiagnosticStatus.WARN
+        assert '1 future stamped samples' in message and '1 future stamped references' in message
+        assert controller.health(controller.health()[2])[0] == DiagnosticStatus.OK  # news only
+    finally:
+        executor.shutdown()
+        feeder.destroy_node()
+        controller.destroy_node()
+
+
+def test_lockstep_controller_rejects_a_sample_beyond_the_next(ros_context: Any) -> None:
+    """Lockstep: the plant publishes sample k + 1 only after k is answered, so a sample more
+    than two periods past the newest is a stranger's; rejected, it does not make sample 1 look
+    old."""
+    controller, feeder, executor = controller_and_feeder(ros_context, 'lockstep')
+    ms = 1_000_000
+    try:
+        feeder.sample(0, 0.0, 0.0)
+        feeder.ref(0, 0.5)
+        assert spin_until(executor, lambda: len(feeder.commands) == 1)
+        feeder.sample(100_000_000 * ms, 0.0, 0.0)
+        assert spin_until(executor, lambda: controller.future[ENCODER_TOPIC] == 1)
+        feeder.sample(10 * ms, 0.0, 0.0)
+        feeder.ref(10 * ms, 0.5)
+        assert spin_until(executor, lambda: len(feeder.commands) == 2)
+        assert [stamp for stamp, _ in feeder.commands] == [0, 10 * ms]
     finally:
         executor.shutdown()
         feeder.destroy_node()

@@ -261,3 +261,18 @@ def test_domain_claims_exclude_each_other_across_processes(tmp_path: Path) -> No
     assert not set(TEST_DOMAINS) & set(RUN_DOMAINS) and max(RUN_DOMAINS) <= 232
     with pytest.raises(DomainError, match='not within 0..232'):
         claim_domain(range(230, 240), lock_dir=tmp_path)
+
+
+def test_domain_for_run_takes_the_callers_id_or_claims_one() -> None:
+    """``run``, ``bench`` and the soak script take the caller's ``ROS_DOMAIN_ID`` as given
+    (checked), else hold a claimed one: nobody else on this host gets it meanwhile."""
+    from friction_control.commands.domains import BENCH_DOMAINS, domain_for_run
+    assert domain_for_run(BENCH_DOMAINS, {'ROS_DOMAIN_ID': '7'}) == (7, None)
+    with pytest.raises(DomainError, match='outside 0..232'):
+        domain_for_run(BENCH_DOMAINS, {'ROS_DOMAIN_ID': '300'})
+    domain_id, claim = domain_for_run(BENCH_DOMAINS, {})
+    assert claim is not None and domain_id in BENCH_DOMAINS
+    with claim:
+        with pytest.raises(DomainError, match='no free ROS domain id'):
+            claim_domain(range(domain_id, domain_id + 1))
+    claim_domain(range(domain_id, domain_id + 1)).release()  # given back

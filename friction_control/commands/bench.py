@@ -37,7 +37,6 @@ import json
 import os
 import platform
 import pstats
-import random
 import re
 import sys
 import tempfile
@@ -544,7 +543,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> dict[str, Any]:
     parts = set(args.only or ('offline', 'lockstep', 'realtime', 'sweep'))
     log_dir = Path(args.log_dir or tempfile.mkdtemp(prefix='friction_control_bench_'))
-    domain = int(os.environ.get('ROS_DOMAIN_ID', random.randint(201, 230)))
+    # Held until this returns, so no run or test session on this host shares it.
+    from friction_control.commands.domains import BENCH_DOMAINS, domain_for_run
+    domain, _claim = domain_for_run(BENCH_DOMAINS)
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     duration = 10.0 if args.quick else 60.0
     result: dict[str, Any] = {'machine': machine(), 'scenario': args.scenario,

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import fcntl
 import os
+import random
 import tempfile
 from pathlib import Path
 from typing import IO
@@ -20,8 +21,9 @@ MAX_DOMAIN_ID = 232
 TEST_DOMAINS = range(30, 100)
 """The ids the test suite claims (conftest.py)."""
 RUN_DOMAINS = range(100, 201)
-"""The ids ``run`` claims when ``ROS_DOMAIN_ID`` is unset (``bench`` and the soak script use
-201..230)."""
+"""The ids ``run`` claims when ``ROS_DOMAIN_ID`` is unset."""
+BENCH_DOMAINS = range(201, 231)
+"""The ids ``bench`` and the soak script claim when ``ROS_DOMAIN_ID`` is unset."""
 LOCK_DIR = Path(tempfile.gettempdir()) / 'friction_control_domains'
 """Where the lock files live: one directory for every claimant on this host."""
 
@@ -91,3 +93,18 @@ def claim_domain(ids: range, start: int = 0, lock_dir: Path | None = None) -> Do
         return DomainClaim(domain_id, handle)
     raise DomainError(f'no free ROS domain id in {ids.start}..{ids.stop - 1}: every one is '
                       f'locked in {lock_dir} by another run or test session')
+
+
+def domain_for_run(ids: range, environ: dict[str, str] | None = None
+                   ) -> tuple[int, DomainClaim | None]:
+    """The domain a command's nodes use: ``ROS_DOMAIN_ID`` if the caller set one (checked; the
+    caller's to keep apart), else one of ``ids`` claimed from a random place in the range and
+    held until the claim is released. Raises DomainError with the reason.
+
+    :param environ: where ``ROS_DOMAIN_ID`` is looked up; default ``os.environ``.
+    """
+    env = os.environ if environ is None else environ
+    if 'ROS_DOMAIN_ID' in env:
+        return check_domain_id(env['ROS_DOMAIN_ID']), None
+    claim = claim_domain(ids, start=random.randrange(len(ids)))
+    return claim.domain_id, claim

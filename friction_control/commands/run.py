@@ -21,7 +21,6 @@ import importlib.util
 import json
 import math
 import os
-import random
 import shutil
 import signal
 import subprocess
@@ -37,8 +36,7 @@ import numpy as np
 from friction_control.sim.metrics import COLUMNS, compute_metrics, format_metrics
 from friction_control.physics.reference import ReferenceSample
 from friction_control.commands.cli import add_scenario_arguments, load_scenario
-from friction_control.commands.domains import (check_domain_id, claim_domain, DomainError,
-                                               RUN_DOMAINS)
+from friction_control.commands.domains import DomainError, domain_for_run, RUN_DOMAINS
 from friction_control.sim.scenario import Scenario
 from friction_control.sim.simulation import last_sample_index, s_to_ns, write_trajectory_csv
 from friction_control.nodes.timing import loop_placement, pin_process
@@ -392,11 +390,7 @@ def execute(args: argparse.Namespace) -> int:
     # of RUN_DOMAINS locked for the whole run, retries included, so that no other run or test
     # session on this host can take it meanwhile.
     try:
-        if 'ROS_DOMAIN_ID' in os.environ:
-            domain_id, claim = check_domain_id(os.environ['ROS_DOMAIN_ID']), None
-        else:
-            claim = claim_domain(RUN_DOMAINS, start=random.randrange(len(RUN_DOMAINS)))
-            domain_id = claim.domain_id
+        domain_id, claim = domain_for_run(RUN_DOMAINS)
     except DomainError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2

@@ -81,6 +81,12 @@ class ControllerNode(ConfiguredNode):
         """Estimator re-initialisations after a gap in the samples."""
         self.ignored = 0
         self.dropped = 0
+        self.unanswered = 0
+        self.future = {ENCODER_TOPIC: 0, REFERENCE_TOPIC: 0}
+        """Messages rejected per topic for a stamp from the future (:meth:`_from_future`)."""
+        self._newest_ns: int | None = None
+        """Stamp of the newest sample accepted (lockstep's bound on the next one)."""
+        """Realtime samples that came before any reference: never answered (dropped at once)."""
         self._samples: dict[int, tuple[float, float | None, float]] = {}
         self._references: dict[int, ReferenceSample] = {}
         self._latest_reference: tuple[int, ReferenceSample] | None = None
@@ -104,6 +110,14 @@ class ControllerNode(ConfiguredNode):
         self.get_logger().info(f'{values["timing_mode"]} controller: law {self.law}, '
                                f'variant {values["variant"]}, g1 = {values["g1"]}, '
                                f'g2 = {values["g2"]}')
+        # Real-time setup last, on this thread: the one that spins the executor (main_for
+        # builds the node and spins it on the main thread); threads started later, the
+        # executor's own among them, keep normal priority (SCHED_RESET_ON_FORK).
+        from friction_control.nodes.timing import SETUP_MESSAGE, realtime_setup
+        applied = build_or_raise(lambda: realtime_setup(values['realtime_priority'],
+                                                        values['lock_memory']))
+        if applied:
+            self.get_logger().info(f'{SETUP_MESSAGE}{applied} (the executor thread)')
 
     def _build(self, values: dict[str, Any]) -> Any:
         scenario = self.params.scenario()
@@ -137,6 +151,28 @@ class ControllerNode(ConfiguredNode):
     def _stale(self, stamp: int) -> bool:
         return self.last_ns is not None and stamp <= self.last_ns
 
+    def _from_future(self, topic: str, stamp: int) -> bool:
+        """Whether ``stamp`` lies beyond any sample that can exist yet (then count and log it):
+        realtime, later than this node's clock plus ``future_stamp_tolerance_s``; lockstep,
+        more than two periods past the newest sample (the plant publishes sample k + 1 only
+        after k). Accepted, one such stamp would be the newest for good: every real sample or
+        reference after it would look old."""
+        if self.lockstep:
+            if self._newest_ns is None:
+                return False
+            limit = self._newest_ns + 2 * self.period_ns
+        else:
+            limit = (self.get_clock().now().nanoseconds
+                     + s_to_ns(self.params.values['future_stamp_tolerance_s']))
+        if stamp <= limit:
+            return False
+        self.future[topic] += 1
+        self.get_logger().warning(
+            f'rejected {topic} message stamped {(stamp - limit) / 1e9:.3f} s beyond the newest '
+            f'possible ({self.future[topic]} so far): a stamp from the future',
+            throttle_duration_sec=1.0)
+        return True
+
     def _on_encoder(self, msg: JointState) -> None:
         try:
             stamp, x, v, applied = parse_encoder(msg)
@@ -145,6 +181,10 @@ class ControllerNode(ConfiguredNode):
             self.get_logger().warning(f'dropped encoder sample: {exc}',
                                       throttle_duration_sec=1.0)
             return
+        if self._from_future(ENCODER_TOPIC, stamp):
+            return
+        if self._newest_ns is None or stamp > self._newest_ns:
+            self._newest_ns = stamp
         if math.isnan(applied) and not self.lockstep:  # the plant's sample 0 (a new plant's)
             self.plant_start_ns = stamp
         if self._stale(stamp) or stamp in self._samples:
@@ -159,6 +199,8 @@ class ControllerNode(ConfiguredNode):
             stamp, ref = parse_reference(msg)
         except ValueError as exc:
             self.get_logger().warning(f'dropped reference: {exc}', throttle_duration_sec=1.0)
+            return
+        if self._from_future(REFERENCE_TOPIC, stamp):
             return
         if self._latest_reference is None or stamp >= self._latest_reference[0]:
             self._latest_reference = (stamp, ref)
@@ -206,12 +248,16 @@ class ControllerNode(ConfiguredNode):
         """(level, message, figures) for ``/diagnostics``.
 
         WARN while the reference is held for want of updates, or when samples were dropped as
-        malformed or the estimator re-initialised since ``since`` (the last report's figures;
-        None: since the start); else OK.
+        malformed, samples or references rejected for a stamp from the future, or the
+        estimator re-initialised since ``since`` (the last report's figures; None: since the
+        start); else OK.
         """
-        counts = {'dropped_samples': self.dropped, 'estimator_resets': self.resets}
+        counts = {'dropped_samples': self.dropped, 'estimator_resets': self.resets,
+                  'future_stamped_samples': self.future[ENCODER_TOPIC],
+                  'future_stamped_references': self.future[REFERENCE_TOPIC]}
         values: dict[str, Any] = {'law': self.law, 'answered_samples': self.answered,
-                                  'ignored_samples': self.ignored, **counts,
+                                  'ignored_samples': self.ignored,
+                                  'unanswered_samples': self.unanswered, **counts,
                                   'holding_reference': self._holding,
                                   'last_sample_stamp_s': ns_to_s(self.last_ns or 0)}
         problems = grown_counts(counts, since)
@@ -228,6 +274,14 @@ class ControllerNode(ConfiguredNode):
                 del self._samples[stamp]
                 continue
             ref = self._reference_for(stamp)
+            if ref is None and not self.lockstep:
+                # No reference yet (a controller started while the plant runs, before the
+                # reference is matched): an answer given once one comes would be stale at
+                # the plant, and keeping every such sample made each callback walk all of
+                # them, a backlog that starved the reference's own callback for tens of s.
+                del self._samples[stamp]
+                self.unanswered += 1
+                continue
             oracle = self._truths.get(stamp) if self._needs_oracle else None
             if ref is None or (self._needs_oracle and oracle is None):
                 continue

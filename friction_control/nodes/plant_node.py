@@ -117,6 +117,8 @@ class PlantNode(ConfiguredNode):
         self.last_command_ns = 0
         self.dropped_commands = 0
         self.stale_commands = 0
+        self.future_commands = 0
+        """Realtime commands stamped after the newest sample published: they answer none."""
         self.lockstep_timeouts = 0
         self.started = False
         self.done = False
@@ -355,6 +357,13 @@ class PlantNode(ConfiguredNode):
             self._take(tau2, self.sim.t_ns)
             self._next_sample()
         else:
+            if stamp > self._last_stamp:
+                self.future_commands += 1
+                self.get_logger().warning(
+                    f'rejected command stamped {(stamp - self._last_stamp) / 1e9:.3f} s after '
+                    f'the newest sample published: it answers none ({self.future_commands} so '
+                    f'far)', throttle_duration_sec=1.0)
+                return
             now = self._now()
             self._catch_up(now)
             if self.done:
@@ -398,13 +407,15 @@ class PlantNode(ConfiguredNode):
                ) -> tuple[bytes, str, dict[str, Any]]:
         """(level, message, figures) for ``/diagnostics``.
 
-        WARN while the force is zeroed for want of commands, or when commands were dropped,
-        lockstep waits timed out or realtime wake-ups missed (> Delta/2) since ``since`` (the
-        last report's figures; None: since the start); else OK with the state.
+        WARN while the force is zeroed for want of commands, or when commands were dropped
+        (malformed, or stamped after the newest sample), lockstep waits timed out or realtime
+        wake-ups missed (> Delta/2) since ``since`` (the last report's figures; None: since
+        the start); else OK with the state.
         """
         with self._lock:
             counts = {'dropped_commands': self.dropped_commands,
                       'stale_commands': self.stale_commands,
+                      'future_commands': self.future_commands,
                       'lockstep_timeouts': self.lockstep_timeouts,
                       'wakeup_misses': self.wakeups.misses}
             values: dict[str, Any] = {
@@ -416,8 +427,9 @@ class PlantNode(ConfiguredNode):
         if wake['count']:
             values.update({f'wakeup_lateness_{k}_of_period': wake[k]
                            for k in ('mean', 'p99', 'max')})
-        problems = grown_counts({k: counts[k] for k in ('dropped_commands', 'lockstep_timeouts',
-                                                        'wakeup_misses')}, since)
+        problems = grown_counts({k: counts[k] for k in ('dropped_commands', 'future_commands',
+                                                        'lockstep_timeouts', 'wakeup_misses')},
+                                since)
         if values['command_timed_out']:
             problems.insert(0, 'no valid command: force set to zero')
         state = ('done' if self.done else 'stepping' if self.started

@@ -239,6 +239,11 @@ SPECS: dict[str, tuple[ParameterSpec, ...]] = {
            read_only=False),
         _p('max_sample_gap_s', 0.1, 'Re-initialise the estimator when samples are further '
            'apart than this (s)', 1e-4, 1e3, read_only=False),
+        _p('future_stamp_tolerance_s', 0.5, 'Realtime: samples and references stamped later '
+           "than this node's clock plus this are rejected and counted (s): one stamp from the "
+           'future would otherwise become the newest and make every real one look old '
+           '(lockstep: later than two periods past the newest sample)', 0.0, 1e3,
+           read_only=False),
         _p('estimator', 'force_balance', 'Disturbance estimator of the force_balance law: '
            "force_balance (the paper's, eq. 10, with balance and variant); eso (extended "
            'state observer on position, poles at -eso.bandwidth_rad_s); dob (balance plus '
