@@ -176,7 +176,7 @@ def test_integers_are_taken_for_doubles_while_running(ros_context: Any,
         assert node.get_parameter('g1').type_ == Parameter.Type.DOUBLE
         assert node.controller.gains == TrackingGains(3.0, 1.0)
         for name, value, word in (('g1', 'abc', 'type'), ('g1', True, 'type'),
-                                  ('g1', 2_000_000, 'range'), ('g1', 0, 'Hurwitz'),
+                                  ('g1', 2_000_000, 'range'), ('g1', 0, 'range'),
                                   ('mass_kg', 2, 'read-only')):
             result = set_one(name, value)
             assert not result.successful and word in result.reason, (name, value, result)
@@ -228,7 +228,7 @@ def test_help_prints_usage_without_starting_ros(monkeypatch: pytest.MonkeyPatch,
     for spec in (s for section in sections for s in SPECS[section]):
         assert f'  {spec.name}: ' in text, spec.name
     if name == 'controller':
-        assert '  g1: double = 2.0, in [-inf, 1e+06], live\n' in text, text
+        assert '  g1: double = 2.0, in [0.001, 1e+06], live\n' in text, text
 
 
 def test_help_only_before_ros_args() -> None:

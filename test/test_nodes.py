@@ -143,8 +143,9 @@ def test_parameters_are_declared_from_the_table(ros_context: Any, node_class: ty
 def test_invalid_parameter_changes_are_rejected_with_a_reason(ros_context: Any) -> None:
     node = ControllerNode(context=ros_context)
     try:
-        for name, value, words in (('g1', 0.0, ('g1', 'Hurwitz')),
-                                   ('g2', -1.0, ('g2', 'Hurwitz')),
+        for name, value, words in (('g1', 0.0, ('g1', 'out of range', '0.001')),
+                                   ('g2', -1.0, ('g2', 'out of range')),
+                                   ('g2', 5e-324, ('g2', 'out of range', '1e-06')),
                                    ('g1', 'fast', ('type',)),
                                    ('mass_kg', 2.0, ('read-only',)),
                                    ('law', 'pd', ('read-only',)),
@@ -157,6 +158,29 @@ def test_invalid_parameter_changes_are_rejected_with_a_reason(ros_context: Any) 
                                                                         value=4.0)])
         assert all(r.successful for r in ok)
         assert node.controller.gains.g1 == 3.0 and node.controller.force_limit == 4.0
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.parametrize('node_class', [PlantNode, ControllerNode, ReferenceNode])
+def test_use_sim_time_is_refused_where_it_would_stop_a_realtime_node(
+        ros_context: Any, node_class: type) -> None:
+    """A realtime node runs on the wall clock: ``use_sim_time`` true, at start or set live, is
+    refused with the reason (it would wait for a /clock nobody publishes); lockstep takes it."""
+    realtime = [Parameter('timing_mode', value='realtime')]
+    with pytest.raises(ConfigurationError, match='realtime node runs on the wall clock'):
+        node_class(context=ros_context,
+                   parameter_overrides=realtime + [Parameter('use_sim_time', value=True)])
+    node = node_class(context=ros_context, parameter_overrides=realtime)
+    try:
+        result = node.set_parameters([Parameter('use_sim_time', value=True)])[0]
+        assert not result.successful and 'wall clock' in result.reason, result.reason
+        assert node.get_parameter('use_sim_time').value is False
+    finally:
+        node.destroy_node()
+    node = node_class(context=ros_context)  # lockstep
+    try:
+        assert node.set_parameters([Parameter('use_sim_time', value=True)])[0].successful
     finally:
         node.destroy_node()
 

@@ -167,8 +167,9 @@ def test_paper_file_round_trips():
     ('/**', 'sample_period_s', 0.0, r'sample_period_s: must be >= '),
     ('/**', 'mass_kg', float('nan'), r'mass_kg: must be finite'),
     # unstable gains
-    ('controller', 'g1', -2.0, r'controller\.g1 must be finite and > 0 .*Hurwitz'),
-    ('controller', 'g2', 0.0, r'controller\.g2 must be finite and > 0 .*Hurwitz'),
+    ('controller', 'g1', -2.0, r'controller\.ros__parameters\.g1: must be >= 0\.001'),
+    ('controller', 'g2', 0.0, r'controller\.ros__parameters\.g2: must be >= 1e-06'),
+    ('controller', 'g2', 5e-324, r'controller\.ros__parameters\.g2: must be >= 1e-06'),
 ])
 def test_bad_single_values_name_the_key(tmp_path, section, key, value, match):
     """A wrong key, type or range fails with a ScenarioError naming the key and the file."""

@@ -22,7 +22,7 @@ from rclpy.parameter import Parameter
 from friction_control.interface import DIAGNOSTICS_TOPIC
 from friction_control.nodes.messages import diagnostics_msg
 from friction_control.nodes.node_parameters import (ConfigurationError, NodeParameters,
-                                                    warn_unknown_overrides)
+                                                    sim_time_refusal, warn_unknown_overrides)
 from friction_control.nodes.process import QuietStopNode
 from friction_control.nodes.qos import QOS
 from friction_control.nodes.timing import pin_process
@@ -92,6 +92,10 @@ class ConfiguredNode(QuietStopNode):
             self.params = NodeParameters(self, ('shared', self.default_name),
                                          check=self._check, apply=self._apply)
             warn_unknown_overrides(self)
+            if self.get_parameter('use_sim_time').value:
+                refusal = sim_time_refusal(self.params.values)
+                if refusal is not None:
+                    raise ConfigurationError(refusal)
             self.cpus = apply_cpu_affinity(self, self.params.values['cpu_affinity'])
             self._configure()
         except ConfigurationError:

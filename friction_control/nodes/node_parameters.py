@@ -257,6 +257,9 @@ class NodeParameters:
 
     def _on_set(self, parameters: list[Parameter]) -> SetParametersResult:
         candidate, reason = self._candidate(parameters)
+        if reason is None and any(p.name == 'use_sim_time' and p.value is True
+                                  for p in parameters):
+            reason = sim_time_refusal(candidate)
         if reason is None and self._check is not None:
             try:
                 reason = self._check(candidate)
@@ -272,6 +275,20 @@ class NodeParameters:
         self.values.update({n: candidate[n] for n in changed})
         if changed and self._apply is not None:
             self._apply(changed)
+
+
+def sim_time_refusal(values: Mapping[str, Any]) -> str | None:
+    """Why ``use_sim_time`` may not be true for a node with these values, or None.
+
+    A realtime node samples, stamps and times out on the wall clock; under sim time its
+    clock would follow ``/clock``, which nobody publishes in realtime, and it would stop (a
+    realtime plant's ``/encoder`` ended silently). Lockstep nodes and the recorder may.
+    """
+    if values.get('timing_mode') == 'realtime':
+        return ('use_sim_time: a realtime node runs on the wall clock; under sim time it would '
+                'wait for a /clock that nobody publishes in realtime (set timing_mode to '
+                'lockstep for sim time)')
+    return None
 
 
 def _reason(exc: Exception) -> str:

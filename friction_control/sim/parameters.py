@@ -228,10 +228,11 @@ SPECS: dict[str, tuple[ParameterSpec, ...]] = {
            'mean over the interval (removes the half-sample lag of the zero-order hold)'),
         # No lower bound in the descriptor: g <= 0 is rejected by the core's stability check,
         # whose message says why (rclpy's range check would only say "out of range").
-        _p('g1', 2.0, 'Tracking gain g1 (1/s); must be > 0: the error dynamics '
-           's^2 + g1 s + g2 are stable only for g1, g2 > 0', None, 1e6, read_only=False),
-        _p('g2', 1.0, 'Tracking gain g2 (1/s^2); must be > 0 (see g1)', None, 1e9,
-           read_only=False),
+        _p('g1', 2.0, 'Tracking gain g1 (1/s), at least 1e-3: the error dynamics '
+           's^2 + g1 s + g2 are stable only for g1, g2 > 0, and below 1e-3 the error would '
+           'decay over hours, no feedback in practice', 1e-3, 1e6, read_only=False),
+        _p('g2', 1.0, 'Tracking gain g2 (1/s^2), at least 1e-6 (see g1: g2 = 1e-6 pulls a '
+           'position error back with a 1000 s natural period)', 1e-6, 1e9, read_only=False),
         _p('force_limit_n', 0.0, 'Saturation of the commanded force (N); 0 for none',
            0.0, 1e9, read_only=False),
         _p('reference_timeout_s', 0.5, 'Realtime: hold the last reference with zero velocity '
