@@ -1047,6 +1047,22 @@ def test_sigint_while_writing_loses_no_recorded_message(tmp_path, domain_id):
         assert 'Exception in' not in log and 'Traceback' not in log, log[-3000:]
         wrote = re.search(r'wrote (\d+) messages', log)
         assert wrote, log[-3000:]
-        encoder = read_with_mcap(path)['/encoder']
-        assert len(encoder) == int(wrote.group(1)) > 0, (len(encoder), wrote.group(0))
-        assert [joint_state_index(m[3]) for m in encoder] == list(range(len(encoder)))
+        encoder = [joint_state_index(m[3]) for m in read_with_mcap(path)['/encoder']]
+        assert encoder == list(range(len(encoder))), 'a gap: messages lost in the middle'
+        assert first <= len(encoder) <= published == total, (len(encoder), published)
+        assert len(encoder) == int(wrote.group(1)), (len(encoder), wrote.group(0))
+
+
+def test_a_bag_directory_is_never_written_among_other_files(tmp_path: Path) -> None:
+    """As rosbag2 refuses an existing output folder: a bag directory that holds anything is
+    refused (naming it) and left as it was; an empty one, or a new path, is taken."""
+    users = tmp_path / 'mine'
+    users.mkdir()
+    (users / 'notes.txt').write_text('keep me')
+    with pytest.raises(FileExistsError, match='exists and is not empty'):
+        BagWriter(users)
+    assert [p.name for p in users.iterdir()] == ['notes.txt']
+    empty = tmp_path / 'empty'
+    empty.mkdir()
+    BagWriter(empty).close()
+    assert sorted(p.name for p in empty.iterdir()) == ['empty_0.mcap', 'metadata.yaml']

@@ -276,3 +276,36 @@ def test_domain_for_run_takes_the_callers_id_or_claims_one() -> None:
         with pytest.raises(DomainError, match='no free ROS domain id'):
             claim_domain(range(domain_id, domain_id + 1))
     claim_domain(range(domain_id, domain_id + 1)).release()  # given back
+
+
+@pytest.mark.parametrize('kind', ['file', 'directory'])
+def test_out_never_writes_over_or_among_existing_files(kind: str, tmp_path: Path,
+                                                       node_env: dict[str, str]) -> None:
+    """``--out`` naming an existing file or a non-empty directory is refused before any node
+    starts (exit 2, naming it), and the user's files are left as they were."""
+    users = tmp_path / 'mine.txt'
+    users.write_text('keep me')
+    out = users if kind == 'file' else tmp_path
+    proc = run([str(scenario_path('paper_fig3_full_state')), '--duration', '0.2', '--out',
+                str(out)], node_env)
+    assert proc.returncode == 2, proc.stderr
+    assert f'--out {out}:' in proc.stderr and 'node logs' not in proc.stderr, proc.stderr
+    assert users.read_text() == 'keep me' and sorted(tmp_path.iterdir()) == [users]
+
+
+def test_a_retry_removes_only_what_the_recorder_wrote(tmp_path: Path) -> None:
+    """Between attempts the bag's files go; the (empty) directory the user gave stays, and a
+    bare file goes (``output_refusal`` made sure nothing else was there)."""
+    from friction_control.commands.run import output_refusal, remove_output
+    bag = tmp_path / 'bag'
+    bag.mkdir()
+    assert output_refusal(str(bag)) is None  # empty: taken
+    (bag / 'bag_0.mcap').write_bytes(b'x')
+    (bag / 'metadata.yaml').write_text('y')
+    assert 'not empty' in output_refusal(str(bag))
+    remove_output(str(bag))
+    assert bag.is_dir() and not any(bag.iterdir())
+    bare = tmp_path / 'run.mcap'
+    bare.write_bytes(b'x')
+    remove_output(str(bare))
+    assert not bare.exists() and sorted(tmp_path.iterdir()) == [bag]

@@ -385,6 +385,10 @@ def execute(args: argparse.Namespace) -> int:
         print('error: --out needs the recorder node (friction_control.nodes.recorder_node), '
               'which is not installed', file=sys.stderr)
         return 2
+    refusal = output_refusal(args.out)
+    if refusal is not None:
+        print(f'error: {refusal}', file=sys.stderr)
+        return 2
     mode = args.mode or scenario.values['shared']['timing_mode']
     # ROS_DOMAIN_ID set: the caller's domain (a test's is locked by its session). Unset: one
     # of RUN_DOMAINS locked for the whole run, retries included, so that no other run or test
@@ -481,13 +485,35 @@ def run_in_domain(args: argparse.Namespace, scenario: Scenario, mode: str, durat
     return 0
 
 
+def output_refusal(out: str | None) -> str | None:
+    """Why ``--out`` cannot be written, or None: an existing file or non-empty directory is
+    never written over or among (rosbag2 refuses an existing output folder too), so that
+    :func:`remove_output` only ever removes what this run's recorder wrote."""
+    if not out:
+        return None
+    path = Path(out)
+    if path.is_dir():
+        if any(path.iterdir()):
+            return f'--out {out}: a directory that is not empty; give a new path'
+        return None
+    if path.exists() or path.is_symlink():
+        return f'--out {out}: exists; nothing is overwritten, give a new path'
+    return None
+
+
 def remove_output(out: str | None) -> None:
-    """Delete what a failed attempt's recorder wrote, so the next attempt starts clean."""
+    """Delete what a failed attempt's recorder wrote, so the next attempt starts clean: the
+    bare file, or a bag directory's files (the directory stays, empty, for the next attempt).
+    :func:`output_refusal` saw to it before the run that nothing else is at ``out``."""
     if not out:
         return
     path = Path(out)
     if path.is_dir():
-        shutil.rmtree(path)
+        for child in path.iterdir():
+            if child.is_dir() and not child.is_symlink():
+                shutil.rmtree(child)
+            else:
+                child.unlink()
     elif path.exists():
         path.unlink()
 

@@ -199,6 +199,12 @@ class BagWriter:
             for existing in (self._mcap_path, self._metadata_path):
                 if existing is not None and existing.exists():
                     raise FileExistsError(f'{existing} exists')
+            directory = self._bag_directory
+            if directory is not None and directory.is_dir() and any(directory.iterdir()):
+                # As rosbag2 refuses an existing output folder: a bag is never written among
+                # other files, and whoever removes a bag directory removes only a bag.
+                raise FileExistsError(f'{directory} exists and is not empty: a bag directory '
+                                      f'must be new or empty')
         self._mcap_path.parent.mkdir(parents=True, exist_ok=True)
         self._compression = compression
         self._definitions = definitions or MessageDefinitionSource()
