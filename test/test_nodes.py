@@ -412,6 +412,54 @@ def test_realtime_plant_rejects_commands_stamped_after_its_newest_sample(
         plant.destroy_node()
 
 
+@pytest.mark.parametrize('second', [2.0, 1.0])
+def test_conflicting_commands_hold_the_force_at_zero(ros_context: Any, second: float) -> None:
+    """Every sample answered twice, 1 N and then ``second``: two sources with different forces
+    are a conflict (the force is held at zero, counted, ERROR), a repeated identical command
+    is not (1 N applied throughout)."""
+    def answer(k: int) -> list[JointState] | None:
+        return [command([1.0]), command([second])]
+
+    plant, fake, executor = plant_with_fake(ros_context, answer, duration=0.3)
+    try:
+        assert spin_until(executor, lambda: plant.done and len(fake.truth) == 31)
+        applied = [fake.truth[k]['applied_force'] for k in range(31)]
+        level, message, values = plant.health()
+        if second == 1.0:
+            assert applied[1:] == [1.0] * 30 and plant.conflicting_commands == 0
+            assert level == DiagnosticStatus.OK, message
+        else:
+            # Sample 0's 1 N is taken before its 2 N arrives; from then on the force is held.
+            assert applied[2:] == [0.0] * 29, applied
+            assert plant.conflicting_commands >= 29
+            assert level == DiagnosticStatus.ERROR and 'conflicting commands' in message
+            assert values['conflicting_commands'] == plant.conflicting_commands
+    finally:
+        executor.shutdown()
+        fake.destroy_node()
+        plant.destroy_node()
+
+
+def test_a_second_publisher_on_the_command_topic_is_named(ros_context: Any) -> None:
+    """Two publishers on /force_command: the plant names both (from the graph) within about a
+    second, in :attr:`source_conflicts` (ERROR in its diagnostics), and forgets it once one
+    is left."""
+    plant, fake, executor = plant_with_fake(ros_context, lambda k: None, duration=100.0)
+    stranger = Node('stranger', context=ros_context)
+    rogue = stranger.create_publisher(JointState, COMMAND_TOPIC, QOS)
+    executor.add_node(stranger)
+    try:
+        assert spin_until(executor, lambda: COMMAND_TOPIC in plant.source_conflicts)
+        assert plant.source_conflicts[COMMAND_TOPIC] == ['/fake_controller', '/stranger']
+        stranger.destroy_publisher(rogue)
+        assert spin_until(executor, lambda: not plant.source_conflicts)
+    finally:
+        executor.shutdown()
+        stranger.destroy_node()
+        fake.destroy_node()
+        plant.destroy_node()
+
+
 # -- controller: buffering by stamp ------------------------------------------------------------
 class Feeder(Node):
     """Publishes encoder samples and references to a controller and records its answers."""
@@ -466,7 +514,7 @@ def test_lockstep_controller_waits_for_the_reference_and_ignores_old_stamps(
         assert feeder.commands[0][0] == 10 * ms
         # PD: tau2 = m (-g1 v - g2 (x - y)) + alpha x = -(0.1 - 0.5) + 0.1 = 0.5
         assert feeder.commands[0][1] == pytest.approx(0.5, abs=1e-12)
-        feeder.sample(10 * ms, 0.2, 0.0)  # duplicate stamp
+        feeder.sample(10 * ms, 0.1, 0.0)  # a duplicate (another x: a conflict, tested below)
         feeder.sample(5 * ms, 0.2, 0.0)   # older than the last answered
         feeder.sample(20 * ms, 0.2, 0.0)  # its reference is already buffered
         assert spin_until(executor, lambda: len(feeder.commands) == 2)
@@ -554,6 +602,33 @@ def test_realtime_controller_rejects_stamps_from_the_future(ros_context: Any) ->
         assert level == DiagnosticStatus.WARN
         assert '1 future stamped samples' in message and '1 future stamped references' in message
         assert controller.health(controller.health()[2])[0] == DiagnosticStatus.OK  # news only
+    finally:
+        executor.shutdown()
+        feeder.destroy_node()
+        controller.destroy_node()
+
+
+def test_two_different_samples_of_one_stamp_stop_the_answers(ros_context: Any) -> None:
+    """Two plants on /encoder: a second, different sample with an answered stamp is counted,
+    and no sample is answered for CONFLICT_HOLD_S (ERROR); a plain duplicate, as a lossy
+    relay makes, is only ignored."""
+    controller, feeder, executor = controller_and_feeder(ros_context, 'lockstep')
+    ms = 1_000_000
+    try:
+        feeder.ref(0, 0.0)
+        feeder.ref(10 * ms, 0.0)
+        feeder.sample(0, 0.0, 0.0)
+        assert spin_until(executor, lambda: len(feeder.commands) == 1)
+        feeder.sample(0, 0.0, 0.0)  # duplicate
+        assert spin_until(executor, lambda: controller.ignored == 1)
+        assert controller.conflicting == 0
+        feeder.sample(0, 0.5, 0.0)  # another stage's sample 0
+        assert spin_until(executor, lambda: controller.conflicting == 1)
+        feeder.sample(10 * ms, 0.0, 0.0)
+        spin_until(executor, lambda: False, 0.3)
+        assert len(feeder.commands) == 1, 'answered during the conflict'
+        level, message, _ = controller.health()
+        assert level == DiagnosticStatus.ERROR and 'conflicting samples' in message
     finally:
         executor.shutdown()
         feeder.destroy_node()

@@ -40,6 +40,7 @@ def run_against_simulate(path: Path, duration: float, args: list[str], env: dict
     metrics = json.loads(proc.stdout)
     assert metrics['attempts'] == 1 and metrics['missed_starts'] == [], proc.stderr
     assert metrics['domain_id'] == int(env['ROS_DOMAIN_ID'])
+    assert metrics['lockstep_timeouts'] == 0, proc.stderr
     want = simulate(Scenario.from_file(path), duration=duration)
     assert metrics['samples_received'] == len(want['t']) and metrics['unanswered_samples'] == 0
     for key, value in compute_metrics(want).items():
@@ -309,3 +310,71 @@ def test_a_retry_removes_only_what_the_recorder_wrote(tmp_path: Path) -> None:
     bare.write_bytes(b'x')
     remove_output(str(bare))
     assert not bare.exists() and sorted(tmp_path.iterdir()) == [bag]
+
+
+def test_a_second_pipeline_on_the_same_domain_is_refused(tmp_path: Path,
+                                                         node_env: dict[str, str]) -> None:
+    """Two ``run`` commands with one exported ROS_DOMAIN_ID: the second hears the first's
+    publishers before it starts a node and exits 1 naming them; the first is not disturbed
+    and reports its own results."""
+    path = str(scenario_path('paper_fig3_full_state'))
+    first = subprocess.Popen(
+        [sys.executable, '-m', 'friction_control', 'run', path, '--mode', 'realtime',
+         '--duration', '8', '--json', '--log-dir', str(tmp_path / 'first')],
+        env=node_env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        plant_log = tmp_path / 'first' / 'plant.log'
+        deadline = time.monotonic() + 60.0
+        while not (plant_log.exists() and 'stepping' in plant_log.read_text(errors='replace')):
+            assert first.poll() is None and time.monotonic() < deadline, 'first never stepped'
+            time.sleep(0.1)
+        second = run([path, '--mode', 'realtime', '--duration', '8', '--log-dir',
+                      str(tmp_path / 'second')], node_env)
+        assert second.returncode == 1, second.stderr
+        assert f'ROS domain {node_env["ROS_DOMAIN_ID"]}: ' in second.stderr, second.stderr
+        assert 'another pipeline or a stranger shares this domain' in second.stderr
+        assert not (tmp_path / 'second' / 'plant.log').exists(), 'the second started nodes'
+        out, err = first.communicate(timeout=RUN_TIMEOUT_S)
+    finally:
+        if first.poll() is None:
+            first.kill()
+    assert first.returncode == 0, err
+    metrics = json.loads(out)
+    assert metrics['unanswered_samples'] == 0 and metrics['samples_received'] == 801
+
+
+def test_lockstep_timeouts_fail_the_run_unless_allowed(tmp_path: Path,
+                                                       node_env: dict[str, str]) -> None:
+    """A lockstep run whose plant timed out waiting for a command does not reproduce
+    simulate: it says so and exits 1 (0 with --allow-timeouts), its metrics count them. A
+    1 ms lockstep_timeout_s makes timeouts likely, not certain: each run is checked against
+    the count it reports."""
+    import yaml
+    values = yaml.safe_load(scenario_path('paper_fig3_full_state').read_text())
+    values['plant']['ros__parameters']['lockstep_timeout_s'] = 0.001
+    path = tmp_path / 'impatient.yaml'
+    path.write_text(yaml.safe_dump(values))
+    for extra in ([], ['--allow-timeouts']):
+        proc = run([str(path), '--duration', '2', '--json', *extra], node_env)
+        timeouts = json.loads(proc.stdout)['lockstep_timeouts']
+        assert isinstance(timeouts, int), proc.stderr
+        if timeouts and not extra:
+            assert proc.returncode == 1, proc.stderr
+            assert f'timed out {timeouts} times' in proc.stderr
+            assert 'does not reproduce simulate' in proc.stderr
+        else:
+            assert proc.returncode == 0, proc.stderr
+
+
+def test_the_plants_lockstep_timeouts_are_read_from_its_done_line(tmp_path: Path) -> None:
+    from friction_control.commands.run import lockstep_timeouts, NodeProcess
+    from friction_control.nodes.plant_node import DONE_MESSAGE
+    log_path = tmp_path / 'plant.log'
+    log_path.write_text(f'[INFO] [1.0] [plant]: {DONE_MESSAGE}101 samples to t = 1 s in 0.2 s '
+                        'wall (500.0 samples/s); 0 malformed commands dropped, 17 lockstep '
+                        'timeouts\n')
+    with open(log_path, 'ab') as log:
+        process = NodeProcess('plant', None, log_path, log)
+        assert lockstep_timeouts(process) == 17
+        log_path.write_text('[INFO] [1.0] [plant]: peers matched: stepping\n')
+        assert lockstep_timeouts(process) is None

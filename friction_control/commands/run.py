@@ -21,6 +21,7 @@ import importlib.util
 import json
 import math
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -35,6 +36,8 @@ import numpy as np
 
 from friction_control.sim.metrics import COLUMNS, compute_metrics, format_metrics
 from friction_control.physics.reference import ReferenceSample
+from friction_control.interface import (CLOCK_TOPIC, COMMAND_TOPIC, CONTROLLER_STATE_TOPIC,
+                                        ENCODER_TOPIC, GROUND_TRUTH_TOPIC, REFERENCE_TOPIC)
 from friction_control.commands.cli import add_scenario_arguments, load_scenario
 from friction_control.commands.domains import DomainError, domain_for_run, RUN_DOMAINS
 from friction_control.sim.scenario import Scenario
@@ -229,6 +232,12 @@ class NodeProcess:
 
 BOOKKEEPING_PERIOD_S = 0.02
 """How often ``run`` decodes what its collector took and checks the nodes (s)."""
+SOURCE_TOPICS = (ENCODER_TOPIC, GROUND_TRUTH_TOPIC, CLOCK_TOPIC, REFERENCE_TOPIC, COMMAND_TOPIC,
+                 CONTROLLER_STATE_TOPIC)
+"""The run's topics, each published by one of its nodes alone."""
+FOREIGN_SETTLE_S = 1.0
+"""How long ``run``'s collector listens before it starts the nodes, to hear whoever already
+publishes the run's topics on the domain (s): SPDP's first announcements come within it."""
 
 
 def run_overrides(name: str, mode: str, duration: float, *, recorders: int = 0,
@@ -326,6 +335,33 @@ class MissedStart(RunError):
 _stepping_seen: dict[int, float] = {}
 
 
+def check_sources(collector: Any, domain_id: int, allowed: int) -> None:
+    """RunError if a topic of the run has more than ``allowed`` publishers (0 before the
+    nodes start, then 1): a stranger or another pipeline on the domain, named from the graph."""
+    from friction_control.nodes.configured_node import brief_names
+    for topic in SOURCE_TOPICS:
+        infos = collector.get_publishers_info_by_topic(topic)
+        if len(infos) > allowed:
+            names = sorted(f'{i.node_namespace.rstrip("/")}/{i.node_name}' for i in infos)
+            raise RunError(
+                f'ROS domain {domain_id}: {len(infos)} publishers on {topic} '
+                f'({brief_names(names)}), {"none" if allowed == 0 else "one"} expected: '
+                f'another pipeline or a stranger shares this domain and would mix its '
+                f'samples and commands with those of this run; stop it or unset/change '
+                f'ROS_DOMAIN_ID')
+
+
+def lockstep_timeouts(plant: NodeProcess) -> int | None:
+    """The plant's lockstep timeouts as its done line gives them (None: no such line)."""
+    from friction_control.nodes.plant_node import DONE_MESSAGE
+    try:  # (read once the process is gone: its log is closed and complete)
+        text = plant.log_path.read_text(errors='replace')
+    except OSError:
+        return None
+    found = re.search(re.escape(DONE_MESSAGE) + r'.*?(\d+) lockstep timeouts', text)
+    return None if found is None else int(found.group(1))
+
+
 def plant_done(plant: NodeProcess) -> bool:
     """Whether the plant's log says it has done its duration."""
     from friction_control.nodes.plant_node import DONE_MESSAGE
@@ -366,6 +402,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--log-dir', default=None,
                         help='directory for the node logs; default <out>.logs or a temporary '
                         'directory')
+    parser.add_argument('--allow-timeouts', action='store_true',
+                        help='exit 0 even if the lockstep plant timed out waiting for a '
+                        'command (the run then no longer reproduces simulate; by default '
+                        'such a run exits 1 after its metrics)')
 
 
 def recorder_available() -> bool:
@@ -476,12 +516,22 @@ def run_in_domain(args: argparse.Namespace, scenario: Scenario, mode: str, durat
                     'domain_id': domain_id, 'log_dir': str(log_dir), 'attempts': attempt,
                     'missed_starts': missed_starts,
                     'wall_time_s': elapsed, 'exit_codes': exits.codes,
+                    'lockstep_timeouts': exits.lockstep_timeouts,
                     'stopped_by_signal': exits.signalled})
     if args.out:
         metrics['output'] = args.out
     if args.trajectory:
         write_trajectory_csv(columns, args.trajectory)
     print(json.dumps(metrics, indent=2) if args.json else format_metrics(metrics))
+    if mode == 'lockstep' and exits.lockstep_timeouts:
+        # A lockstep plant that stepped on without an answer integrated a stale force: the
+        # run no longer reproduces simulate, whatever its metrics look like.
+        print(f'{"warning" if args.allow_timeouts else "error"}: the plant timed out '
+              f'{exits.lockstep_timeouts} times waiting for a command (lockstep_timeout_s): '
+              f'this run does not reproduce simulate (see {log_dir}/plant.log)'
+              + ('' if args.allow_timeouts else '; --allow-timeouts to accept it'),
+              file=sys.stderr)
+        return 0 if args.allow_timeouts else 1
     return 0
 
 
@@ -525,6 +575,8 @@ class NodeExits:
     codes: dict[str, int] = field(default_factory=dict)
     signalled: list[str] = field(default_factory=list)
     """Nodes that had not exited by themselves and were stopped with SIGINT (or harder)."""
+    lockstep_timeouts: int | None = None
+    """The plant's lockstep timeouts (its done line; None: not found)."""
 
 
 def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: float,
@@ -608,6 +660,10 @@ def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: fl
             while time.monotonic() < until:
                 executor.spin_once(timeout_sec=min(BOOKKEEPING_PERIOD_S, seconds))
 
+        # Nobody else may publish the run's topics: another pipeline on this domain (the
+        # same exported ROS_DOMAIN_ID) would mix its samples and commands with this one's.
+        spin_for(FOREIGN_SETTLE_S)
+        check_sources(collector, domain_id, 0)
         # The plant starts stepping as soon as it sees its peers: start it only once this
         # collector hears the others, so that nothing they publish is missed.
         begin = time.monotonic()
@@ -640,6 +696,7 @@ def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: fl
             collector.decode()
             now = time.monotonic()
             check_alive()
+            check_sources(collector, domain_id, 1)
             if len(rec.truth) != seen:
                 seen, last_progress = len(rec.truth), now
             if seen == 0 and plant_stepping_since(processes[-1], now) > UNSEEN_START_S:
@@ -698,6 +755,8 @@ def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: fl
         print(f'warning: {", ".join(exits.signalled)} did not exit by themselves within '
               f'{exit_wait_s:g} s after the run and were stopped with SIGINT; see {log_dir}',
               file=sys.stderr)
+    exits.lockstep_timeouts = next(
+        (lockstep_timeouts(p) for p in processes if p.name == 'plant'), None)
     unanswered = sum(1 for s in rec.truth if s not in rec.command)
     if len(rec.truth) < n + 1:
         print(f'warning: received {len(rec.truth)} of {n + 1} plant samples', file=sys.stderr)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import time
 from typing import Any, Callable, Mapping, Sequence
 
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockType
 from rclpy.context import Context
 from rclpy.duration import Duration
@@ -47,6 +47,11 @@ END_MESSAGE = 'run over: '
 """Starts the line a node logs when its part of the run is over."""
 PARAMETER_EVENTS_TOPIC = '/parameter_events'
 """rclpy's own publisher on every node, not part of the run's data."""
+SOURCE_CHECK_PERIOD_S = 1.0
+"""How often a node counts the publishers of the topics it takes orders or samples from
+(:meth:`ConfiguredNode.watch_sources`; steady time, s)."""
+MAX_LOGGED_NAMES = 5
+"""Most node names one log line or diagnostics message lists."""
 
 
 class ConfiguredNode(QuietStopNode):
@@ -88,6 +93,8 @@ class ConfiguredNode(QuietStopNode):
         self._end_began = 0.0
         self._source_missing_since: float | None = None
         self._final_report: Callable[[], None] | None = None
+        self.source_conflicts: dict[str, list[str]] = {}
+        """Topics of :meth:`watch_sources` with more than one publisher: their nodes."""
         try:
             self.params = NodeParameters(self, ('shared', self.default_name),
                                          check=self._check, apply=self._apply)
@@ -124,6 +131,32 @@ class ConfiguredNode(QuietStopNode):
         if self._source_missing_since is None:
             self._source_missing_since = now
         return now - self._source_missing_since >= SOURCE_GONE_S
+
+    def watch_sources(self, topics: Sequence[str]) -> None:
+        """Count the publishers of ``topics`` (each should have one: the plant's samples, the
+        controller's commands, ...) every :data:`SOURCE_CHECK_PERIOD_S`; more than one is a
+        stranger on the domain or a second pipeline: logged as an error naming the nodes (from
+        the graph), raised to ERROR in ``/diagnostics`` while it lasts (:attr:`source_conflicts`),
+        and logged again once one source remains. What a node does meanwhile is its policy
+        (e.g. the plant's hold on conflicting commands)."""
+        def check() -> None:
+            for topic in topics:
+                infos = self.get_publishers_info_by_topic(topic)
+                if len(infos) > 1:
+                    names = sorted(f'{i.node_namespace.rstrip("/")}/{i.node_name}'
+                                   for i in infos)
+                    if self.source_conflicts.get(topic) != names:
+                        self.get_logger().error(
+                            f'{len(names)} publishers on {topic}, expected one: '
+                            f'{brief_names(names)}; another controller, plant or pipeline '
+                            f'on this ROS domain?')
+                    self.source_conflicts[topic] = names
+                elif topic in self.source_conflicts:
+                    del self.source_conflicts[topic]
+                    self.get_logger().info(f'one publisher on {topic} again')
+
+        self.create_timer(SOURCE_CHECK_PERIOD_S, check,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     @property
     def exiting(self) -> bool:
@@ -185,6 +218,11 @@ class ConfiguredNode(QuietStopNode):
         def report() -> None:
             nonlocal last
             level, message, last = self.health(last)
+            if self.source_conflicts:
+                level = DiagnosticStatus.ERROR
+                message = '; '.join(
+                    [f'{len(names)} publishers on {topic}: {brief_names(names)}'
+                     for topic, names in sorted(self.source_conflicts.items())] + [message])
             publisher.publish(diagnostics_msg(self.get_clock().now().nanoseconds,
                                               f'{self.get_name()}: {title}', level, message,
                                               last))
@@ -196,6 +234,13 @@ class ConfiguredNode(QuietStopNode):
         self._final_report = report
         self.create_timer(DIAGNOSTICS_PERIOD_S, periodic,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
+def brief_names(names: Sequence[str]) -> str:
+    """At most :data:`MAX_LOGGED_NAMES` of ``names``, comma-separated, and how many more."""
+    shown = ', '.join(names[:MAX_LOGGED_NAMES])
+    more = len(names) - MAX_LOGGED_NAMES
+    return shown + (f' and {more} more' if more > 0 else '')
 
 
 def apply_cpu_affinity(node: Node, cpus: Sequence[int]) -> list[int]:

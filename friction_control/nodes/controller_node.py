@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 from typing import Any, Mapping
 
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -49,6 +50,8 @@ from friction_control.nodes.qos import QOS, SUBSCRIPTION_QOS
 
 MAX_BUFFERED = 10_000
 """Most samples, references or ground truths held while waiting for their partners."""
+CONFLICT_HOLD_S = 1.0
+"""How long after the last conflicting sample none is answered (steady, s)."""
 
 
 class ControllerNode(ConfiguredNode):
@@ -85,6 +88,11 @@ class ControllerNode(ConfiguredNode):
         self.future = {ENCODER_TOPIC: 0, REFERENCE_TOPIC: 0}
         """Messages rejected per topic for a stamp from the future (:meth:`_from_future`)."""
         self._newest_ns: int | None = None
+        self.conflicting = 0
+        """Samples whose stamp came before with other values (two plants on /encoder)."""
+        self._last_sample: tuple[int, tuple[float, float | None, float]] | None = None
+        self._conflict_until = 0.0
+        """Until when (steady, s) no sample is answered for conflicting samples."""
         """Stamp of the newest sample accepted (lockstep's bound on the next one)."""
         """Realtime samples that came before any reference: never answered (dropped at once)."""
         self._samples: dict[int, tuple[float, float | None, float]] = {}
@@ -95,6 +103,7 @@ class ControllerNode(ConfiguredNode):
         self._command_pub = self.create_publisher(JointState, COMMAND_TOPIC, QOS)
         self._state_pub = self.create_publisher(JointState, CONTROLLER_STATE_TOPIC, QOS)
         self.report_health('friction compensation')
+        self.watch_sources([ENCODER_TOPIC, REFERENCE_TOPIC])
         self.create_subscription(JointState, ENCODER_TOPIC, self._on_encoder,
                                  SUBSCRIPTION_QOS)
         self.create_subscription(JointTrajectory, REFERENCE_TOPIC, self._on_reference,
@@ -189,10 +198,30 @@ class ControllerNode(ConfiguredNode):
             self.plant_start_ns = stamp
         if self._stale(stamp) or stamp in self._samples:
             self.ignored += 1
+            self._check_conflict(stamp, (x, v, applied))
             return
         if len(self._samples) < MAX_BUFFERED:
             self._samples[stamp] = (x, v, applied)
         self._process()
+
+    def _check_conflict(self, stamp: int, sample: tuple[float, float | None, float]) -> None:
+        """A sample whose stamp came before with other values: two plants publish
+        ``/encoder`` (a duplicate, as a lossy relay makes, is the same sample and is merely
+        ignored). Then no sample is answered for :data:`CONFLICT_HOLD_S` after the last such
+        one: an estimate from two stages' samples is wrong for both, and the plants' command
+        timeout zeroes their force."""
+        earlier = self._samples.get(stamp)
+        if earlier is None and self._last_sample is not None and self._last_sample[0] == stamp:
+            earlier = self._last_sample[1]
+        if earlier is None or all(a == b or (a != a and b != b)  # NaN: no force yet
+                                  for a, b in zip(earlier, sample)):
+            return
+        self.conflicting += 1
+        if time.monotonic() >= self._conflict_until:
+            self.get_logger().error(
+                f'two different samples stamped {stamp / 1e9:.3f} s on {ENCODER_TOPIC}: two '
+                f'plants? no sample answered until they stop for {CONFLICT_HOLD_S:g} s')
+        self._conflict_until = time.monotonic() + CONFLICT_HOLD_S
 
     def _on_reference(self, msg: JointTrajectory) -> None:
         try:
@@ -260,11 +289,17 @@ class ControllerNode(ConfiguredNode):
                                   'unanswered_samples': self.unanswered, **counts,
                                   'holding_reference': self._holding,
                                   'last_sample_stamp_s': ns_to_s(self.last_ns or 0)}
+        values['conflicting_samples'] = self.conflicting
         problems = grown_counts(counts, since)
         if self._holding:
             problems.insert(0, 'no fresh reference: holding the last one')
+        conflicts = grown_counts({'conflicting_samples': self.conflicting}, since)
+        holding = bool(conflicts) or time.monotonic() < self._conflict_until
+        if holding:
+            problems[:0] = ['conflicting samples (two plants?): none answered'] + conflicts
         state = 'answering' if self.answered else 'waiting for samples'
-        level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
+        level = (DiagnosticStatus.ERROR if holding else
+                 DiagnosticStatus.WARN if problems else DiagnosticStatus.OK)
         return level, '; '.join([state] + problems), values
 
     # -- answering -------------------------------------------------------------------------
@@ -272,6 +307,10 @@ class ControllerNode(ConfiguredNode):
         for stamp in sorted(self._samples):
             if self._stale(stamp):
                 del self._samples[stamp]
+                continue
+            if time.monotonic() < self._conflict_until:
+                del self._samples[stamp]  # conflicting samples: none answered meanwhile
+                self.unanswered += 1
                 continue
             ref = self._reference_for(stamp)
             if ref is None and not self.lockstep:
@@ -305,6 +344,7 @@ class ControllerNode(ConfiguredNode):
             self.origin_ns = stamp
         meas = Measurement(t=ns_to_s(stamp - self.origin_ns), x=x, v=v, applied_force=applied)
         self.last_ns = stamp
+        self._last_sample = (stamp, sample)
         if self.controller is None:
             tau2, psi_hat, velocity, accel = 0.0, math.nan, math.nan if v is None else v, 0.0
             error = x - ref.y

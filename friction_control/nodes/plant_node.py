@@ -70,6 +70,8 @@ SAMPLER_POLL_S = 0.1
 LOCKSTEP_CHECKS = 4
 """Lockstep: how often per ``lockstep_timeout_s`` the wait for a command is checked, so a
 timeout is noticed between 1 and 1.25 timeouts after the sample went out."""
+CONFLICT_HOLD_S = 1.0
+"""How long after the last conflicting command the force stays held at zero (steady, s)."""
 STARTUP_GRACE_S = 1.0
 """Steady wait with everything :meth:`PlantNode._peers` checks holding before sample 0: the
 controller's and reference's participants learn of a recording reader from the same
@@ -118,6 +120,12 @@ class PlantNode(ConfiguredNode):
         self.dropped_commands = 0
         self.stale_commands = 0
         self.future_commands = 0
+        self.conflicting_commands = 0
+        """Valid commands for an already answered sample with another force (two sources)."""
+        self._taken: tuple[int, float] | None = None
+        """(stamp, force) of the last command taken."""
+        self._conflict_until = 0.0
+        """Until when (steady, s) the force is held at zero for conflicting commands."""
         """Realtime commands stamped after the newest sample published: they answer none."""
         self.lockstep_timeouts = 0
         self.started = False
@@ -149,6 +157,7 @@ class PlantNode(ConfiguredNode):
         self.wakeups = LatenessStats(self.period_ns)
         """Realtime: how late the sampler woke against t0 + k Delta."""
         self.report_health('stage simulator')
+        self.watch_sources([COMMAND_TOPIC])
         self._startup_began = self._steady.now()
         self._ready_since = None
         self._startup_timer = self.create_timer(STARTUP_POLL_S, self._on_startup_poll,
@@ -293,8 +302,9 @@ class PlantNode(ConfiguredNode):
         self._last_stamp = stamp
 
     def _advance(self, t_ns: int) -> None:
-        """Integrate to ``t_ns`` with the held command, or zero force once it is too old."""
-        tau2 = self.command
+        """Integrate to ``t_ns`` with the held command, or zero force once it is too old or
+        while commands conflict (:meth:`_conflicting`)."""
+        tau2 = 0.0 if time.monotonic() < self._conflict_until else self.command
         timeout_ns = s_to_ns(self.params.values['command_timeout_s'])
         if timeout_ns > 0 and self.sim.t_ns - self.last_command_ns > timeout_ns:
             if not self._command_timed_out:
@@ -326,7 +336,24 @@ class PlantNode(ConfiguredNode):
             f'commands dropped, {self.lockstep_timeouts} lockstep timeouts'
             + ('' if self.lockstep else f'; {WAKEUP_MESSAGE}{self.wakeups.format()}'))
 
-    def _take(self, tau2: float, t_ns: int) -> None:
+    def _conflicting(self, stamp: int, tau2: float) -> bool:
+        """Whether a valid command for the sample last answered brings another force: two
+        sources command this plant (a stranger, a second controller). Then the force is held
+        at zero for :data:`CONFLICT_HOLD_S` after the last such command, never mixed: whose
+        command came first is a race, not an authority."""
+        if self._taken is None or stamp != self._taken[0] or tau2 == self._taken[1]:
+            return False
+        self.conflicting_commands += 1
+        if time.monotonic() >= self._conflict_until:
+            self.get_logger().error(
+                f'conflicting commands for the sample at {stamp / 1e9:.3f} s ('
+                f'{self._taken[1]:.6g} N and {tau2:.6g} N): two sources command this plant; '
+                f'force held at zero until they stop for {CONFLICT_HOLD_S:g} s')
+        self._conflict_until = time.monotonic() + CONFLICT_HOLD_S
+        return True
+
+    def _take(self, tau2: float, t_ns: int, stamp: int) -> None:
+        self._taken = (stamp, tau2)
         self.command = tau2
         self.last_command_ns = t_ns
         if self._command_timed_out:
@@ -349,6 +376,8 @@ class PlantNode(ConfiguredNode):
             self.last_answered = True  # not applied: nothing is integrated after the last
             return
         if not self.started or self.done:
+            return
+        if self._conflicting(stamp, tau2):
             return
         if self.lockstep:
             if stamp != self.sim.t_ns:
@@ -407,15 +436,17 @@ class PlantNode(ConfiguredNode):
                ) -> tuple[bytes, str, dict[str, Any]]:
         """(level, message, figures) for ``/diagnostics``.
 
-        WARN while the force is zeroed for want of commands, or when commands were dropped
-        (malformed, or stamped after the newest sample), lockstep waits timed out or realtime
-        wake-ups missed (> Delta/2) since ``since`` (the last report's figures; None: since
-        the start); else OK with the state.
+        ERROR while the force is held at zero for conflicting commands; WARN while it is
+        zeroed for want of commands, or when commands were dropped (malformed, or stamped
+        after the newest sample), lockstep waits timed out or realtime wake-ups missed
+        (> Delta/2) since ``since`` (the last report's figures; None: since the start); else
+        OK with the state.
         """
         with self._lock:
             counts = {'dropped_commands': self.dropped_commands,
                       'stale_commands': self.stale_commands,
                       'future_commands': self.future_commands,
+                      'conflicting_commands': self.conflicting_commands,
                       'lockstep_timeouts': self.lockstep_timeouts,
                       'wakeup_misses': self.wakeups.misses}
             values: dict[str, Any] = {
@@ -432,9 +463,15 @@ class PlantNode(ConfiguredNode):
                                 since)
         if values['command_timed_out']:
             problems.insert(0, 'no valid command: force set to zero')
+        conflicts = grown_counts({'conflicting_commands': counts['conflicting_commands']},
+                                 since)
+        holding = bool(conflicts) or time.monotonic() < self._conflict_until
+        if holding:
+            problems[:0] = ['conflicting commands (two sources): force held at zero'] + conflicts
         state = ('done' if self.done else 'stepping' if self.started
                  else 'waiting for controller and reference')
-        level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
+        level = (DiagnosticStatus.ERROR if holding else
+                 DiagnosticStatus.WARN if problems else DiagnosticStatus.OK)
         return level, '; '.join([state] + problems), values
 
     # -- realtime --------------------------------------------------------------------------

@@ -83,6 +83,7 @@ class ReferenceNode(ConfiguredNode):
             self._encoder_sub = self.create_subscription(JointState, ENCODER_TOPIC,
                                                          self._on_encoder, SUBSCRIPTION_QOS)
             self.create_timer(1.0 / values['publish_rate_hz'], self._on_timer)
+        self.watch_sources([CLOCK_TOPIC if self.lockstep else ENCODER_TOPIC])
         self.get_logger().info(f'{values["timing_mode"]} reference: {values["shape"]}')
 
     def _build(self, values: dict[str, Any]) -> Reference:
