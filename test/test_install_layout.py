@@ -57,6 +57,13 @@ def test_share_and_index(install: Path, node_env: dict[str, str]) -> None:
     lib = install / 'friction_control' / 'lib' / 'friction_control'
     for name in EXECUTABLES:
         assert os.access(lib / name, os.X_OK), name
+    # The Fast DDS profiles every node points Fast DDS at travel with the installed package.
+    code = ('from friction_control.nodes.qos import FASTDDS_PROFILES as f; '
+            'print(f.resolve(), f.is_file())')
+    proc = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True,
+                          text=True, cwd='/', timeout=60)
+    where, found = proc.stdout.split()
+    assert found == 'True' and Path(where).is_relative_to(install), proc.stdout + proc.stderr
 
 
 @pytest.mark.parametrize('name', EXECUTABLES)

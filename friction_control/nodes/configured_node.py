@@ -18,6 +18,7 @@ from rclpy.context import Context
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message
 
 from friction_control.interface import DIAGNOSTICS_TOPIC
 from friction_control.nodes.messages import diagnostics_msg
@@ -52,6 +53,11 @@ SOURCE_CHECK_PERIOD_S = 1.0
 (:meth:`ConfiguredNode.watch_sources`; steady time, s)."""
 MAX_LOGGED_NAMES = 5
 """Most node names one log line or diagnostics message lists."""
+MAX_MESSAGE_BYTES = 16 * 1024
+"""Largest serialized message a loop node takes on a subscription (bytes). A JointState of
+64 joints with 64-byte names is about 7 KB; anything larger is a flood or a stranger's and is
+dropped before it is deserialized: 1e6 joint names cost 1.1 s of CPU, and, as Python objects,
+memory the allocator keeps (measured: +184 MB per node after 36 such messages)."""
 
 
 class ConfiguredNode(QuietStopNode):
@@ -131,6 +137,26 @@ class ConfiguredNode(QuietStopNode):
         if self._source_missing_since is None:
             self._source_missing_since = now
         return now - self._source_missing_since >= SOURCE_GONE_S
+
+    def create_bounded_subscription(self, msg_type: Any, topic: str,
+                                    callback: Callable[[Any], None], qos: Any,
+                                    rejected: Callable[[str], None]) -> Any:
+        """A subscription that takes the serialized message, drops it unread when larger than
+        :data:`MAX_MESSAGE_BYTES` or not decodable (``rejected`` gets the reason, to count and
+        log), and otherwise gives ``callback`` the message."""
+        def take(data: bytes) -> None:
+            if len(data) > MAX_MESSAGE_BYTES:
+                rejected(f'{len(data)} bytes, more than the {MAX_MESSAGE_BYTES} a {topic} '
+                         f'message can need: dropped unread')
+                return
+            try:
+                msg = deserialize_message(data, msg_type)
+            except Exception as exc:  # rclpy raises several types for bad CDR
+                rejected(f'not a {msg_type.__name__}: {type(exc).__name__}')
+                return
+            callback(msg)
+
+        return self.create_subscription(msg_type, topic, take, qos, raw=True)
 
     def watch_sources(self, topics: Sequence[str]) -> None:
         """Count the publishers of ``topics`` (each should have one: the plant's samples, the

@@ -104,10 +104,10 @@ class ControllerNode(ConfiguredNode):
         self._state_pub = self.create_publisher(JointState, CONTROLLER_STATE_TOPIC, QOS)
         self.report_health('friction compensation')
         self.watch_sources([ENCODER_TOPIC, REFERENCE_TOPIC])
-        self.create_subscription(JointState, ENCODER_TOPIC, self._on_encoder,
-                                 SUBSCRIPTION_QOS)
-        self.create_subscription(JointTrajectory, REFERENCE_TOPIC, self._on_reference,
-                                 SUBSCRIPTION_QOS)
+        self.create_bounded_subscription(JointState, ENCODER_TOPIC, self._on_encoder,
+                                         SUBSCRIPTION_QOS, self._sample_rejected)
+        self.create_bounded_subscription(JointTrajectory, REFERENCE_TOPIC, self._on_reference,
+                                         SUBSCRIPTION_QOS, self._reference_rejected)
         self._needs_oracle = bool(self.controller is not None
                                   and self.controller.requires_oracle)
         if self._needs_oracle:
@@ -182,13 +182,19 @@ class ControllerNode(ConfiguredNode):
             throttle_duration_sec=1.0)
         return True
 
+    def _sample_rejected(self, reason: str) -> None:
+        self.dropped += 1
+        self.get_logger().warning(f'dropped encoder sample: {reason}',
+                                  throttle_duration_sec=1.0)
+
+    def _reference_rejected(self, reason: str) -> None:
+        self.get_logger().warning(f'dropped reference: {reason}', throttle_duration_sec=1.0)
+
     def _on_encoder(self, msg: JointState) -> None:
         try:
             stamp, x, v, applied = parse_encoder(msg)
         except ValueError as exc:
-            self.dropped += 1
-            self.get_logger().warning(f'dropped encoder sample: {exc}',
-                                      throttle_duration_sec=1.0)
+            self._sample_rejected(str(exc))
             return
         if self._from_future(ENCODER_TOPIC, stamp):
             return
@@ -227,7 +233,7 @@ class ControllerNode(ConfiguredNode):
         try:
             stamp, ref = parse_reference(msg)
         except ValueError as exc:
-            self.get_logger().warning(f'dropped reference: {exc}', throttle_duration_sec=1.0)
+            self._reference_rejected(str(exc))
             return
         if self._from_future(REFERENCE_TOPIC, stamp):
             return

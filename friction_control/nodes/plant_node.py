@@ -143,8 +143,8 @@ class PlantNode(ConfiguredNode):
         self._truth_pub = self.create_publisher(JointState, GROUND_TRUTH_TOPIC, QOS)
         self._clock_pub = (self.create_publisher(ClockMsg, CLOCK_TOPIC, QOS)
                            if self.lockstep else None)
-        self._command_sub = self.create_subscription(JointState, COMMAND_TOPIC,
-                                                     self._on_command, SUBSCRIPTION_QOS)
+        self._command_sub = self.create_bounded_subscription(
+            JointState, COMMAND_TOPIC, self._on_command, SUBSCRIPTION_QOS, self._rejected)
         self._lockstep_timer = None
         self._published_at_ns = 0
         """Steady time the current sample went out (the lockstep timeout counts from it)."""
@@ -363,6 +363,12 @@ class PlantNode(ConfiguredNode):
     def _on_command(self, msg: JointState) -> None:
         with self._lock:
             self._command(msg)
+
+    def _rejected(self, reason: str) -> None:
+        with self._lock:
+            self.dropped_commands += 1
+        self.get_logger().warning(f'dropped command ({self.dropped_commands} so far): '
+                                  f'{reason}', throttle_duration_sec=1.0)
 
     def _command(self, msg: JointState) -> None:
         try:

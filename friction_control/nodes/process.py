@@ -26,6 +26,7 @@ from rclpy.subscription import Subscription
 from rclpy.timer import Timer
 
 from friction_control.nodes.node_parameters import ConfigurationError
+from friction_control.nodes.qos import use_package_middleware_profiles
 from friction_control.sim.parameters import DOCS_PAGE, SPECS, parameter_help
 
 SPIN_TIMEOUT_S = 1.0
@@ -331,6 +332,7 @@ def main_for(factory: Callable[[], Node], args: list[str] | None = None, *,
     else:
         interrupted = []
         interrupt_between_callbacks()
+    use_package_middleware_profiles()
     try:
         rclpy.init(args=args)
     except Exception as exc:  # rcl reports a malformed --params-file here

@@ -6,6 +6,10 @@ the recording readers), so that a role whose needs change is changed in one plac
 """
 from __future__ import annotations
 
+import os
+from pathlib import Path
+from typing import MutableMapping
+
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
@@ -41,3 +45,20 @@ COLLECTOR_QOS = QOS
 """Recording readers (run's collector; the recorder adapts to the publishers and so requests
 the same): volatile, since a transient-local reader never matches a volatile publisher; what
 was published before it matched is covered by the plant's start-up wait, not by history."""
+
+
+FASTDDS_PROFILES = Path(__file__).with_name('fastdds_profiles.xml')
+"""The package's Fast DDS profiles: the DYNAMIC history memory policy, so that a flood of
+large messages costs memory only while they are held (the file says why)."""
+
+
+def use_package_middleware_profiles(environ: MutableMapping[str, str] | None = None) -> bool:
+    """Point Fast DDS at :data:`FASTDDS_PROFILES` (call before ``rclpy.init``), unless the
+    user configures Fast DDS already (``FASTRTPS_DEFAULT_PROFILES_FILE`` or
+    ``RMW_FASTRTPS_USE_QOS_FROM_XML`` set): theirs wins. Whether the package's were set."""
+    env = os.environ if environ is None else environ
+    if 'FASTRTPS_DEFAULT_PROFILES_FILE' in env or 'RMW_FASTRTPS_USE_QOS_FROM_XML' in env:
+        return False
+    env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(FASTDDS_PROFILES)
+    env['RMW_FASTRTPS_USE_QOS_FROM_XML'] = '1'  # else rmw_fastrtps ignores the memory policy
+    return True

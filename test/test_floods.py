@@ -1,0 +1,104 @@
+"""A flood of huge messages on the control loop's topics costs bounded memory, CPU and log.
+
+A stranger publishes JointStates of a million joints (names and all, about 16 MB each) at
+3 per second on ``/force_command`` and ``/encoder`` of a running realtime pipeline. The nodes
+drop each one unread (``MAX_MESSAGE_BYTES``), and their Fast DDS history frees its payload
+once taken (the package's DYNAMIC memory profile); before, each node grew by 184 MB in 12 s
+and would have gone on to gigabytes, and decoding a million names cost a second of CPU.
+"""
+from __future__ import annotations
+
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from friction_control.commands.rigs.pipeline import Rig, proc_stats
+from friction_control.interface import COMMAND_TOPIC, ENCODER_TOPIC
+from friction_control.nodes.qos import QOS
+
+from conftest import REPO
+
+SCENARIO = REPO / 'config' / 'paper_fig3_full_state.yaml'
+PERIOD_NS = 10_000_000
+STARTUP_S = 90.0  # wall time for processes to start and match (2 loaded cores)
+JOINTS = 1_000_000
+FLOOD_S = 10.0
+RSS_BOUND_MB = 100.0
+"""Extra resident memory a node may take for the flood (the issue's bound)."""
+LOG_BOUND_BYTES = 200_000
+"""A node's whole log through the flood: throttled, one bounded line a second at most."""
+
+
+def huge_joint_state() -> JointState:
+    msg = JointState()
+    msg.name = ['stage'] + ['j'] * (JOINTS - 1)
+    msg.position = np.zeros(JOINTS).tolist()
+    msg.effort = np.zeros(JOINTS).tolist()
+    return msg
+
+
+def test_a_flood_of_huge_messages_costs_bounded_memory_and_no_sample(
+        tmp_path: Path, domain_id: int) -> None:
+    duration = 10.0 + FLOOD_S + 5.0
+    rig = Rig(SCENARIO, mode='realtime', duration=duration, domain_id=domain_id,
+              log_dir=tmp_path, collect=True, exit_at_end=False)
+    rig.standard()
+    with rig:
+        rig.start()
+        assert rig.wait_stepping(STARTUP_S), rig.log('plant')[-2000:]
+        rig.spin(2.0)
+        nodes = ('plant', 'controller')
+        before = {n: proc_stats(rig.pid(n))['rss_mb'] for n in nodes}
+        stranger = Node('stranger', context=rig.context)
+        publishers = [stranger.create_publisher(JointState, topic, QOS)
+                      for topic in (COMMAND_TOPIC, ENCODER_TOPIC)]
+        msg = huge_joint_state()
+        floods = 0
+        until = time.monotonic() + FLOOD_S
+        while time.monotonic() < until and rig.sim_time() < duration - 3.0:
+            for publisher in publishers:
+                publisher.publish(msg)
+            floods += 1
+            rig.spin(1.0 / 3.0)
+        rig.spin(2.0)  # what is in flight arrives
+        after = {n: proc_stats(rig.pid(n))['rss_mb'] for n in nodes}
+        assert floods >= 6, f'only {floods} floods before the run ended'
+        assert rig.wait_done(STARTUP_S + duration)
+        rig.spin(1.0)
+        recording = rig.recording
+        logs = {n: rig.log(n) for n in nodes}
+        rig.stop()
+        stranger.destroy_node()
+    for n in nodes:
+        assert after[n] - before[n] < RSS_BOUND_MB, (n, before[n], after[n])
+        assert len(logs[n].encode()) < LOG_BOUND_BYTES, (n, len(logs[n]))
+    assert re.search(r'dropped command .*bytes, more than the \d+ a /force_command message '
+                     r'can need: dropped unread', logs['plant'])
+    assert re.search(r'dropped encoder sample: \d+ bytes, .* dropped unread',
+                     logs['controller'])
+    done = re.search(r'(\d+) malformed commands dropped', logs['plant'])
+    assert done and int(done.group(1)) >= floods, (done, floods)
+    # The plant published every sample, and the controller answered each one.
+    stamps = np.array(sorted(recording.truth), dtype=np.int64)
+    assert len(stamps) == int(round(duration * 1e9 / PERIOD_NS)) + 1
+    assert set(np.diff(stamps)) == {PERIOD_NS}, 'a sample is missing'
+    answered = sum(1 for s in stamps if s in recording.command)
+    assert answered >= len(stamps) - 5, f'{len(stamps) - answered} samples unanswered'
+
+
+def test_the_users_own_fast_dds_configuration_wins() -> None:
+    """The package's profiles go in only where the user configured nothing of Fast DDS."""
+    from friction_control.nodes.qos import FASTDDS_PROFILES, use_package_middleware_profiles
+    env: dict[str, str] = {}
+    assert use_package_middleware_profiles(env)
+    assert env == {'FASTRTPS_DEFAULT_PROFILES_FILE': str(FASTDDS_PROFILES),
+                   'RMW_FASTRTPS_USE_QOS_FROM_XML': '1'}
+    assert FASTDDS_PROFILES.is_file()
+    for theirs in ({'FASTRTPS_DEFAULT_PROFILES_FILE': '/etc/mine.xml'},
+                   {'RMW_FASTRTPS_USE_QOS_FROM_XML': '0'}):
+        env = dict(theirs)
+        assert not use_package_middleware_profiles(env) and env == theirs
