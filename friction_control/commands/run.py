@@ -351,6 +351,17 @@ def check_sources(collector: Any, domain_id: int, allowed: int) -> None:
                 f'ROS_DOMAIN_ID')
 
 
+def recording_failure(recorder: NodeProcess) -> str | None:
+    """The line in which the recorder said it stopped on a failed write, or None."""
+    from friction_control.nodes.recorder_node import RECORDING_STOPPED
+    try:
+        text = recorder.log_path.read_text(errors='replace')
+    except OSError:
+        return None
+    found = re.search(r'(cannot write .*' + re.escape(RECORDING_STOPPED) + r'.*)', text)
+    return None if found is None else found.group(1).strip()
+
+
 def lockstep_timeouts(plant: NodeProcess) -> int | None:
     """The plant's lockstep timeouts as its done line gives them (None: no such line)."""
     from friction_control.nodes.plant_node import DONE_MESSAGE
@@ -517,12 +528,16 @@ def run_in_domain(args: argparse.Namespace, scenario: Scenario, mode: str, durat
                     'missed_starts': missed_starts,
                     'wall_time_s': elapsed, 'exit_codes': exits.codes,
                     'lockstep_timeouts': exits.lockstep_timeouts,
+                    'recording_failure': exits.recording_failure,
                     'stopped_by_signal': exits.signalled})
     if args.out:
         metrics['output'] = args.out
     if args.trajectory:
         write_trajectory_csv(columns, args.trajectory)
     print(json.dumps(metrics, indent=2) if args.json else format_metrics(metrics))
+    if exits.recording_failure is not None:
+        print(f'error: the recording is incomplete: {exits.recording_failure}', file=sys.stderr)
+        return 1
     if mode == 'lockstep' and exits.lockstep_timeouts:
         # A lockstep plant that stepped on without an answer integrated a stale force: the
         # run no longer reproduces simulate, whatever its metrics look like.
@@ -577,6 +592,8 @@ class NodeExits:
     """Nodes that had not exited by themselves and were stopped with SIGINT (or harder)."""
     lockstep_timeouts: int | None = None
     """The plant's lockstep timeouts (its done line; None: not found)."""
+    recording_failure: str | None = None
+    """Why the recorder stopped early (a full disk), from its log; None: it did not."""
 
 
 def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: float,
@@ -648,9 +665,18 @@ def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: fl
             return any(p.name == 'plant' and plant_done(p) for p in processes)
 
         def check_alive() -> None:
-            """A node that failed, or ended (even with 0) before the plant's run was done."""
+            """A node that failed, or ended (even with 0) before the plant's run was done; a
+            recorder that stopped on a failed write (a full disk) only spoils the recording:
+            the run goes on, and says so after its metrics."""
             for p in processes:
                 code = p.process.poll()
+                if p.name == 'recorder' and code and exits.recording_failure is None:
+                    exits.recording_failure = recording_failure(p)
+                    if exits.recording_failure is not None:
+                        print(f'warning: {exits.recording_failure}; the run goes on without '
+                              f'it', file=sys.stderr)
+                if p.name == 'recorder' and exits.recording_failure is not None:
+                    continue
                 if code is not None and (code != 0 or not plant_is_done()):
                     raise RunError(f'node {p.name} exited with code {code} before the run '
                                    f'finished; last lines of {p.log_path}:\n{p.tail()}')

@@ -10,6 +10,7 @@ much, and a finished file with a summary on SIGINT or SIGTERM. The file format l
 
 from __future__ import annotations
 
+import errno
 import functools
 import importlib
 import sys
@@ -56,6 +57,11 @@ CHANNEL_QOS_WAIT_S = 0.5
 END_QUIET_S = 1.0
 #: Starts the line logged when the recorder finishes because every publisher left.
 PUBLISHERS_LEFT_MESSAGE = 'every publisher of the recorded topics has left: '
+
+
+RECORDING_STOPPED = 'recording stopped; '
+"""In the line a recorder logs and prints when a write failed and it gave up (``run`` reads
+it)."""
 
 
 def _rmw_name(policy: Any) -> str:
@@ -198,6 +204,10 @@ class RecorderNode(QuietStopNode):
         self._writer = BagWriter(output or default_output(), compression=compression,
                                  flush_period_s=flush_period_s)
         self._closed = False
+        self.failure: str | None = None
+        """Why recording stopped early (a write failed: a full disk); the process exits 1."""
+        self.lost = 0
+        """Messages that arrived after a write failed, not recorded."""
         self._warned_no_reception_time = False
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         # Messages of topics whose publishers the graph does not show yet: (first arrival in
@@ -284,15 +294,46 @@ class RecorderNode(QuietStopNode):
 
     def _on_message(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
         """Write one raw message; the first ones on a topic wait for its channel."""
+        if self.failure is not None:
+            self.lost += 1
+            return
         if self._closed:
             return
         message = (data, self._log_time_ns(info), int(info.get('source_timestamp') or 0),
                    info.get('publication_sequence_number'))
-        if self._writer.has_topic(topic):
-            self._write(topic, message)
+        try:
+            if self._writer.has_topic(topic):
+                self._write(topic, message)
+                return
+            self._pending.setdefault(topic, (self._steady.now().nanoseconds, []))[1].append(
+                message)
+            self._open_channel_when_ready(topic)
+        except OSError as exc:
+            self._storage_failed(exc)
+
+    def _storage_failed(self, exc: OSError) -> None:
+        """A write failed (ENOSPC, EIO, a quota): stop recording, keep what the last flush
+        holds as a readable bag (:meth:`BagWriter.abandon`), say what is kept and from when
+        data is lost, and end the process with 1 (no traceback). Every later message is
+        counted as lost."""
+        if self.failure is not None:
             return
-        self._pending.setdefault(topic, (self._steady.now().nanoseconds, []))[1].append(message)
-        self._open_channel_when_ready(topic)
+        finished = self._writer.abandon()
+        for timer in (self._flush_timer, self._discovery_timer):
+            timer.cancel()
+        kept, until_ns = self._writer.flushed
+        where = self._writer.bag_directory or self._writer.mcap_path
+        cause = exc.strerror or str(exc)
+        code = errno.errorcode.get(exc.errno or 0, '')
+        until = 'its start' if until_ns is None else f'log time {until_ns / 1e9:.3f} s'
+        self.failure = (
+            f'cannot write {where}: {cause}{f" ({code})" if code else ""}: {RECORDING_STOPPED}'
+            f'the bag keeps the {kept} messages flushed up to {until}, everything after is '
+            f'lost ' + ('(finished without an index: ros2 bag and mcap read it)' if finished
+                        else '(a torn tail after them: salvage() reads the prefix)'))
+        self.get_logger().error(self.failure)
+        self._pending.clear()
+        self.context.try_shutdown()
 
     def _log_time_ns(self, info: Mapping[str, Any]) -> int:
         """Return a received message's log time as rosbag2's recorder takes it.
@@ -367,9 +408,12 @@ class RecorderNode(QuietStopNode):
 
     def _flush(self) -> None:
         """Timer: open channels that waited long enough, then flush the bag."""
-        for topic in list(self._pending):
-            self._open_channel_when_ready(topic)
-        self._writer.flush()
+        try:
+            for topic in list(self._pending):
+                self._open_channel_when_ready(topic)
+            self._writer.flush()
+        except OSError as exc:
+            self._storage_failed(exc)
 
     def close(self) -> None:
         """Stop recording and finish the bag (summary, metadata); idempotent."""
@@ -394,11 +438,17 @@ class RecorderNode(QuietStopNode):
         if self._closed:
             return ''
         self._closed = True
+        if self.failure is not None:
+            return f'{self.failure}; {self.lost} messages arrived after it'
         for timer in (self._flush_timer, self._discovery_timer):
             timer.cancel()
-        for topic in list(self._pending):
-            self._open_channel_when_ready(topic, force=True)
-        self._writer.close()
+        try:
+            for topic in list(self._pending):
+                self._open_channel_when_ready(topic, force=True)
+            self._writer.close()
+        except OSError as exc:
+            self._storage_failed(exc)
+            return f'{self.failure}; {self.lost} messages arrived after it'
         where = self._writer.bag_directory or self._writer.mcap_path
         lines = [f'{topic}: {s.message_count} messages, {s.missing} missing in '
                  f'{s.gap_events} gaps' for topic, s in self._writer.stats().items()]

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import struct
 import threading
 import time
 from pathlib import Path
@@ -31,8 +32,9 @@ from typing import Any, BinaryIO, Callable, Mapping, Sequence
 
 import mcap
 import yaml
+from mcap.opcode import Opcode
 from mcap.records import Attachment
-from mcap.writer import CompressionType, IndexType, Writer
+from mcap.writer import MCAP0_MAGIC, CompressionType, IndexType, Writer
 
 from friction_control.recording.offered_qos import dump_yaml, OfferedQos, qos_profiles_to_yaml
 from friction_control.recording.schemas import MessageDefinition, MessageDefinitionSource
@@ -144,10 +146,15 @@ def _resolve_output(output: Path, file_name: str | None) -> tuple[Path, Path | N
 
 
 def _write_text_atomically(path: Path, text: str) -> None:
-    """Replace ``path`` with ``text`` so a crash leaves either the old or the new file."""
+    """Replace ``path`` with ``text`` so a crash leaves either the old or the new file (and a
+    failed write, a full disk, leaves the old one and no half-written temporary)."""
     temporary = path.with_name(path.name + '.tmp')
-    temporary.write_text(text, encoding='utf-8')
-    os.replace(temporary, path)
+    try:
+        temporary.write_text(text, encoding='utf-8')
+        os.replace(temporary, path)
+    except OSError:
+        temporary.unlink(missing_ok=True)
+        raise
 
 
 class BagWriter:
@@ -220,6 +227,9 @@ class BagWriter:
         self._closed = False
         # (messages, topics) that metadata.yaml describes; None before it is first written.
         self._metadata_yaml_state: tuple[int, int] | None = None
+        self._flushed: tuple[int, int, int | None] = (0, 0, None)
+        """(file size, messages, newest log time) when the last flush handed the file to the
+        OS: what :meth:`abandon` keeps."""
         self._stream: BinaryIO = open(self._mcap_path, 'wb')
         self._writer = Writer(
             self._stream,
@@ -419,6 +429,40 @@ class BagWriter:
                 self._closed = True
             self._write_metadata_yaml()
 
+    @property
+    def flushed(self) -> tuple[int, int | None]:
+        """(messages, newest log time in ns or None) that the last flush handed to the OS."""
+        return self._flushed[1], self._flushed[2]
+
+    def abandon(self) -> bool:
+        """Give up writing after a write failed (a full disk, an I/O error): keep exactly what
+        the last flush handed to the OS and end it as a valid MCAP file without index
+        (data end, footer, magic: a few dozen bytes, which the torn tail cut off frees); the
+        ``metadata.yaml`` of that flush already describes it. Idempotent; whether the file
+        could be ended so (else it keeps that prefix and a torn tail, which :func:`salvage`
+        and :func:`~friction_control.recording.reader.read_prefix` read)."""
+        with self._lock:
+            if self._closed:
+                return False
+            self._closed = True
+            try:
+                self._stream.close()  # its unwritten buffer may fail again: the fd closes
+            except OSError:
+                pass
+            size = self._flushed[0]
+            end = (struct.pack('<BQI', Opcode.DATA_END, 4, 0)
+                   + struct.pack('<BQQQI', Opcode.FOOTER, 20, 0, 0, 0) + MCAP0_MAGIC)
+            try:
+                with open(self._mcap_path, 'r+b') as stream:
+                    stream.truncate(size)
+                    stream.seek(size)
+                    stream.write(end)
+                    stream.flush()
+                    os.fsync(stream.fileno())
+            except OSError:
+                return False
+            return True
+
     def __enter__(self) -> 'BagWriter':
         """Use as a context manager that closes the bag."""
         return self
@@ -492,6 +536,8 @@ class BagWriter:
     def _flush_locked(self) -> None:
         """Hand the file to the OS, then describe it in ``metadata.yaml`` (never ahead of it)."""
         self._writer.flush()
+        self._stream.flush()
+        self._flushed = (self._stream.tell(), self._message_count, self._end_ns)
         self._write_metadata_yaml()
         self._last_flush = self._monotonic()
 
