@@ -64,6 +64,18 @@ RECORDING_STOPPED = 'recording stopped; '
 it)."""
 
 
+def stamp_summary(stats: TopicStats) -> str:
+    """``'; by stamp: 1 hole (longest 5.02 s), 1 restart'`` when the stamps show holes or
+    restarts that sequence numbers cannot (a restarted publisher numbers from 1 again)."""
+    parts = []
+    if stats.stamp_holes:
+        parts.append(f'{stats.stamp_holes} hole{"s" * (stats.stamp_holes > 1)} (longest '
+                     f'{stats.longest_stamp_hole_s:.3g} s)')
+    if stats.stamp_restarts:
+        parts.append(f'{stats.stamp_restarts} restart{"s" * (stats.stamp_restarts > 1)}')
+    return f'; by stamp: {", ".join(parts)}' if parts else ''
+
+
 def _rmw_name(policy: Any) -> str:
     """Return rmw's string for a QoS policy enum (``KEEP_LAST`` -> ``keep_last``)."""
     return policy.name.lower()
@@ -451,7 +463,8 @@ class RecorderNode(QuietStopNode):
             return f'{self.failure}; {self.lost} messages arrived after it'
         where = self._writer.bag_directory or self._writer.mcap_path
         lines = [f'{topic}: {s.message_count} messages, {s.missing} missing in '
-                 f'{s.gap_events} gaps' for topic, s in self._writer.stats().items()]
+                 f'{s.gap_events} gaps' + stamp_summary(s)
+                 for topic, s in self._writer.stats().items()]
         return f'wrote {self._writer.message_count} messages to {where}' + ''.join(
             f'\n  {line}' for line in lines)
 

@@ -113,15 +113,85 @@ class SequenceTracker:
         return missed
 
 
+STAMP_PERIOD_STEPS = 20
+"""Steps between stamps a :class:`StampTracker` takes the median of as the topic's period."""
+STAMP_HOLE_PERIODS = 2.0
+"""A step between consecutive stamps longer than this many periods is a hole."""
+
+
+class StampTracker:
+    """Finds holes in one periodic topic from the stamps its messages carry.
+
+    A restarted publisher numbers its messages from 1 again, so :class:`SequenceTracker` sees
+    a new stream and no loss; the stamps (``header.stamp``, or a ``Clock``'s ``clock``) show
+    the hole. The period is the median of the first :data:`STAMP_PERIOD_STEPS` positive steps;
+    then a step longer than :data:`STAMP_HOLE_PERIODS` periods is a hole (counted, the longest
+    kept), and a step back is a restart (a lockstep publisher's stamps start over), counted,
+    not a hole. Only stamps in arrival order are compared; a topic whose messages carry no
+    stamp is not tracked.
+    """
+
+    def __init__(self) -> None:
+        self._last: int | None = None
+        self._steps: list[int] = []
+        self.period_ns: int | None = None
+        self.holes = 0
+        self.longest_hole_ns = 0
+        self.restarts = 0
+
+    def observe(self, stamp_ns: int) -> None:
+        """Account for one message stamped ``stamp_ns``."""
+        last, self._last = self._last, stamp_ns
+        if last is None or stamp_ns == last:
+            return
+        step = stamp_ns - last
+        if step < 0:
+            self.restarts += 1
+            return
+        if self.period_ns is None:
+            self._steps.append(step)
+            if len(self._steps) == STAMP_PERIOD_STEPS:
+                self.period_ns = sorted(self._steps)[len(self._steps) // 2]
+            return
+        if step > STAMP_HOLE_PERIODS * self.period_ns:
+            self.holes += 1
+            self.longest_hole_ns = max(self.longest_hole_ns, step)
+
+
+def leading_stamp_ns(data: bytes) -> int | None:
+    """The stamp a CDR message starts with (``builtin_interfaces/Time``: int32 sec, uint32
+    nanosec after the 4-byte encapsulation header), or None if ``data`` is too short or not
+    little- or big-endian plain CDR. Meaningful only for types whose first field is one."""
+    if len(data) < 12 or data[0] != 0 or data[1] not in (0, 1):
+        return None
+    sec, nanosec = struct.unpack('<iI' if data[1] == 1 else '>iI', data[4:12])
+    return sec * 1_000_000_000 + nanosec
+
+
+def starts_with_stamp(definition_text: str) -> bool:
+    """Whether a message definition's first field is a stamp (a ``std_msgs/Header``, whose
+    first field is one, or a ``builtin_interfaces/Time``)."""
+    for line in definition_text.splitlines():
+        field = line.split('#', 1)[0].split()
+        if not field:
+            continue
+        return field[0] in ('std_msgs/Header', 'Header', 'builtin_interfaces/Time')
+    return False
+
+
 @dataclasses.dataclass
 class TopicStats:
-    """Per-topic counters for tests and logging."""
+    """Per-topic counters for tests and logging (``stamp_*``: from the messages' stamps, for
+    topics that carry one; see :class:`StampTracker`)."""
 
     type_name: str
     message_count: int = 0
     missing: int = 0
     gap_events: int = 0
     publishers: int = 0
+    stamp_holes: int = 0
+    longest_stamp_hole_s: float = 0.0
+    stamp_restarts: int = 0
 
 
 @dataclasses.dataclass
@@ -135,6 +205,8 @@ class _Topic:
     qos_list: list[Any]
     type_hash: str
     tracker: SequenceTracker = dataclasses.field(default_factory=SequenceTracker)
+    stamps: StampTracker | None = None
+    """Holes by stamp, for a type that starts with one; None otherwise."""
     message_count: int = 0
 
 
@@ -289,6 +361,10 @@ class BagWriter:
                     missing=topic.tracker.missing,
                     gap_events=topic.tracker.gap_events,
                     publishers=topic.tracker.publishers,
+                    stamp_holes=topic.stamps.holes if topic.stamps else 0,
+                    longest_stamp_hole_s=(topic.stamps.longest_hole_ns / 1e9
+                                          if topic.stamps else 0.0),
+                    stamp_restarts=topic.stamps.restarts if topic.stamps else 0,
                 )
                 for name, topic in self._topics.items()
             }
@@ -328,9 +404,9 @@ class BagWriter:
             if type_hash is None:
                 type_hash = self._definitions.type_hash(type_name)
             schema_id = self._schemas.get(type_name)
+            if definition is None:
+                definition = self._definitions.definition(type_name)
             if schema_id is None:
-                if definition is None:
-                    definition = self._definitions.definition(type_name)
                 schema_id = self._writer.register_schema(
                     name=type_name, encoding=definition.encoding,
                     data=definition.text.encode('utf-8'))
@@ -340,7 +416,9 @@ class BagWriter:
                 metadata={'offered_qos_profiles': qos_yaml, 'topic_type_hash': type_hash})
             self._topics[topic] = _Topic(
                 name=topic, type_name=type_name, channel_id=channel_id, qos_yaml=qos_yaml,
-                qos_list=qos_list, type_hash=type_hash)
+                qos_list=qos_list, type_hash=type_hash,
+                stamps=(StampTracker() if definition.encoding == 'ros2msg'
+                        and starts_with_stamp(definition.text) else None))
 
     def write(
         self,
@@ -368,6 +446,10 @@ class BagWriter:
                 publish_time=int(publish_time_ns), sequence=0)
             entry.message_count += 1
             entry.tracker.observe(publication_sequence_number)
+            if entry.stamps is not None:
+                stamp = leading_stamp_ns(data)
+                if stamp is not None:
+                    entry.stamps.observe(stamp)
             self._message_count += 1
             log_time_ns = int(log_time_ns)
             self._start_ns = log_time_ns if self._start_ns is None else min(
