@@ -26,3 +26,7 @@ GROUND_TRUTH_NAMES = ('x', 'v', 'friction', 'tau1', 'psi', 'applied_force', 'psi
 CONTROLLER_STATE_NAMES = ('psi_hat', 'tracking_error', 'tau2', 'velocity',
                           'desired_acceleration', 'y')
 """Quantities of ``/controller/state``, in ``name`` with their values in ``position``."""
+
+FIRST_SAMPLE_KEY = 'first_sample_stamp_ns'
+"""Key of the plant's ``/diagnostics`` value holding the stamp of its sample 0 (time 0 of its
+run, ns): a reference started while the plant runs continues the trajectory from it."""

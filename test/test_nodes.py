@@ -702,6 +702,55 @@ def test_reference_frequency_change_keeps_the_sine_continuous(ros_context: Any) 
         node.destroy_node()
 
 
+def test_a_reference_started_mid_run_continues_the_plants_time(ros_context: Any) -> None:
+    """Realtime: a reference (re)started while the plant runs never sees its sample 0. It
+    publishes nothing until the plant's diagnostics give that stamp, then y(t) from the
+    plant's time 0, not from 0 (which was a jump of y by up to twice the amplitude); a new
+    plant's sample 0 (a restarted plant runs its scenario again) resets time 0."""
+    from diagnostic_msgs.msg import KeyValue
+    from friction_control.interface import FIRST_SAMPLE_KEY
+    node = ReferenceNode(context=ros_context, parameter_overrides=[
+        Parameter('timing_mode', value='realtime')])
+    plant = Node('fake_plant', context=ros_context)
+    encoder = plant.create_publisher(JointState, ENCODER_TOPIC, QOS)
+    diagnostics = plant.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, QOS)
+    got: list[tuple[int, ReferenceSample]] = []
+    plant.create_subscription(JointTrajectory, REFERENCE_TOPIC,
+                              lambda m: got.append(parse_reference(m)), QOS)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    executor.add_node(plant)
+    s = 1_000_000_000
+    try:
+        assert spin_until(executor, lambda: encoder.get_subscription_count() > 0
+                          and len(got) > 0)  # before any plant: y(0)
+        origin = node.get_clock().now().nanoseconds - 10 * s  # the plant runs since 10 s
+        encoder.publish(encoder_msg(origin + 10 * s, Measurement(10.0, 0.5, 0.0, 0.3)))
+        assert spin_until(executor, lambda: node._origin_pending)
+        assert spin_until(executor, lambda: diagnostics.get_subscription_count() > 0)
+        spin_until(executor, lambda: False, 0.1)
+        got.clear()
+        spin_until(executor, lambda: False, 0.3)
+        assert got == [], 'published before it knew the time of the plant'
+        status = DiagnosticStatus(name='plant: stage simulator', values=[
+            KeyValue(key=FIRST_SAMPLE_KEY, value=str(origin))])
+        diagnostics.publish(DiagnosticArray(status=[status]))
+        assert spin_until(executor, lambda: len(got) > 3)
+        for stamp, ref in got:
+            t = (stamp - origin) / 1e9
+            assert t > 10.0 and ref.y == pytest.approx(math.sin(t), abs=1e-9), (t, ref.y)
+        restart = node.get_clock().now().nanoseconds
+        encoder.publish(encoder_msg(restart, Measurement(0.0, 0.0, 0.0)))  # a new sample 0
+        assert spin_until(executor, lambda: node._origin_ns == restart)
+        got.clear()
+        assert spin_until(executor, lambda: len(got) > 3)
+        assert all((stamp - restart) / 1e9 < 5.0 for stamp, _ in got)
+    finally:
+        executor.shutdown()
+        plant.destroy_node()
+        node.destroy_node()
+
+
 # -- closed loop -------------------------------------------------------------------------------
 def test_runtime_gain_change_takes_effect_at_the_next_sample(domain_id: int) -> None:
     path = scenario_path(FIG3)

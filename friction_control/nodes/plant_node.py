@@ -54,8 +54,8 @@ from friction_control.sim.scenario import ScenarioError
 from friction_control.sim.simulation import SampledPlant, last_sample_index, s_to_ns
 from friction_control.nodes.timing import LatenessStats, tighten_timer_slack
 from friction_control.interface import (CLOCK_TOPIC, COMMAND_TOPIC, CONTROLLER_STATE_TOPIC,
-                                        DIAGNOSTICS_TOPIC, ENCODER_TOPIC, GROUND_TRUTH_TOPIC,
-                                        REFERENCE_TOPIC)
+                                        DIAGNOSTICS_TOPIC, ENCODER_TOPIC, FIRST_SAMPLE_KEY,
+                                        GROUND_TRUTH_TOPIC, REFERENCE_TOPIC)
 from friction_control.nodes.configured_node import ConfiguredNode, grown_counts
 from friction_control.nodes.messages import (encoder_msg, ground_truth_msg, ns_to_stamp,
                                              parse_command)
@@ -460,6 +460,8 @@ class PlantNode(ConfiguredNode):
                 'samples_published': self.k + 1 if self.started else 0,
                 'sim_time_s': self.sim.t_ns / 1e9, **counts,
                 'command_timed_out': self._command_timed_out}
+            if self.started:  # a reference started mid-run takes its time 0 from this
+                values[FIRST_SAMPLE_KEY] = self._stamp(0)
             wake = self.wakeups.summary()
         if wake['count']:
             values.update({f'wakeup_lateness_{k}_of_period': wake[k]

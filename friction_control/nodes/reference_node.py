@@ -31,6 +31,7 @@ import math
 import sys
 from typing import Any
 
+from diagnostic_msgs.msg import DiagnosticArray
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
@@ -38,7 +39,8 @@ from trajectory_msgs.msg import JointTrajectory
 from friction_control.physics.reference import Reference, SineReference
 from friction_control.sim.scenario import ScenarioError, build_reference
 from friction_control.sim.simulation import last_sample_index, ns_to_s, s_to_ns
-from friction_control.interface import CLOCK_TOPIC, ENCODER_TOPIC, REFERENCE_TOPIC
+from friction_control.interface import (CLOCK_TOPIC, DIAGNOSTICS_TOPIC, ENCODER_TOPIC,
+                                        FIRST_SAMPLE_KEY, REFERENCE_TOPIC)
 from friction_control.nodes.configured_node import SOURCE_GONE_S, ConfiguredNode
 from friction_control.nodes.messages import parse_encoder, reference_msg, stamp_to_ns
 from friction_control.nodes.node_parameters import (ConfigurationError, build_or_raise,
@@ -80,6 +82,9 @@ class ReferenceNode(ConfiguredNode):
                                      SUBSCRIPTION_QOS)
         else:
             self._origin_ns: int | None = None
+            self._origin_pending = False
+            """A plant already running when this node came: wait for its time 0."""
+            self._diagnostics_sub: Any = None
             self._encoder_sub = self.create_subscription(JointState, ENCODER_TOPIC,
                                                          self._on_encoder, SUBSCRIPTION_QOS)
             self.create_timer(1.0 / values['publish_rate_hz'], self._on_timer)
@@ -140,9 +145,23 @@ class ReferenceNode(ConfiguredNode):
         except ValueError:
             return  # not the plant's (the controller drops it, and says so)
         self.plant_seen = True
-        if self._origin_ns is None:
-            self._origin_ns = stamp
+        if math.isnan(applied) and self._origin_ns is not None and stamp > self._origin_ns:
+            self._origin_ns = stamp  # a restarted plant runs its scenario again from t = 0
+            self.get_logger().info('a new plant started: reference time 0 set to its first '
+                                   'sample again')
+        if self._origin_ns is None and math.isnan(applied):
+            self._origin_ns, self._origin_pending = stamp, False
             self.get_logger().info('plant started: reference time 0 set to its first sample')
+        elif self._origin_ns is None and not self._origin_pending:
+            # Started (or restarted) while the plant runs: its sample 0 is gone. Time 0 from
+            # the first sample seen would make y jump back to y(0); the plant's diagnostics
+            # say when its sample 0 was. Nothing is published until then (the controller
+            # holds the last reference meanwhile).
+            self._origin_pending = True
+            self._diagnostics_sub = self.create_subscription(
+                DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, SUBSCRIPTION_QOS)
+            self.get_logger().info('the plant is running already: waiting for its diagnostics '
+                                   'to learn its time 0')
         if not self._listen_to_the_end:
             if self._encoder_sub is not None:
                 self.destroy_subscription(self._encoder_sub)
@@ -152,6 +171,24 @@ class ReferenceNode(ConfiguredNode):
             self._plant_start_ns = stamp
         if self._plant_start_ns is not None and stamp >= self._plant_start_ns + self.end_ns:
             self.last_needed = True
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        """Realtime, started mid-run: time 0 from the plant's ``first_sample_stamp_ns``."""
+        for status in msg.status:
+            for item in status.values:
+                if item.key != FIRST_SAMPLE_KEY or self._origin_ns is not None:
+                    continue
+                try:
+                    origin = int(item.value)
+                except ValueError:
+                    continue
+                self._origin_ns, self._origin_pending = origin, False
+                t = ns_to_s(self.get_clock().now().nanoseconds - origin)
+                self.get_logger().info(f'reference time 0 from the diagnostics of the plant: '
+                                       f'continuing at t = {t:.3f} s')
+        if self._origin_ns is not None and self._diagnostics_sub is not None:
+            self.destroy_subscription(self._diagnostics_sub)
+            self._diagnostics_sub = None
 
     # -- the end ---------------------------------------------------------------------------
     def _run_over(self) -> str | None:
@@ -165,6 +202,8 @@ class ReferenceNode(ConfiguredNode):
     def _on_timer(self) -> None:
         if self.exiting:
             return  # nothing more is needed, and the readers' acknowledgements are awaited
+        if self._origin_pending:
+            return  # a running plant's time 0 is not known yet: y(0) would be a jump
         now = self.get_clock().now().nanoseconds
         t = 0.0 if self._origin_ns is None else ns_to_s(max(0, now - self._origin_ns))
         self._publish(now, t)
