@@ -543,27 +543,7 @@ class StickSlipPlant:
         else:
             def g(theta: float) -> float:
                 return s * self._rk_step(t, x, v, theta * h, s, u, k1)[1]
-        if g_lo <= 0.0:
-            return 0.0
-        side = 0
-        for _ in range(200):
-            if (hi - lo) * h <= EVENT_TIME_TOLERANCE:
-                break
-            mid = hi - g_hi * (hi - lo) / (g_hi - g_lo) if g_hi != g_lo else 0.5 * (lo + hi)
-            if not (lo < mid < hi):
-                mid = 0.5 * (lo + hi)
-            g_mid = g(mid)
-            if g_mid > 0.0:
-                lo, g_lo = mid, g_mid
-                if side == -1:
-                    g_hi *= 0.5
-                side = -1
-            else:
-                hi, g_hi = mid, g_mid
-                if side == 1:
-                    g_lo *= 0.5
-                side = 1
-        return hi
+        return _bracketed_root(g, lo, hi, g_lo=g_lo, g_hi=g_hi, scale=h)
 
     def _rhs(self, t: float, x: float, v: float, s: float,
              u: float) -> tuple[float, float, float]:
@@ -758,16 +738,23 @@ class _Series:
         return _bracketed_root(lambda tau: s * (bound - horner(x, tau)), 0.0, tau_hi)
 
 
-def _bracketed_root(g, lo: float, hi: float, g_lo: float | None = None) -> float:
+def _bracketed_root(g, lo: float, hi: float, g_lo: float | None = None,
+                    g_hi: float | None = None, scale: float = 1.0) -> float:
     """Where ``g`` turns non-positive in ``(lo, hi]`` (``g(lo) >= 0 >= g(hi)``), located to
     :data:`EVENT_TIME_TOLERANCE` by the Illinois method; the end at which ``g <= 0``.
-    ``g_lo``: ``g(lo)`` when it is known better than ``g`` computes it."""
-    g_lo, g_hi = g(lo) if g_lo is None else g_lo, g(hi)
+
+    :param g_lo: ``g(lo)`` when it is known better than ``g`` computes it (or already known);
+        ``g_hi`` likewise.
+    :param scale: seconds per unit of the variable (a fraction of a step of ``scale`` s), so
+        that the tolerance stays one of time.
+    """
+    g_lo = g(lo) if g_lo is None else g_lo
+    g_hi = g(hi) if g_hi is None else g_hi
     if g_lo <= 0.0:
         return lo
     side = 0
     for _ in range(200):
-        if hi - lo <= EVENT_TIME_TOLERANCE:
+        if (hi - lo) * scale <= EVENT_TIME_TOLERANCE:
             break
         mid = hi - g_hi * (hi - lo) / (g_hi - g_lo) if g_hi != g_lo else 0.5 * (lo + hi)
         if not (lo < mid < hi):
