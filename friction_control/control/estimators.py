@@ -38,7 +38,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -121,6 +121,42 @@ def current_observer_gain(phi: np.ndarray, c: np.ndarray, poles: list[float]) ->
     return q @ np.linalg.solve(obs, e_n)
 
 
+def stage_with_disturbance(mass: float, stiffness: float,
+                           order: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(A, B)`` of the stage with ``psi`` as a chain of ``order`` integrators, the state
+    ``[x, v, psi, psi', ...]``: ``x' = v``, ``m v' = -alpha x + psi + u``, and the highest
+    derivative of ``psi`` driven by noise (the observers' and the Kalman filter's model)."""
+    n = 2 + order
+    a = np.zeros((n, n))
+    a[0, 1] = 1.0
+    a[1, 0] = -stiffness / mass
+    a[1, 2] = 1.0 / mass
+    for i in range(2, n - 1):
+        a[i, i + 1] = 1.0
+    b = np.zeros((n, 1))
+    b[1, 0] = 1.0 / mass
+    return a, b
+
+
+class _PerInterval:
+    """Matrices per sample interval, computed once per interval (keyed in whole ns) and kept
+    for at most 64 intervals (jittery timing must not grow it without bound)."""
+
+    MAX_ENTRIES = 64
+
+    def __init__(self, compute: Callable[[float], tuple[np.ndarray, ...]]) -> None:
+        self._compute = compute
+        self._cache: dict[int, tuple[np.ndarray, ...]] = {}
+
+    def __call__(self, dt: float) -> tuple[np.ndarray, ...]:
+        key = int(round(dt * 1e9))
+        if key not in self._cache:
+            if len(self._cache) > self.MAX_ENTRIES:
+                self._cache.clear()
+            self._cache[key] = self._compute(dt)
+        return self._cache[key]
+
+
 def _check_positive(name: str, value: float) -> float:
     if not (math.isfinite(value) and value > 0.0):
         raise ValueError(f'{name} must be finite and > 0, got {value}')
@@ -168,32 +204,21 @@ class ExtendedStateObserver:
         if disturbance_order not in (1, 2):
             raise ValueError(f'disturbance_order must be 1 or 2, got {disturbance_order}')
         self.disturbance_order = disturbance_order
-        n = 2 + disturbance_order
-        a = np.zeros((n, n))
-        a[0, 1] = 1.0
-        a[1, 0] = -self.stiffness / self.mass
-        a[1, 2] = 1.0 / self.mass
-        if disturbance_order == 2:
-            a[2, 3] = 1.0
-        b = np.zeros((n, 1))
-        b[1, 0] = 1.0 / self.mass
-        self._a, self._b = a, b
-        self._c = np.zeros((1, n))
+        self._a, self._b = stage_with_disturbance(self.mass, self.stiffness,
+                                                  disturbance_order)
+        self._c = np.zeros((1, 2 + disturbance_order))
         self._c[0, 0] = 1.0
-        self._cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._per_interval = _PerInterval(self._matrices)
         self.reset()
 
     def matrices(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(Phi, Gamma, L)`` for a sample interval of ``dt`` seconds (cached per ns)."""
-        key = int(round(dt * 1e9))
-        if key not in self._cache:
-            if len(self._cache) > 64:
-                self._cache.clear()  # jittery timing: keep the cache bounded
-            phi, gamma = zoh_discretize(self._a, self._b, dt)
-            pole = math.exp(-self.bandwidth * dt)
-            gain = current_observer_gain(phi, self._c, [pole] * phi.shape[0])
-            self._cache[key] = (phi, gamma, gain)
-        return self._cache[key]
+        return self._per_interval(dt)  # type: ignore[return-value]
+
+    def _matrices(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        phi, gamma = zoh_discretize(self._a, self._b, dt)
+        pole = math.exp(-self.bandwidth * dt)
+        return phi, gamma, current_observer_gain(phi, self._c, [pole] * phi.shape[0])
 
     @property
     def state(self) -> np.ndarray:
@@ -634,28 +659,19 @@ class KalmanEstimator:
         quantum = 1.0 / counts_per_metre if counts_per_metre > 0.0 else 0.0
         self.measurement_variance = position_noise ** 2 + quantum ** 2 / 12.0
         self.friction = friction
-        a = np.zeros((5, 5))
-        a[0, 1] = 1.0
-        a[1, 0] = -self.stiffness / self.mass
-        a[1, 2] = 1.0 / self.mass
-        a[2, 3] = a[3, 4] = 1.0
-        b = np.zeros((5, 1))
-        b[1, 0] = 1.0 / self.mass
-        self._a, self._b = a, b
+        self._a, self._b = stage_with_disturbance(self.mass, self.stiffness, 3)
         self._g = np.eye(5)[:, 4:]
-        self._cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._per_interval = _PerInterval(self._matrices)
         self.reset()
 
     def matrices(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(Phi, Gamma, Q)`` for a sample interval of ``dt`` seconds (cached per ns)."""
-        key = int(round(dt * 1e9))
-        if key not in self._cache:
-            if len(self._cache) > 64:
-                self._cache.clear()  # jittery timing: keep the cache bounded
-            phi, gamma = zoh_discretize(self._a, self._b, dt)
-            q = process_noise_covariance(self._a, self._g, self.process_noise, dt)
-            self._cache[key] = (phi, gamma[:, 0], q)
-        return self._cache[key]
+        return self._per_interval(dt)  # type: ignore[return-value]
+
+    def _matrices(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        phi, gamma = zoh_discretize(self._a, self._b, dt)
+        q = process_noise_covariance(self._a, self._g, self.process_noise, dt)
+        return phi, gamma[:, 0], q
 
     @property
     def state(self) -> np.ndarray:
