@@ -402,12 +402,16 @@ class IdealController(_TrackingController):
         super().__init__(mass, stiffness, gains, force_limit)
         self.friction = friction
 
-    def update(self, meas: Measurement, ref: ReferenceSample,
-               oracle: Oracle | None = None) -> ControlOutput:
+    def _tracking(self, ref: ReferenceSample,
+                  oracle: Oracle | None) -> tuple[float, float, float]:
+        """The true state and the tracking law's desired acceleration on it."""
         if oracle is None:
             raise ValueError('the ideal control needs the ground truth (tau1, x, v)')
-        x1, x2 = oracle.x, oracle.v
-        v = tracking_law(ref, x1, x2, self.gains)
+        return oracle.x, oracle.v, tracking_law(ref, oracle.x, oracle.v, self.gains)
+
+    def update(self, meas: Measurement, ref: ReferenceSample,
+               oracle: Oracle | None = None) -> ControlOutput:
+        x1, x2, v = self._tracking(ref, oracle)
         if x2 != 0.0:
             friction = self.friction(x1, x2)
         elif v != 0.0:
@@ -443,10 +447,7 @@ class HoldIntervalIdealController(IdealController):
 
     def update(self, meas: Measurement, ref: ReferenceSample,
                oracle: Oracle | None = None) -> ControlOutput:
-        if oracle is None:
-            raise ValueError('the ideal control needs the ground truth (tau1, x, v)')
-        x1, x2 = oracle.x, oracle.v
-        v = tracking_law(ref, x1, x2, self.gains)
+        x1, x2, v = self._tracking(ref, oracle)
         h = 1e-6
         load_rate = (self.external_force(meas.t + h) - self.external_force(meas.t)) / h
         if x2 != 0.0 or v != 0.0:
