@@ -3,23 +3,42 @@ malformed messages and malformed parameter files.
 
 Every node runs as its own OS process (:class:`friction_control.commands.rigs.pipeline.Rig`, the
 runner's command lines), in realtime mode where the fault is about time, with the recorder writing
-an MCAP file; the assertions read the recording (ground truth, commands, controller state), the
-node logs and the exit codes. Durations are short; nothing asserts wall time.
+an MCAP file; the assertions read the recording (ground truth, commands, controller state, in
+file order where order matters), the node logs, the nodes' own counts on /diagnostics (taken by
+the test's node, :class:`Probe`, which also injects messages and sets parameters) and the exit
+codes. Durations are short; nothing asserts wall time.
 """
 from __future__ import annotations
 
+import json
 import math
 import signal
 import subprocess
 import sys
+import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import JointState
 
 from friction_control.commands.rigs.pipeline import Rig, log_lines, named, recorded
+from friction_control.interface import COMMAND_TOPIC, DIAGNOSTICS_TOPIC, ENCODER_TOPIC
+from friction_control.nodes.configured_node import DIAGNOSTICS_PERIOD_S
+from friction_control.nodes.messages import command_msg, ns_to_stamp, stamp_to_ns
+from friction_control.nodes.qos import QOS
+from friction_control.recording.reader import TOPICS, read_messages
+from friction_control.sim.scenario import Scenario
 from friction_control.testing.faults import Mangler, bad_commands, bad_encoder_samples
 
 REPO = Path(__file__).resolve().parents[1]
@@ -46,13 +65,16 @@ def _truth_finite(rec: dict[str, dict[int, Any]]) -> bool:
 
 
 def _clean(codes: dict[str, int]) -> bool:
-    return all(code in (0, -2, 130) for code in codes.values())
+    """Whether every process exited 0: a node's main returns 0 on Ctrl-C and SIGTERM
+    (``main_for``, docs/nodes.md), and so does the relay. -2 (or a shell's 130) would be
+    Python's own SIGINT death: a ``KeyboardInterrupt`` that escaped the node."""
+    return all(code == 0 for code in codes.values())
 
 
 def _unclean(rig: Rig, codes: dict[str, int]) -> str:
-    """The exit codes and the log tail of each node that did not stop cleanly."""
+    """The exit codes and the log tail of each node that did not exit 0."""
     return f'{codes}' + ''.join(f'\n--- {name} (exit {code}):\n{rig.log(name)[-3000:]}'
-                                for name, code in codes.items() if code not in (0, -2, 130))
+                                for name, code in codes.items() if code != 0)
 
 
 def _tracking_rms(rec: dict[str, dict[int, Any]], start_s: float) -> float:
@@ -69,9 +91,95 @@ def _tracking_rms(rec: dict[str, dict[int, Any]], start_s: float) -> float:
     return float(np.sqrt(np.mean(np.square(errors))))
 
 
+# -- the test's own node ------------------------------------------------------------------------
+REPORT_WAIT_S = 10 * DIAGNOSTICS_PERIOD_S
+"""Bound on the wait for a node's next /diagnostics reports, never a timing assertion."""
+
+
+@dataclass(frozen=True)
+class Report:
+    """One node's status in a ``/diagnostics`` message: level, message, key figures."""
+
+    level: bytes
+    message: str
+    values: dict[str, str]
+
+    def count(self, key: str) -> int:
+        """An integer figure (the counts of dropped, ignored, answered... messages)."""
+        return int(self.values[key])
+
+
+class Probe:
+    """The test's node on a rig's domain, in a context of its own (with or without the rig's
+    collector), spun by a thread of its own so that every report is taken when it comes: it
+    publishes injected messages, sets a node's parameters through its parameter services
+    (what ``ros2 param set`` calls) and keeps every ``/diagnostics`` report by node name.
+    Create it before the rig starts (the plant waits for it to match), close it after."""
+
+    def __init__(self, domain_id: int) -> None:
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        self.node = Node('fault_probe', context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.reports: dict[str, list[Report]] = {}
+        """Every report received, by node name (the status name before its colon)."""
+        self._publishers: dict[str, Any] = {}
+        self.node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC,
+                                      self._on_diagnostics, QOS)
+        self._spinner = threading.Thread(target=self.executor.spin, name='fault_probe',
+                                         daemon=True)
+        self._spinner.start()
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            self.reports.setdefault(status.name.split(':', 1)[0], []).append(
+                Report(status.level, status.message, {kv.key: kv.value for kv in status.values}))
+
+    def publisher(self, topic: str) -> Any:
+        """This node's JointState publisher on ``topic`` (created at the first call)."""
+        if topic not in self._publishers:
+            self._publishers[topic] = self.node.create_publisher(JointState, topic, QOS)
+        return self._publishers[topic]
+
+    def latest(self, name: str, key: str) -> int:
+        """Figure ``key`` of node ``name``'s newest report (-1 before any)."""
+        reports = self.reports.get(name)
+        return reports[-1].count(key) if reports else -1
+
+    def final_reports(self, rig: Rig, names: Sequence[str]) -> dict[str, Report]:
+        """The second report of each node in ``names`` from now on (bounded wait). Call it
+        once the node has taken everything: the first report may have been on its way
+        already; the second was published a report period later, after it."""
+        have = {name: len(self.reports.get(name, [])) for name in names}
+        assert rig.spin_until(lambda: all(len(self.reports.get(name, [])) >= have[name] + 2
+                                          for name in names), REPORT_WAIT_S), (
+            f'no two more /diagnostics reports of {list(names)} within {REPORT_WAIT_S:g} s')
+        return {name: self.reports[name][have[name] + 1] for name in names}
+
+    def set_parameter(self, rig: Rig, node: str, name: str, value: Any) -> Any:
+        """Set parameter ``name`` of node ``node`` through its parameter services; the
+        ``SetParametersResult`` (``successful``, ``reason``)."""
+        client = AsyncParameterClient(self.node, node)
+        assert client.wait_for_services(timeout_sec=STARTUP_S), f'no parameter services: {node}'
+        future = client.set_parameters([Parameter(name, value=value)])
+        assert rig.spin_until(future.done, STARTUP_S), f'{node} did not answer set_parameters'
+        return future.result().results[0]
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self._spinner.join(timeout=REPORT_WAIT_S)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
 def _run_realtime(tmp_path: Path, domain_id: int, duration: float, name: str,
-                  **node_kwargs: Any) -> tuple[dict, dict[str, int], Rig]:
-    """A plain realtime run; ``node_kwargs`` per node name go to :meth:`Rig.node`."""
+                  probe: Probe | None = None, **node_kwargs: Any
+                  ) -> tuple[dict, dict[str, int], Rig, Path]:
+    """A plain realtime run; ``node_kwargs`` per node name go to :meth:`Rig.node`. With a
+    ``probe``, the nodes are stopped only once it has the controller's final report
+    (:meth:`Probe.final_reports`). The recording, exit codes, rig and the bag's path."""
     rig = Rig(SCENARIO, mode='realtime', duration=duration, domain_id=domain_id,
               log_dir=tmp_path / name, collect=False)
     out = tmp_path / name / 'run.mcap'
@@ -84,8 +192,10 @@ def _run_realtime(tmp_path: Path, domain_id: int, duration: float, name: str,
     with rig:
         rig.start()
         assert rig.wait_done(STARTUP_S + 3 * duration), rig.log('plant')[-2000:]
+        if probe is not None:
+            probe.final_reports(rig, ['controller'])
         codes = rig.stop()
-    return recorded(out), codes, rig
+    return recorded(out), codes, rig, out
 
 
 # -- a killed controller -----------------------------------------------------------------------
@@ -213,8 +323,11 @@ def test_plant_killed_and_restarted_the_others_wait_for_its_end(tmp_path: Path,
         assert rig.wait_done(STARTUP_S + 3 * duration), rig.log('plant')[-2000:]
         codes = _exited_by_themselves(rig)
     assert set(codes) == {'plant', 'controller', 'reference', 'recorder'}, codes
-    assert log_lines(rig.log('controller'), r'run over: answered the last sample')
-    assert log_lines(rig.log('reference'), r"run over: the plant's last sample")
+    # Each ends once, at the restarted plant's end (a second line would be a second end).
+    assert len(log_lines(rig.log('controller'), r'run over: ')) == 1
+    assert len(log_lines(rig.log('controller'), r'run over: answered the last sample')) == 1
+    assert len(log_lines(rig.log('reference'), r'run over: ')) == 1
+    assert len(log_lines(rig.log('reference'), r"run over: the plant's last sample")) == 1
     rec = recorded(out)
     stamps = np.array(sorted(rec['/plant/ground_truth']), dtype=np.int64)
     restarted = stamps[int(np.argmax(np.diff(stamps))) + 1:]  # after the outage
@@ -237,30 +350,70 @@ def test_mangler_is_deterministic_and_counts() -> None:
     assert any(b < a for a, b in zip(out, out[1:]))  # out of order
 
 
+def _relay_counts(log: str) -> dict[str, int]:
+    """The relay's own counts (its Mangler's), from the line it prints when it stops."""
+    lines = [line for line in log.splitlines() if line.startswith('{"relay"')]
+    assert len(lines) == 1, log[-1000:]
+    return json.loads(lines[0])['relay']
+
+
+def _stamps(items: list[Any]) -> list[int]:
+    """Header stamps (ns) of recorded messages, in file order (duplicates kept)."""
+    return [stamp_to_ns(item.msg.header.stamp) for item in items]
+
+
 def test_lossy_encoder_link_tracks_within_twice_lossless(
         tmp_path: Path, domain_id: int) -> None:
     """10 % of encoder samples dropped, 3 % duplicated, 3 % swapped (a relay between plant and
-    controller): the controller gates samples by stamp and tracks within 2x the lossless
+    controller): the controller answers each new sample once, in stamp order, ignores every
+    duplicate and every sample older than one it answered (its ``ignored_samples`` is what
+    the relay's own counts say it sent twice or late), and tracks within 2x the lossless
     run."""
     duration = 14.0
-    lossless, codes0, _ = _run_realtime(tmp_path, domain_id, duration, 'lossless')
-    assert _clean(codes0), codes0
+    lossless, codes0, rig0, _ = _run_realtime(tmp_path, domain_id, duration, 'lossless')
+    assert _clean(codes0), _unclean(rig0, codes0)
     relay = {'module': 'friction_control.testing.faults', 'params_file': False,
              'args': ['relay', '--input', '/encoder_raw', '--output', '/encoder', '--drop',
                       '0.1', '--duplicate', '0.03', '--reorder', '0.03', '--seed', '3'],
              'overrides': {}}
-    lossy, codes1, rig = _run_realtime(
-        tmp_path, domain_id, duration, 'lossy',
-        plant={'ros_args': ['-r', '/encoder:=/encoder_raw']}, relay=relay)
-    assert _clean({k: v for k, v in codes1.items() if k != 'relay'}), codes1
-    relay_log = rig.log('relay')
-    assert '"dropped"' in relay_log, relay_log[-1000:]
-    # The faults really happened: the controller saw only ~90 % of the samples.
+    probe = Probe(domain_id)
+    try:
+        lossy, codes1, rig, out = _run_realtime(
+            tmp_path, domain_id, duration, 'lossy', probe=probe,
+            plant={'ros_args': ['-r', '/encoder:=/encoder_raw']}, relay=relay)
+    finally:
+        probe.close()
+    assert _clean(codes1), _unclean(rig, codes1)
+    relayed = _relay_counts(rig.log('relay'))
+    # Every sample the relay sent, in the order it sent them (one reliable publisher: the
+    # controller and the recorder receive the same sequence).
+    messages = read_messages(out, ['/encoder', '/force_command'])
+    sent = _stamps(messages['/encoder'])
+    assert len(sent) == relayed['out'], (len(sent), relayed)
+    fresh, late = [], 0
+    for stamp in sent:
+        if fresh and stamp <= fresh[-1]:
+            late += 1  # a duplicate, or older than one before it
+        else:
+            fresh.append(stamp)
+    # The faults happened, as the relay counted them: it sent each duplicate right after its
+    # original, and each held-back sample right after the next one that passed.
+    held_sent = relayed['out'] - relayed['duplicated'] - (
+        relayed['in'] - relayed['dropped'] - relayed['reordered'])
+    assert relayed['duplicated'] > 0 and held_sent > 0, relayed
+    assert late == relayed['duplicated'] + held_sent, (late, relayed)
     n = len(lossy['/plant/ground_truth'])
-    seen = len(lossy['/encoder'])
-    assert 0.8 * n < seen < 0.95 * n, (seen, n)
-    assert lossy['#count']['/encoder'] > seen, 'no duplicates reached the controller'
-    assert len(lossy['/force_command']) <= seen
+    assert 0.8 * n < len(fresh) < 0.95 * n, (len(fresh), n)
+    # One command per new sample, in stamp order; none for a duplicate or a late one.
+    commands = _stamps(messages['/force_command'])
+    assert all(b > a for a, b in zip(commands, commands[1:])), 'a command repeats or goes back'
+    assert commands == fresh, (len(commands), len(fresh))
+    final = probe.reports['controller'][-1]
+    assert final.count('ignored_samples') == late, (final.values, late)
+    assert final.count('answered_samples') == len(commands), final.values
+    # Losses of one or two samples in a row stay within max_sample_gap_s (0.1 s): no reset.
+    assert final.count('dropped_samples') == 0 and final.count('estimator_resets') == 0, (
+        final.values)
     rms0 = _tracking_rms(lossless, duration / 2)
     rms1 = _tracking_rms(lossy, duration / 2)
     assert rms1 < 2.0 * rms0, f'lossy {rms1:.4g} m vs lossless {rms0:.4g} m'
@@ -316,60 +469,81 @@ def test_reference_stall_holds_then_resumes_without_jump(
 
 
 # -- malformed messages ------------------------------------------------------------------------
-def _inject(tmp_path: Path, domain_id: int, commands: list, samples: list,
-            rounds: int = 5) -> tuple[Rig, dict[str, int], dict]:
-    """A realtime run into which ``commands`` and encoder ``samples`` are published
-    ``rounds`` times while the loop runs."""
-    from rclpy.node import Node
-    from sensor_msgs.msg import JointState
+ROUNDS = 5
+"""How often the malformed messages are injected, one after another, in one run."""
 
-    from friction_control.nodes.qos import QOS
 
+def _inject(tmp_path: Path, domain_id: int, inject: Callable[[Rig, Probe], None]
+            ) -> tuple[Rig, dict[str, int], dict, dict[str, Report]]:
+    """A realtime run into which ``inject(rig, probe)`` publishes while the loop runs, once
+    the probe's ``/force_command`` and ``/encoder`` publishers matched every reader (the
+    plant, controller, recorder and collector: a volatile topic drops what is sent before).
+    Exit codes, the recording, and the plant's and controller's final reports."""
     duration = 8.0
     rig, out = _recorded_rig(tmp_path, domain_id, duration, collect=True)
-    with rig:
-        # The injectors are a node of their own: the plant takes a node publishing
-        # /force_command for a controller, not for one of the recording readers it waits for.
-        injector = Node('injector', context=rig.context)
-        try:
-            cmd_pub = injector.create_publisher(JointState, '/force_command', QOS)
-            enc_pub = injector.create_publisher(JointState, '/encoder', QOS)
+    # The probe is a node of its own: the plant takes a node publishing /force_command for a
+    # controller, not for one of the recording readers it waits for.
+    probe = Probe(domain_id)
+    try:
+        with rig:
+            commands, samples = probe.publisher(COMMAND_TOPIC), probe.publisher(ENCODER_TOPIC)
             rig.start()
             assert rig.wait_stepping(STARTUP_S)
-            # Inject only once DDS has matched the injectors with the plant (commands), the
-            # controller (samples), the recorder and the collector: a volatile topic drops
-            # what is sent before.
-            assert rig.spin_until(lambda: cmd_pub.get_subscription_count() >= 3
-                                  and enc_pub.get_subscription_count() >= 3, STARTUP_S)
-            for _ in range(rounds):
-                for _, make in commands:
-                    cmd_pub.publish(make())
-                    rig.spin(0.02)
-                for _, make in samples:
-                    enc_pub.publish(make())
-                    rig.spin(0.02)
+            assert rig.spin_until(lambda: commands.get_subscription_count() >= 3
+                                  and samples.get_subscription_count() >= 3, STARTUP_S)
+            inject(rig, probe)
             assert rig.wait_done(STARTUP_S + 3 * duration), rig.log('plant')[-2000:]
+            final = probe.final_reports(rig, ['plant', 'controller'])
             codes = rig.stop()
-        finally:
-            injector.destroy_node()
+    finally:
+        probe.close()
     assert 'started after' not in rig.log('plant'), 'the plant missed a recording reader'
-    return rig, codes, recorded(out)
+    return rig, codes, recorded(out), final
 
 
 def test_malformed_commands_and_samples_are_dropped(tmp_path: Path, domain_id: int) -> None:
     """NaN, +-inf and wrongly shaped force commands, and encoder samples with the wrong joint,
-    no joint, empty arrays or non-finite values, injected while the loop runs: the plant and
-    controller drop every one (and say so), nothing crashes, nothing becomes NaN."""
+    no joint, empty arrays or non-finite values, injected while the loop runs, the samples
+    stamped as fresh ones (newer than any the plant published, so that the stamp gate would
+    take them): the plant and the controller drop every one and count it exactly (the
+    plant's ``done`` line, both nodes' /diagnostics), say so, answer none; nothing crashes,
+    nothing becomes NaN."""
     commands = [c for c in bad_commands() if c[0] != 'huge']
     samples = bad_encoder_samples()
-    rig, codes, rec = _inject(tmp_path, domain_id, commands, samples)
+
+    def inject(rig: Rig, probe: Probe) -> None:
+        for _ in range(ROUNDS):
+            for _, make in commands:
+                probe.publisher(COMMAND_TOPIC).publish(make())
+                rig.spin(0.02)
+            for _, make in samples:
+                msg = make()
+                # Half a period after now: the plant stamps each sample with its clock at the
+                # sample's due time, never ahead of it, so this is newer than every sample
+                # published so far (and far within the controller's future_stamp_tolerance_s).
+                msg.header.stamp = ns_to_stamp(time.time_ns() + PERIOD_NS // 2)
+                probe.publisher(ENCODER_TOPIC).publish(msg)
+                rig.spin(0.02)
+
+    rig, codes, rec, final = _inject(tmp_path, domain_id, inject)
     assert _clean(codes), _unclean(rig, codes)
     plant_log, controller_log = rig.log('plant'), rig.log('controller')
+    n_commands, n_samples = ROUNDS * len(commands), ROUNDS * len(samples)
     done = log_lines(plant_log, r' done: ')
-    assert done and f'{5 * len(commands)} malformed commands dropped' in done[0], done
+    assert len(done) == 1 and f'{n_commands} malformed commands dropped' in done[0], done
+    assert final['plant'].count('dropped_commands') == n_commands, final['plant'].values
     assert log_lines(plant_log, r'dropped command .*not finite')
-    assert len(log_lines(controller_log, r'dropped encoder sample')) >= 1
+    # Dropped as malformed, each one; none ignored as old (their stamps were the newest).
+    controller = final['controller']
+    assert controller.count('dropped_samples') == n_samples, controller.values
+    assert controller.count('ignored_samples') == 0, controller.values
+    assert log_lines(controller_log, r'dropped encoder sample')
     assert 'Traceback' not in plant_log + controller_log
+    # None was answered: every command and state answers a sample the plant published (the
+    # injected commands carry stamp 0).
+    published = set(rec['/plant/ground_truth'])
+    assert set(rec['/controller/state']) <= published
+    assert set(rec['/force_command']) - {0} <= published
     assert _truth_finite(rec)
     stamps, truth = _series(rec, '/plant/ground_truth')
     assert _contiguous(stamps)
@@ -378,14 +552,54 @@ def test_malformed_commands_and_samples_are_dropped(tmp_path: Path, domain_id: i
     assert states and all(math.isfinite(row['psi_hat']) for row in states)
 
 
+LIVE_LIMIT_N = 20.0
+"""``max_command_n`` set while the plant runs: about five times the largest command the
+controller gives in this scenario (3.9 N offline, 4.3 N in a realtime run), so that none of its
+own is dropped (asserted)."""
+
+
 def test_huge_command_is_not_integrated(tmp_path: Path, domain_id: int) -> None:
-    """A finite but absurd command (1e300 N) is dropped or clamped, not integrated."""
-    commands = [c for c in bad_commands() if c[0] == 'huge']
-    rig, codes, rec = _inject(tmp_path, domain_id, commands, [], rounds=1)
+    """``max_command_n`` drops implausible commands, counted, never integrated, and is live.
+    Under the scenario's limit (1e6 N), 1e300 N and the smallest double above the limit are
+    dropped and 25 N taken; after ``max_command_n`` is set to 20 N through the plant's
+    parameter service (``ros2 param set``) mid-run, the same 25 N and the smallest double
+    above 20 N are dropped and the largest below it taken: the count is exactly the commands
+    above the limit in force when they came."""
+    default = Scenario.from_file(SCENARIO).values['plant']['max_command_n']
+    before = [25.0, 1e300, math.nextafter(default, math.inf)]
+    after = [25.0, math.nextafter(LIVE_LIMIT_N, math.inf), math.nextafter(LIVE_LIMIT_N, 0.0)]
+    counted_before: list[int] = []
+
+    def inject(rig: Rig, probe: Probe) -> None:
+        publisher = probe.publisher(COMMAND_TOPIC)
+        for value in before:
+            publisher.publish(command_msg(0, value))
+        # In order on one reliable publisher: once two are counted, all three were taken in.
+        assert rig.spin_until(lambda: probe.latest('plant', 'dropped_commands') >= 2,
+                              REPORT_WAIT_S), probe.reports.get('plant', [])[-1:]
+        counted_before.append(probe.latest('plant', 'dropped_commands'))
+        result = probe.set_parameter(rig, 'plant', 'max_command_n', LIVE_LIMIT_N)
+        assert result.successful, result.reason
+        for value in after:
+            publisher.publish(command_msg(0, value))
+
+    rig, codes, rec, final = _inject(tmp_path, domain_id, inject)
     assert _clean(codes), _unclean(rig, codes)
+    plant_log = rig.log('plant')
+    assert counted_before == [2], counted_before  # 25 N was taken under the default limit
+    assert len(log_lines(plant_log, rf'max_command_n set to {LIVE_LIMIT_N}$')) == 1
+    dropped = 2 + 2  # 1e300 and just above 1e6; then 25 N and just above 20 N
+    done = log_lines(plant_log, r' done: ')
+    assert len(done) == 1 and f'{dropped} malformed commands dropped' in done[0], done
+    assert final['plant'].count('dropped_commands') == dropped, final['plant'].values
+    assert log_lines(plant_log, r'exceeds the plausible')
+    own = [abs(m.effort[0]) for s, m in rec['/force_command'].items() if s != 0]
+    assert own and max(own) < LIVE_LIMIT_N, 'the controller itself exceeded the live limit'
+    # The applied force is the time-mean of the commands held over each interval: no more
+    # than the largest command taken (25 N) unless a dropped one was integrated.
     _, truth = _series(rec, '/plant/ground_truth')
     assert _truth_finite(rec)
-    assert max(abs(row['applied_force']) for row in truth) < 1e3
+    assert max(abs(row['applied_force']) for row in truth) <= 25.0 + 1e-9
     assert max(abs(row['x']) for row in truth) < 10.0
 
 
@@ -449,19 +663,32 @@ def _assert_starts_and_warns(command: list[str], env: dict[str, str], key: str) 
 
 
 def test_sigint_mid_realtime_run_ends_every_node_cleanly(tmp_path: Path, domain_id: int) -> None:
-    """Ctrl-C in the middle of a realtime run (the plant's sampler thread publishing): every
-    node exits 0 without a traceback and the recording is finished."""
+    """Ctrl-C (SIGINT alone, what a terminal sends) in the middle of a realtime run, the
+    plant's sampler thread publishing: every node exits with 0 (``main_for``'s contract,
+    docs/nodes.md) without a traceback, the recorder last, and its bag is finished (a
+    summary to read, nothing to salvage)."""
     rig, out = _recorded_rig(tmp_path, domain_id, 30.0)
+    codes: dict[str, int] = {}
     with rig:
         rig.start()
         assert rig.wait_stepping(STARTUP_S)
         rig.spin(2.0)
-        codes = rig.stop()
-    assert _clean(codes), _unclean(rig, codes)
+        for group in (['plant', 'controller', 'reference'], ['recorder']):
+            for name in group:
+                rig.signal(name, signal.SIGINT)
+            codes.update(rig.exited(EXIT_S, group))
+        left = sorted(set(rig.procs) - set(codes))
+        rig.stop()  # reaps them; SIGINT again, SIGTERM, SIGKILL for any still running
+    assert not left, f'still running {EXIT_S:g} s after SIGINT: {left}'
+    assert codes == {'plant': 0, 'controller': 0, 'reference': 0, 'recorder': 0}, (
+        _unclean(rig, codes))
     for name in codes:
         assert 'Traceback' not in rig.log(name), (name, rig.log(name)[-2000:])
-    assert recorded(out)['#count']['/encoder'] > 100
-    assert 'wrote ' in rig.log('recorder')  # the recorder finished the file
+    notes: list[str] = []
+    messages = read_messages(out, TOPICS, notes)
+    assert notes == [], notes  # a summary, so the recorder finished the file
+    assert len(messages['/encoder']) > 100
+    assert len(log_lines(rig.log('recorder'), r'wrote \d+ messages')) == 1
 
 
 # -- what killed processes leave behind ----------------------------------------------------------

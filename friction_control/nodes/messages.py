@@ -46,7 +46,11 @@ def encoder_msg(stamp_ns: int, meas: Measurement) -> JointState:
 
 
 def parse_encoder(msg: JointState) -> tuple[int, float, float | None, float]:
-    """``(stamp_ns, x, v or None, applied force or NaN)``; ``ValueError`` for a malformed one."""
+    """``(stamp_ns, x, v or None, applied force or NaN)``; ``ValueError`` for a malformed one.
+
+    The applied force is NaN only for an empty ``effort`` (the plant's first sample); a
+    non-finite one is malformed: a NaN would pass for a plant's sample 0.
+    """
     if list(msg.name) != [JOINT]:
         raise ValueError(f'encoder sample for joints {list(msg.name)}, expected [{JOINT!r}]')
     if len(msg.position) != 1 or len(msg.velocity) > 1 or len(msg.effort) > 1:
@@ -54,10 +58,11 @@ def parse_encoder(msg: JointState) -> tuple[int, float, float | None, float]:
                          'effort')
     x = float(msg.position[0])
     v = float(msg.velocity[0]) if len(msg.velocity) else None
-    applied = float(msg.effort[0]) if len(msg.effort) else math.nan
-    if not math.isfinite(x) or (v is not None and not math.isfinite(v)):
-        raise ValueError('encoder sample is not finite')
-    return stamp_to_ns(msg.header.stamp), x, v, applied
+    applied = float(msg.effort[0]) if len(msg.effort) else None
+    if not all(math.isfinite(value) for value in (x, v, applied) if value is not None):
+        raise ValueError(f'encoder sample is not finite (position {x}, velocity {v}, '
+                         f'effort {applied})')
+    return stamp_to_ns(msg.header.stamp), x, v, math.nan if applied is None else applied
 
 
 def command_msg(stamp_ns: int, tau2: float) -> JointState:
