@@ -279,18 +279,27 @@ def test_controller_killed_and_restarted(tmp_path: Path, domain_id: int) -> None
     assert (stamps[k_back] - stamps[k_zero]) / 1e9 > 0.5, 'zero-force phase too short'
     # (It stays zero until the restarted controller has matched the reference and the plant,
     # which DDS discovery makes 0.1 to 9 s after its start: no bound on that here.)
-    assert log_lines(rig.log('plant'), r'no valid command .*force set to zero')
-    assert log_lines(rig.log('plant'), r'commands resumed')
+    # One outage: zeroed once, resumed once.
+    assert len(log_lines(rig.log('plant'), r'no valid command .*force set to zero')) == 1
+    assert len(log_lines(rig.log('plant'), r'commands resumed')) == 1
     # The restarted controller's estimate matches the true window-mean psi from its second
-    # sample on (a difference taken across the outage would be off by m dv / Delta).
+    # sample on (a difference taken across the outage would be off by m dv / Delta, tens of
+    # N): the balance is exact with the effort the plant reports, up to the integrator's
+    # tolerance (7.5e-7 N seen), so 1e-4 N.
     psi_mean = {int(s): row['psi_mean'] for s, row in zip(stamps, truth)}
+    x_true = {int(s): row['x'] for s, row in zip(stamps, truth)}
     after = [s for s in sorted(rec['/controller/state']) if s >= first_after]
     errors = [abs(named(rec['/controller/state'][s])['psi_hat'] - psi_mean[s])
-              for s in after[2:]]
-    assert max(errors) < 0.5, f'estimate off by {max(errors):.3g} N after the restart'
-    pre = [abs(rec['/force_command'][s].effort[0]) for s in commands if s <= last_before]
-    post = [abs(rec['/force_command'][s].effort[0]) for s in commands if s >= first_after]
-    assert max(post) < 3.0 * max(pre), f'force spike after restart: {max(post):.3g} N'
+              for s in after[1:]]
+    assert max(errors) < 1e-4, f'estimate off by {max(errors):.3g} N after the restart'
+    # No spike: every force after the restart is the law's on the true state and psi,
+    # tau2 = -psi + alpha x + m v_des (full state: x and v are measured exactly).
+    shared = Scenario.from_file(SCENARIO).values['shared']
+    mass, alpha = shared['mass_kg'], shared['alpha_n_per_m']
+    for s in after[1:]:
+        state = named(rec['/controller/state'][s])
+        law = -psi_mean[s] + alpha * x_true[s] + mass * state['desired_acceleration']
+        assert abs(rec['/force_command'][s].effort[0] - law) < 1e-3, (s, law)
     # Tracking recovers: from RECOVERY_S after the plant took the restarted controller's
     # commands again, the error is back in the realtime band (about 0.1 m on this loaded
     # machine, see bench) and a tenth of what the outage left.
