@@ -42,7 +42,8 @@ from friction_control.sim.simulation import last_sample_index, ns_to_s, s_to_ns
 from friction_control.interface import (CLOCK_TOPIC, DIAGNOSTICS_TOPIC, ENCODER_TOPIC,
                                         FIRST_SAMPLE_KEY, REFERENCE_TOPIC)
 from friction_control.nodes.configured_node import SOURCE_GONE_S, ConfiguredNode
-from friction_control.nodes.messages import parse_encoder, reference_msg, stamp_to_ns
+from friction_control.nodes.messages import (checked_joint, parse_encoder, reference_msg,
+                                             stamp_to_ns)
 from friction_control.nodes.node_parameters import (ConfigurationError, build_or_raise,
                                                     check_combination)
 from friction_control.nodes.process import main_for
@@ -67,6 +68,8 @@ class ReferenceNode(ConfiguredNode):
         self.end_ns = last_sample_index(values['duration_s'], self.period_ns) * self.period_ns
         """Time of the plant's last sample: nothing is published ahead of it."""
         self.published = 0
+        self.future_ticks = 0
+        """Lockstep ``/clock`` ticks after the run's last sample, ignored."""
         self.last_ns: int | None = None
         """Stamp of the last published reference."""
         self.plant_seen = False
@@ -76,6 +79,8 @@ class ReferenceNode(ConfiguredNode):
         self._listen_to_the_end = values['exit_at_end']
         self._plant_start_ns: int | None = None
         self._last_t = 0.0
+        self.joint = build_or_raise(lambda: checked_joint(values['joint_name']))
+        """The joint named in every reference and picked out of the encoder samples."""
         self._pub = self.create_publisher(JointTrajectory, REFERENCE_TOPIC, QOS)
         if self.lockstep:
             self.create_subscription(ClockMsg, CLOCK_TOPIC, self._on_clock,
@@ -118,7 +123,7 @@ class ReferenceNode(ConfiguredNode):
 
     # -- publishing ------------------------------------------------------------------------
     def _publish(self, stamp_ns: int, t: float) -> None:
-        self._pub.publish(reference_msg(stamp_ns, self.reference.evaluate(t)))
+        self._pub.publish(reference_msg(stamp_ns, self.reference.evaluate(t), self.joint))
         self._last_t = t
         self.last_ns = stamp_ns
         self.published += 1
@@ -127,6 +132,15 @@ class ReferenceNode(ConfiguredNode):
         """Lockstep: y(t_k) unless already published (first tick, missed ticks), then
         y(t_{k+1}); a repeated or older tick publishes nothing."""
         stamp = stamp_to_ns(msg.clock)
+        if stamp > self.end_ns:
+            # Beyond the plant's last sample: no plant of this run published it (a stranger,
+            # or another run's plant). Taken, it ended this reference for good.
+            self.future_ticks += 1
+            self.get_logger().warning(
+                f'ignored a {CLOCK_TOPIC} tick at {stamp / 1e9:.3f} s, after the last sample '
+                f'of the run (t = {self.end_ns / 1e9:g} s): not from the plant of this run '
+                f'({self.future_ticks} so far)', throttle_duration_sec=1.0)
+            return
         self.plant_seen = True
         if stamp >= self.end_ns:
             self.last_needed = True
@@ -141,7 +155,7 @@ class ReferenceNode(ConfiguredNode):
         end is to be seen (``exit_at_end``): the plant's last sample, n Delta after its
         sample 0 (the one without an effort)."""
         try:
-            stamp, _, _, applied = parse_encoder(msg)
+            stamp, _, _, applied = parse_encoder(msg, self.joint)
         except ValueError:
             return  # not the plant's (the controller drops it, and says so)
         self.plant_seen = True
