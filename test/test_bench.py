@@ -1,34 +1,51 @@
 """``bench`` on a tiny scale: the ceilings and both lockstep placements run and say something
-checkable (complete recordings, consistent ratios). The figures themselves are the bench's
-to print, never asserted here: timings on this machine are noise."""
+checkable (complete recordings, counted here by an independent reader). The figures themselves
+are the bench's to print, never asserted here: timings on this machine are noise. A rate is
+only held against the test's own clock around the call that measured it: the measurement lies
+inside that call, so the count over the test's elapsed time bounds the rate from below."""
 from __future__ import annotations
 
 import math
 import os
+import re
 import sys
+import time
+from collections import Counter
 from pathlib import Path
 
 import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
 
 from friction_control.commands import bench
 from friction_control.commands.rigs.bare_loop import run_bare_loop
 from friction_control.interface import (CLOCK_TOPIC, COMMAND_TOPIC, CONTROLLER_STATE_TOPIC,
                                         ENCODER_TOPIC, GROUND_TRUTH_TOPIC, REFERENCE_TOPIC)
 from friction_control.commands.rigs.pingpong import run_processes, run_ring
+from friction_control.nodes.plant_node import DONE_MESSAGE, STEPPING_MESSAGE
 from friction_control.nodes.timing import loop_placement
 
 from conftest import scenario_path
 
 
 def test_pingpong_pinned_completes_and_reports_its_cpu(domain_id: int) -> None:
+    """The figures agree with the test's own clock: 100 round trips within the call, at least
+    half of them as long as the median, and no more CPU than the machine had meanwhile."""
     cpus = sorted(os.sched_getaffinity(0))[:1] if hasattr(os, 'sched_getaffinity') else []
+    began = time.monotonic()
     result = run_ring(hops=2, count=100, warmup=20, domain_id=domain_id, executor='events',
                       cpus=cpus, timeout_s=60.0)
+    elapsed = time.monotonic() - began
     assert result.ok, result.figures
     figures = result.figures
-    assert figures['round_trips'] == 100 and figures['round_trips_per_s'] > 0
-    assert len(figures['cpu_s_per_member']) == 2 and figures['cpu_us_per_round_trip'] > 0
-    assert figures['rtt_p50_us'] <= figures['rtt_p99_us']
+    assert figures['round_trips'] == 100
+    assert figures['round_trips_per_s'] >= 100 / elapsed, (figures, elapsed)
+    assert 0 < figures['rtt_p50_us'] <= figures['rtt_p99_us']
+    assert 50 * figures['rtt_p50_us'] * 1e-6 <= elapsed, (figures, elapsed)
+    cpu = figures['cpu_s_per_member']
+    assert len(cpu) == 2 and all(c > 0 for c in cpu), figures
+    assert sum(cpu) <= (os.cpu_count() or 1) * elapsed, (figures, elapsed)
+    assert figures['cpu_us_per_round_trip'] > 0
 
 
 def test_measuring_processes_report_or_are_killed() -> None:
@@ -55,11 +72,14 @@ def test_the_bare_loop_carries_the_pipelines_traffic(domain_id: int, pinned: boo
     placement = loop_placement() if pinned else None
     if pinned and not placement:
         pytest.skip('pinned placement needs two CPUs')
+    began = time.monotonic()
     result = run_bare_loop(count=100, warmup=20, domain_id=domain_id, timeout_s=60.0,
                            placement=placement)
+    elapsed = time.monotonic() - began
     assert result.ok, (result.figures, result.exit_codes)
     figures = result.figures
-    assert figures['samples'] == 100 and figures['samples_per_s'] > 0
+    assert figures['samples'] == 100
+    assert figures['samples_per_s'] >= 100 / elapsed, (figures, elapsed)
     assert set(figures['cpu_us_per_sample']) == {'plant', 'controller', 'reference', 'recorder'}
     assert all(v > 0 for v in figures['cpu_us_per_sample'].values()), figures
     samples = 20 + 100 + 1  # 0 .. warmup + count
@@ -69,31 +89,135 @@ def test_the_bare_loop_carries_the_pipelines_traffic(domain_id: int, pinned: boo
         assert taken[topic] >= samples, (topic, taken)
 
 
+def log_line_time(log: str, message: str) -> float:
+    """The time (s since the epoch) rcutils stamped on the plant's first log line starting
+    with ``message``."""
+    match = re.search(r'^\[\w+\] \[(\d+\.\d+)\] \[plant\]: ' + re.escape(message), log,
+                      re.MULTILINE)
+    assert match, f'no plant log line {message!r}'
+    return float(match.group(1))
+
+
+def recorded_stamps(bag: Path) -> dict[str, Counter]:
+    """How often each header (or clock) stamp is in the bag, per topic: read with ``mcap`` and
+    ``mcap_ros2``, not with the package's reader the bench counts with."""
+    out: dict[str, Counter] = {}
+    with open(bag, 'rb') as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        for _, channel, _, msg in reader.iter_decoded_messages():
+            stamp = msg.clock if channel.topic == CLOCK_TOPIC else msg.header.stamp
+            out.setdefault(channel.topic, Counter())[stamp.sec * 10 ** 9 + stamp.nanosec] += 1
+    return out
+
+
 @pytest.mark.skipif(not loop_placement(), reason='pinned placement needs two CPUs')
 def test_a_lockstep_round_records_every_sample_both_ways(tmp_path: Path,
                                                          domain_id: int) -> None:
+    """Both placements step every sample, and their bags, read here, hold each sample once on
+    every topic; the rates the ratios are made of agree with the test's own clock."""
     duration = 2.0
+    began = time.monotonic()
     r = bench.lockstep_round(str(scenario_path('paper_fig3_full_state')), quick=True,
                              duration=duration, domain_id=domain_id, log_dir=tmp_path)
+    elapsed = time.monotonic() - began
     samples = round(duration / 0.01) + 1
-    for key in ('pipeline', 'pinned'):
+    expected = Counter({k * 10_000_000: 1 for k in range(samples)})
+    for key, bag in (('pipeline', tmp_path / 'lockstep.mcap'),
+                     ('pinned', tmp_path / 'pinned' / 'lockstep.mcap')):
         run = r[key]
         assert run['samples'] == samples, key
         assert all(c == 0 for c in run['exit_codes'].values()), (key, run['exit_codes'])
-        counts = run['recorded_per_topic']
-        for topic in ('/encoder', '/clock', '/plant/ground_truth', '/reference',
-                      '/force_command', '/controller/state'):
-            assert counts[topic] == samples, (key, topic, counts)
+        stamps = recorded_stamps(bag)
+        for topic in (ENCODER_TOPIC, CLOCK_TOPIC, GROUND_TRUTH_TOPIC, REFERENCE_TOPIC,
+                      COMMAND_TOPIC, CONTROLLER_STATE_TOPIC):
+            assert stamps.get(topic) == expected, (key, topic)
+            assert run['recorded_per_topic'][topic] == samples, (key, topic)
         assert set(run['cpu_us_per_sample']) == set(bench.NODES)
+        assert 0 < run['stepping_wall_s'] <= elapsed, (key, run['stepping_wall_s'], elapsed)
+        assert run['samples_per_s'] >= (samples - 1) / elapsed, (key, run, elapsed)
+        # The span the rate implies is the one between the stamps rcutils put on the plant's
+        # log lines at the first sample and after the last (another clock, other code): the
+        # plant reads its clock a few lines before each of the two, so only a stall of the
+        # machine in those microseconds could part them by more than the tolerance.
+        log = (bag.parent / 'plant.log').read_text()
+        logged = log_line_time(log, DONE_MESSAGE) - log_line_time(log, STEPPING_MESSAGE)
+        implied = (samples - 1) / run['samples_per_s']
+        assert abs(implied - logged) <= 0.05 * logged + 0.05, (key, implied, logged)
     assert r['placement'] == loop_placement()
-    single = r['ceiling']['pingpong']['round_trips_per_s']
-    assert r['ratio_to_pingpong'] == pytest.approx(r['pipeline']['samples_per_s'] / single)
-    assert r['pinned_speed_up'] == pytest.approx(
-        r['pinned']['samples_per_s'] / r['pipeline']['samples_per_s'])
+    for name in ('pingpong', 'pingpong_events_executor', 'pingpong_one_cpu'):
+        figures = r['ceiling'][name]
+        assert figures['round_trips_per_s'] >= figures['round_trips'] / elapsed, name
+    for name in ('bare_loop', 'bare_loop_pinned'):
+        figures = r['ceiling'][name]
+        assert figures['samples_per_s'] >= figures['samples'] / elapsed, name
     assert all(math.isfinite(v) and v > 0 for k, v in r.items() if 'ratio' in k)
     text = bench.table({'machine': bench.machine(), 'scenario': 'x', 'quick': True,
                         'lockstep': r})
     assert 'lockstep samples/s pinned' in text and 'pinned to one CPU' in text
     assert 'against the bare loop pinned' in text
-    bare = r['ceiling']['bare_loop']['samples_per_s']
-    assert r['ratio_to_bare_loop'] == pytest.approx(r['pipeline']['samples_per_s'] / bare)
+
+
+# -- realtime setups ---------------------------------------------------------------------------
+SETUPS_CHILD = """
+import json, sys
+from pathlib import Path
+from friction_control.commands import bench
+rows = bench.bench_realtime_setups(sys.argv[1], duration=1.0, domain_id=int(sys.argv[2]),
+                                   log_dir=Path(sys.argv[3]))
+print(json.dumps([bench.setup_summary(r) for r in rows]))
+"""
+"""The realtime setups of ``bench``, 1 s each, in a child process (which may lack privileges)."""
+
+
+@pytest.mark.parametrize('privileged', [True, False])
+def test_realtime_setups_run_side_by_side_or_say_the_os_refused(
+        tmp_path: Path, domain_id: int, privileged: bool) -> None:
+    """As root every setup runs and its nodes log what they applied; without CAP_SYS_NICE and
+    CAP_IPC_LOCK the default still runs and the others are rows with the node's reason."""
+    import json
+    import subprocess
+    from conftest import REPO
+    from test_timing import WITHOUT_PRIVILEGES, require_root
+    require_root('SCHED_FIFO and mlockall')
+    command = [sys.executable, '-c', SETUPS_CHILD, str(scenario_path('paper_fig3_full_state')),
+               str(domain_id), str(tmp_path)]
+    if not privileged:
+        command = [sys.executable, '-c', WITHOUT_PRIVILEGES, *command[1:]]
+    proc = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr
+    rows = json.loads(proc.stdout.splitlines()[-1])
+    assert [r['setup'] for r in rows] == [name for name, _ in bench.REALTIME_SETUPS]
+    default = rows[0]
+    assert default['applied'] == {'plant': [], 'controller': []}
+    assert default['wakeups'] == 100 and default['samples_lost'] == 0, default
+    assert {'mean', 'p99', 'max'} <= set(default['wakeup_lateness_frac'])
+    assert {'p50', 'p99'} <= set(default['command_latency_ms'])
+    text = bench.table({'machine': bench.machine(), 'scenario': 'x', 'quick': True,
+                        'realtime_setups': rows})
+    assert text.count('| realtime setup: ') == 3
+    if not privileged:
+        assert rows[1]['refused'].startswith('realtime_priority ') and 'CAP_SYS_NICE' in \
+            rows[1]['refused'], rows[1]
+        assert rows[2]['refused'].startswith('lock_memory: mlockall refused'), rows[2]
+        assert text.count('refused by the OS: ') == 2, text
+        return
+    fifo, locked = rows[1], rows[2]
+    for row in (fifo, locked):
+        assert row['wakeups'] == 100 and row['samples_lost'] == 0, row
+        plant, controller = row['applied']['plant'], row['applied']['controller']
+        assert f'SCHED_FIFO priority {bench.PLANT_PRIORITY} for the sampler' in plant[0]
+        assert f'SCHED_FIFO priority {bench.CONTROLLER_PRIORITY} for thread' in controller[0]
+    assert 'memory locked' not in ' '.join(fifo['applied']['plant'])
+    assert all('memory locked' in locked['applied'][n][0] for n in ('plant', 'controller'))
+    assert (f'plant sampler FIFO {bench.PLANT_PRIORITY}, executor FIFO '
+            f'{bench.PLANT_PRIORITY - 1}, mlock') in text
+    assert f'controller executor FIFO {bench.CONTROLLER_PRIORITY}, mlock' in text
+
+
+def test_a_run_that_fails_for_another_reason_is_an_error_not_a_refusal(tmp_path: Path) -> None:
+    def failing(*args: object, overrides: dict, **kwargs: object) -> dict:
+        raise RuntimeError('plant exited with 1:\nerror: sampler stopped at t = 0.5 s')
+
+    with pytest.raises(RuntimeError, match='sampler stopped'):
+        bench.bench_realtime_setups('x.yaml', duration=1.0, domain_id=0, log_dir=tmp_path,
+                                    run=failing)

@@ -2,12 +2,15 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pytest
 
 from friction_control.commands.cli import main
 from friction_control.commands.compare import BASELINES, RUNS, compare, format_table
+from friction_control.control.identification import (AT_BOUND, ESTIMATED, true_parameters,
+                                                     UNIDENTIFIABLE)
 from friction_control.sim.scenario import Scenario
 
 PAPER = 'config/paper_fig3_full_state.yaml'
@@ -27,7 +30,53 @@ def test_every_run_is_measured(paper_comparison) -> None:
         assert m['window_start_s'] == 10.0
         assert m['rms_tracking_error_m'] > 0.0
         assert m['control_total_variation_n'] > 0.0
-    assert paper_comparison.identification is not None
+
+
+def test_the_paper_identification_is_what_docs_suite_md_says(paper_comparison) -> None:
+    """docs/suite.md: on the paper's scenario (no Stribeck term) beta2 and mu are not
+    identifiable (no value, no interval, the reason given), beta1 = 1.0000 and k = 1.5000; its
+    data are noise-free, so the intervals are HAC and the result says so."""
+    ident = paper_comparison.identification
+    truth = true_parameters(Scenario.from_file(PAPER).friction())
+    assert (truth['beta1'], truth['k']) == (1.0, 1.5)
+    for name in ('beta1', 'k'):
+        assert ident.parameters[name].status == ESTIMATED
+        assert f'{ident[name]:.4f}' == f'{truth[name]:.4f}', (name, ident[name])
+    for name in ('beta2', 'mu'):
+        par = ident.parameters[name]
+        assert par.status == UNIDENTIFIABLE and not par.identified
+        assert math.isnan(par.value) and all(math.isnan(v) for v in par.interval)
+        assert 'beta2 is below 1 % of the static friction' in par.note
+    assert any('Stribeck term not identifiable' in note for note in ident.notes)
+    assert ident.interval_method == 'HAC'
+    assert any('intervals from HAC' in note for note in ident.notes)
+    # The model the kalman run was given is the identified one: no Stribeck term.
+    model = ident.model()
+    assert model.coulomb.beta1 == ident['beta1'] and model.stribeck.beta2 == 0.0
+
+
+@pytest.mark.parametrize('name, method, identified', [
+    ('noisy_quantized_encoder', 'noise model', ('beta1', 'k')),
+    ('stribeck_viscous', 'HAC', ('beta1', 'beta2', 'mu', 'beta3'))])
+def test_identification_intervals_contain_the_truth(name: str, method: str,
+                                                    identified: tuple[str, ...]) -> None:
+    """The commissioning run's 95 % intervals contain the plant's parameters (one seeded
+    realisation each; the coverage over many is test_identification.py's), each estimate
+    within 0.1 % of the truth; a term the data show absent is at its bound 0 or not
+    identifiable, never a made-up value."""
+    scenario = Scenario.from_file(f'config/{name}.yaml')
+    ident = compare(scenario, ['kalman'], duration=30.0, window_start=10.0).identification
+    assert ident.interval_method == method
+    truth = true_parameters(scenario.friction())
+    for key in identified:
+        par = ident.parameters[key]
+        assert par.status == ESTIMATED and par.covers(truth[key]), (key, par, truth[key])
+        assert par.value == pytest.approx(truth[key], rel=1e-3), key
+    for key in set(truth) - set(identified):
+        par = ident.parameters.get(key)
+        if par is None or par.status == UNIDENTIFIABLE:
+            continue
+        assert par.status == AT_BOUND and truth[key] == 0.0 and par.covers(0.0), (key, par)
 
 
 def test_orderings(paper_comparison) -> None:

@@ -15,6 +15,7 @@ import os
 import re
 import shutil
 import signal
+import struct
 import subprocess
 import sys
 import time
@@ -33,14 +34,16 @@ os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 import rclpy  # noqa: E402
 from builtin_interfaces.msg import Duration, Time  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
+from mcap.exceptions import EndOfFile, McapError  # noqa: E402
 from mcap.reader import make_reader, NonSeekingReader  # noqa: E402
+from mcap.stream_reader import CRCValidationError  # noqa: E402
 from mcap_ros2.decoder import DecoderFactory  # noqa: E402
 from rclpy.context import Context  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import QoSProfile  # noqa: E402
 from rclpy.time import Time as RclpyTime  # noqa: E402
-from rosbags.highlevel import AnyReader  # noqa: E402
+from rosbags.highlevel import AnyReader, AnyReaderError  # noqa: E402
 from rosbags.interfaces import (  # noqa: E402
     Qos,
     QosDurability,
@@ -76,6 +79,7 @@ from friction_control.nodes.recorder_node import (  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DELIMITER = '\n' + '=' * 80 + '\n'
+MCAP_MAGIC = b'\x89MCAP0\r\n'
 WAIT_S = 30.0  # upper bound for discovery and delivery, never an assertion on timing
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
@@ -190,6 +194,12 @@ def read_with_rosbags(path: Path) -> dict[str, list[tuple[str, int, Any]]]:
     return by_topic
 
 
+TORN_FILE_ERRORS = (EndOfFile, struct.error)
+"""What the streaming reader raises where a file was cut (a record, or its length or opcode,
+short of bytes): found by cutting a recorded file at every byte offset. Anything else (a CRC
+mismatch, a record the reader cannot parse) is a broken file, and fails the test."""
+
+
 def read_prefix(path: Path) -> list[tuple[str, Any]]:
     """Stream an unfinished file with NonSeekingReader up to the cut: [(topic, decoded)]."""
     decoded_messages: list[tuple[str, Any]] = []
@@ -198,9 +208,11 @@ def read_prefix(path: Path) -> list[tuple[str, Any]]:
     with open(path, 'rb') as stream:
         reader = NonSeekingReader(stream, validate_crcs=True,
                                   decoder_factories=[DecoderFactory()])
-        with contextlib.suppress(Exception):  # the readable prefix ends where the file was cut
+        try:
             for _, channel, _, decoded in reader.iter_decoded_messages(log_time_order=False):
                 decoded_messages.append((channel.topic, decoded))
+        except TORN_FILE_ERRORS:
+            pass  # the readable prefix ends where the file was cut
     return decoded_messages
 
 
@@ -572,6 +584,36 @@ def test_writer_refuses_to_overwrite_and_salvage_finishes_a_cut_file(tmp_path):
     assert metadata_records(cut)[-1]['message_count'] == 10
 
 
+def test_read_prefix_ends_at_any_cut_but_never_hides_a_broken_file(tmp_path):
+    """The tests' reader of unfinished files: cut anywhere, it gives the messages of the
+    complete chunks before the cut, in order; a file whose bytes are wrong rather than missing
+    (here one byte of a message changed, so its chunk's CRC fails) raises instead of passing
+    for a shorter recording."""
+    path = tmp_path / 'chunks.mcap'
+    writer = BagWriter(path, flush_period_s=None, chunk_size=10 ** 9)
+    writer.add_topic('/encoder', JOINT_STATE)
+    for index in range(12):
+        writer.write('/encoder', to_cdr(joint_state(index)), log_time_ns=index + 1,
+                     publish_time_ns=index + 1)
+        if index % 4 == 3:
+            writer.flush()  # a chunk of four messages
+    writer.close()
+    data = path.read_bytes()
+    cut = tmp_path / 'cut.mcap'
+    seen = 0
+    for size in range(0, len(data), 5):
+        cut.write_bytes(data[:size])
+        prefix = [joint_state_index(m) for _, m in read_prefix(cut)]
+        assert prefix == list(range(len(prefix))) and len(prefix) % 4 == 0, (size, prefix)
+        assert len(prefix) >= seen, size  # a longer cut never reads fewer
+        seen = len(prefix)
+    assert seen == 12
+    position = data.index(b'stage_frame')
+    path.write_bytes(data[:position] + b'X' + data[position + 1:])
+    with pytest.raises(CRCValidationError, match='crc validation failed in Chunk'):
+        read_prefix(path)
+
+
 def test_salvage_rewrites_a_cut_bag_directory_in_place(tmp_path):
     bag = tmp_path / 'dirbag'
     writer = BagWriter(bag, compression='zstd', flush_period_s=None)
@@ -586,7 +628,7 @@ def test_salvage_rewrites_a_cut_bag_directory_in_place(tmp_path):
     cut_at = mcap_file.stat().st_size
     writer.close()
     mcap_file.write_bytes(mcap_file.read_bytes()[:cut_at + 3])  # a torn record after the cut
-    with pytest.raises(Exception):
+    with pytest.raises(AnyReaderError, match='File end magic is invalid'):
         read_with_rosbags(bag)
     report = salvage(bag)
     assert (report.output, report.message_count, report.topics) == (bag, 6, {'/reference': 6})
@@ -660,11 +702,12 @@ def test_metadata_yaml_of_a_crashed_bag_directory_tells_what_its_file_holds(tmp_
 
 def test_recorder_rejects_invalid_parameters(tmp_path, domain_id):
     with ros_domain(domain_id) as context:
-        with pytest.raises(ValueError):
+        with pytest.raises(ValueError, match=r"compression: must be one of \['none', 'zstd'\], "
+                                             r"got 'lz4'"):
             RecorderNode(context=context, parameter_overrides=[
                 Parameter('output', value=str(tmp_path / 'a.mcap')),
                 Parameter('compression', value='lz4')])
-        with pytest.raises(Exception):  # outside the declared floating-point range
+        with pytest.raises(ValueError, match=r'flush_period_s: must be >= 0\.01, got 0\.0'):
             RecorderNode(context=context, parameter_overrides=[
                 Parameter('output', value=str(tmp_path / 'b.mcap')),
                 Parameter('flush_period_s', value=0.0)])
@@ -677,7 +720,39 @@ def test_recorder_rejects_invalid_parameters(tmp_path, domain_id):
             assert recorder.subscribed_topics == []
         finally:
             recorder.destroy_node()
-    assert not (tmp_path / 'a.mcap').exists()
+    assert not (tmp_path / 'a.mcap').exists() and not (tmp_path / 'b.mcap').exists()
+
+
+def test_recorder_without_output_writes_a_dated_bag_directory_in_the_working_directory(
+        tmp_path, domain_id, monkeypatch):
+    """``output`` empty (the default): a bag directory friction_control_<date-time> in the
+    working directory, named as rosbag2 names its default (local time, when it opened), with
+    <name>_0.mcap and metadata.yaml, and what was published in it."""
+    monkeypatch.chdir(tmp_path)
+    with ros_domain(domain_id) as context:
+        opened = time.time()
+        recorder = RecorderNode(context=context,
+                                parameter_overrides=[Parameter('topics', value=['/encoder'])])
+        after = time.time()
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(recorder)
+        talker = Talker(context, {'/encoder': JointState}, executor)
+        try:
+            talker.wait_for_subscribers('/encoder')
+            for index in range(3):
+                talker.publish('/encoder', joint_state(index))
+            assert spin_until(executor, lambda: '/encoder' in recorder.stats()
+                              and recorder.stats()['/encoder'].message_count == 3)
+            recorder.destroy_node()
+        finally:
+            talker.close()
+            executor.shutdown()
+    (bag,) = tmp_path.iterdir()
+    assert re.fullmatch(r'friction_control_\d{4}_\d\d_\d\d-\d\d_\d\d_\d\d', bag.name), bag.name
+    named = time.mktime(time.strptime(bag.name, 'friction_control_%Y_%m_%d-%H_%M_%S'))
+    assert int(opened) <= named <= after, (bag.name, opened, after)
+    assert sorted(p.name for p in bag.iterdir()) == [f'{bag.name}_0.mcap', 'metadata.yaml']
+    assert [joint_state_index(m[2]) for m in read_with_rosbags(bag)['/encoder']] == [0, 1, 2]
 
 
 def test_recorder_records_every_message_of_late_publishers(tmp_path, domain_id):
@@ -947,28 +1022,53 @@ def test_recorder_bag_matches_the_bag_rosbags_writes_of_the_same_topics(tmp_path
 # ---------------------------------------------------------------------------------------------
 # The recorder as a separate process: SIGKILL, SIGINT, SIGTERM
 
+KILL_FLUSH_PERIOD_S = 0.2
+"""The SIGKILL test's ``flush_period_s``."""
+KILL_RATE_HZ = 100.0
+"""Rate at which the SIGKILL test publishes (the encoder's)."""
+KILL_MESSAGES = 200
+"""Messages the SIGKILL test publishes before the kill (2 s at KILL_RATE_HZ)."""
+RECEIPT_SLACK_S = 0.5
+"""Longest time from publishing a message to the recorder holding it, plus any delay of its
+flush beyond the period: DDS delivery on this host takes milliseconds, and the machine stalls
+for up to about 240 ms at times; this covers two such stalls."""
+
+
 def test_sigkilled_recorder_leaves_a_readable_prefix_that_salvage_finishes(tmp_path, domain_id):
+    """A recorder killed with SIGKILL loses at most its last ``flush_period_s`` (and what was
+    still on its way): it writes every message as it arrives and flushes at least every period
+    (a steady timer, and a write once a period has passed), so every message published more
+    than flush_period_s + RECEIPT_SLACK_S before the kill is in the file; at 100 Hz that is a
+    loss of at most 70 of the 200, all at the end. Nothing closes the file: what it holds came
+    by the periodic flush alone."""
     path = tmp_path / 'killed.mcap'
+    published: list[float] = []
     with ros_domain(domain_id) as context, recorder_process(
-            tmp_path, domain_id, f'output:={path}', 'topics:=[/encoder]', 'flush_period_s:=0.2'
+            tmp_path, domain_id, f'output:={path}', 'topics:=[/encoder]',
+            f'flush_period_s:={KILL_FLUSH_PERIOD_S}'
     ) as process:
         talker = Talker(context, {'/encoder': JointState})
         try:
             talker.wait_for_subscribers('/encoder')
-            for index in range(30):
+            for index in range(KILL_MESSAGES):  # never faster than KILL_RATE_HZ
                 talker.publish('/encoder', joint_state(index))
-            # Nothing closes the file: these 30 messages reach it only by the periodic flush.
-            assert spin_until(talker.executor, lambda: len(read_prefix(path)) == 30)
-            for index in range(30, 40):
-                talker.publish('/encoder', joint_state(index))
+                published.append(time.monotonic())
+                time.sleep(1.0 / KILL_RATE_HZ)
+            killed_at = time.monotonic()
             process.send_signal(signal.SIGKILL)
             process.wait(timeout=WAIT_S)
         finally:
             talker.close()
     assert process.returncode == -signal.SIGKILL
     prefix = [joint_state_index(m) for topic, m in read_prefix(path) if topic == '/encoder']
-    assert 30 <= len(prefix) <= 40 and prefix == list(range(len(prefix)))
-    with pytest.raises(Exception):  # no footer: the seeking reader refuses the file
+    assert prefix == list(range(len(prefix))), 'not a prefix of what was published'
+    safe = sum(1 for at in published if at < killed_at - KILL_FLUSH_PERIOD_S - RECEIPT_SLACK_S)
+    assert safe <= len(prefix) <= KILL_MESSAGES, (len(prefix), safe)
+    lost = KILL_MESSAGES - len(prefix)
+    assert lost <= (KILL_FLUSH_PERIOD_S + RECEIPT_SLACK_S) * KILL_RATE_HZ + 1, lost
+    data = path.read_bytes()
+    assert data[-len(MCAP_MAGIC):] != MCAP_MAGIC  # unfinished: no footer, no closing magic
+    with pytest.raises(McapError):  # so the seeking reader, which starts at the footer, refuses
         read_with_mcap(path)
 
     report = salvage(path)
@@ -1024,11 +1124,15 @@ def test_signal_finishes_the_bag_with_a_summary(tmp_path, signal_number, compres
 
 def test_sigint_while_writing_loses_no_recorded_message(tmp_path, domain_id):
     """Ctrl-C lands while the recorder is busy writing and flushing (a flush every 10 ms, a
-    stream of messages): every message it counted is in the finished bag, and no callback was
-    cut off. Python's SIGINT handler used to raise KeyboardInterrupt inside whatever callback
-    ran, once in the middle of a chunk's flush, and that chunk was lost from the bag."""
+    stream of messages): the finished bag holds, without a gap, a prefix of what the test
+    published, at least every message the file already held before the Ctrl-C, and as many as
+    the recorder says it wrote; no callback was cut off. Python's SIGINT handler used to raise
+    KeyboardInterrupt inside whatever callback ran, once in the middle of a chunk's flush, and
+    that chunk was lost from the bag."""
+    first, total = 300, 400
     for attempt in range(4):
         path = tmp_path / f'busy_{attempt}.mcap'
+        published = 0
         with ros_domain(domain_id) as context, recorder_process(
                 tmp_path, domain_id, f'output:={path}', 'topics:=[/encoder]',
                 'flush_period_s:=0.01'
@@ -1036,9 +1140,16 @@ def test_sigint_while_writing_loses_no_recorded_message(tmp_path, domain_id):
             talker = Talker(context, {'/encoder': JointState})
             try:
                 talker.wait_for_subscribers('/encoder')
-                for index in range(400):
+                for index in range(first):
                     talker.publish('/encoder', joint_state(index))
-                    if index == 300 + 20 * attempt:
+                    published += 1
+                # These are in the file (flushed) before the Ctrl-C: the bag must keep them.
+                assert spin_until(talker.executor, lambda: len(read_prefix(path)) >= first), (
+                    f'the file holds {len(read_prefix(path))} of the first {first} published')
+                for index in range(first, total):
+                    talker.publish('/encoder', joint_state(index))
+                    published += 1
+                    if index == first + 20 * attempt:
                         process.send_signal(signal.SIGINT)
                 assert process.wait(timeout=WAIT_S) == 0
             finally:

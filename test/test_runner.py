@@ -3,8 +3,10 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -16,6 +18,7 @@ from friction_control.commands.bench import plant_rate
 from friction_control.commands.cli import main
 from friction_control.commands.domains import (claim_domain, DomainError, RUN_DOMAINS,
                                                TEST_DOMAINS)
+from friction_control.nodes.plant_node import DONE_MESSAGE, STEPPING_MESSAGE
 from friction_control.sim.metrics import COLUMNS, compute_metrics
 from friction_control.sim.scenario import Scenario
 from friction_control.sim.simulation import simulate
@@ -23,6 +26,15 @@ from friction_control.sim.simulation import simulate
 from conftest import REPO, scenario_path
 
 RUN_TIMEOUT_S = 300  # bound on a hung run, never a timing assertion
+
+
+def log_line_time(log: str, message: str) -> float:
+    """The time (s since the epoch) rcutils stamped on the plant's first log line starting
+    with ``message``."""
+    match = re.search(r'^\[\w+\] \[(\d+\.\d+)\] \[plant\]: ' + re.escape(message), log,
+                      re.MULTILINE)
+    assert match, f'no plant log line {message!r}'
+    return float(match.group(1))
 
 
 def run(args: list[str], env: dict[str, str]) -> subprocess.CompletedProcess:
@@ -53,9 +65,11 @@ def test_run_as_processes_equals_simulate(tmp_path: Path, node_env: dict[str, st
     path = scenario_path('paper_fig3_position_only')
     duration = 6.0
     csv = tmp_path / 'run.csv'
+    began = time.monotonic()
     proc, want = run_against_simulate(
         path, duration, ['--trajectory', str(csv), '--log-dir', str(tmp_path / 'logs')],
         node_env)
+    elapsed = time.monotonic() - began
     n = len(want['t'])
     assert json.loads(proc.stdout)['mode'] == 'lockstep'
     data = np.genfromtxt(csv, delimiter=',', names=True)
@@ -64,9 +78,18 @@ def test_run_as_processes_equals_simulate(tmp_path: Path, node_env: dict[str, st
         np.testing.assert_allclose(data[name], want[name], rtol=0, atol=1e-9,
                                    equal_nan=True, err_msg=name)
     logs = tmp_path / 'logs'
-    # The plant's done line carries the stepping rate the bench reads.
-    samples, wall, rate = plant_rate((logs / 'plant.log').read_text())
-    assert samples == n and wall > 0 and rate == pytest.approx((n - 1) / wall, rel=0.01)
+    # The plant's done line carries the stepping rate the bench reads: its sample count is
+    # simulate's; its steady-clock span lies inside the test's own clock around run, and the
+    # span its rate implies is the one between the stamps rcutils put on the plant's log lines
+    # at the first sample and after the last (another clock, other code): the plant reads its
+    # clock a few lines before each of the two, so only a stall of the machine in those
+    # microseconds could part them by more than the tolerance.
+    log = (logs / 'plant.log').read_text()
+    samples, wall, rate = plant_rate(log)
+    assert samples == n and 0 < wall <= elapsed, (samples, wall, elapsed)
+    assert rate >= (n - 1) / elapsed, (rate, n, elapsed)
+    logged = log_line_time(log, DONE_MESSAGE) - log_line_time(log, STEPPING_MESSAGE)
+    assert abs((n - 1) / rate - logged) <= 0.05 * logged + 0.05, (rate, n, logged)
     assert {'plant.log', 'controller.log', 'reference.log'} <= {p.name for p in logs.iterdir()}
     assert 'Traceback' not in proc.stderr
 
