@@ -189,7 +189,8 @@ def test_realtime_setups_run_side_by_side_or_say_the_os_refused(
     assert [r['setup'] for r in rows] == [name for name, _ in bench.REALTIME_SETUPS]
     default = rows[0]
     assert default['applied'] == {'plant': [], 'controller': []}
-    assert default['wakeups'] == 100 and default['samples_lost'] == 0, default
+    # 100 samples after sample 0; a late wake-up takes every sample due, so there may be fewer
+    assert 0 < default['wakeups'] <= 100 and default['samples_lost'] == 0, default
     assert {'mean', 'p99', 'max'} <= set(default['wakeup_lateness_frac'])
     assert {'p50', 'p99'} <= set(default['command_latency_ms'])
     text = bench.table({'machine': bench.machine(), 'scenario': 'x', 'quick': True,
@@ -203,7 +204,7 @@ def test_realtime_setups_run_side_by_side_or_say_the_os_refused(
         return
     fifo, locked = rows[1], rows[2]
     for row in (fifo, locked):
-        assert row['wakeups'] == 100 and row['samples_lost'] == 0, row
+        assert 0 < row['wakeups'] <= 100 and row['samples_lost'] == 0, row
         plant, controller = row['applied']['plant'], row['applied']['controller']
         assert f'SCHED_FIFO priority {bench.PLANT_PRIORITY} for the sampler' in plant[0]
         assert f'SCHED_FIFO priority {bench.CONTROLLER_PRIORITY} for thread' in controller[0]

@@ -141,3 +141,177 @@ def test_loop_placement_puts_the_loop_on_one_cpu_and_the_recorder_beside_it() ->
                                       'recorder': [3]}
     assert loop_placement(range(4))['recorder'] == [1, 2, 3]
     assert loop_placement([5]) == {}  # one CPU: nothing to separate
+
+
+# -- real-time setup ---------------------------------------------------------------------------
+def require_root(what: str) -> None:
+    """Skip (fail under ``CI=true``: ``.ci/run`` runs as root) when not root."""
+    import os
+    if os.geteuid() == 0:
+        return
+    message = f'{what} needs root (CAP_SYS_NICE, CAP_IPC_LOCK)'
+    if os.environ.get('CI') == 'true':
+        pytest.fail(f'{message} (CI=true: .ci/run runs as root)', pytrace=False)
+    pytest.skip(message)
+
+
+WITHOUT_PRIVILEGES = """
+import ctypes, os, resource, sys
+libc = ctypes.CDLL(None, use_errno=True)
+for cap in (14, 23):  # CAP_IPC_LOCK, CAP_SYS_NICE: out of the bounding set, so gone after exec
+    assert libc.prctl(24, cap, 0, 0, 0) == 0, os.strerror(ctypes.get_errno())  # PR_CAPBSET_DROP
+resource.setrlimit(resource.RLIMIT_RTPRIO, (0, resource.getrlimit(resource.RLIMIT_RTPRIO)[1]))
+memlock = resource.getrlimit(resource.RLIMIT_MEMLOCK)[1]
+soft = 2 ** 20 if memlock == resource.RLIM_INFINITY else min(2 ** 20, memlock)
+resource.setrlimit(resource.RLIMIT_MEMLOCK, (soft, memlock))
+os.execv(sys.executable, [sys.executable, *sys.argv[1:]])
+"""
+"""Runs a command without CAP_SYS_NICE and CAP_IPC_LOCK, with RLIMIT_RTPRIO 0 and RLIMIT_MEMLOCK
+at most 1 MB: an ordinary user's lot. (The process stays root by uid: the interpreter here lives
+where only root may read, and the kernel checks the capabilities and limits, not the uid.)"""
+
+
+def run_child(code: str, *args: str) -> dict:
+    """Run ``code`` in a child Python (never this process: the suite must keep its own
+    scheduling and memory); its last line of output as JSON."""
+    import json
+    proc = subprocess.run([sys.executable, '-c', code, *args], cwd=REPO, capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout.splitlines()[-1])
+
+
+FIFO_CHILD = """
+import json, os, threading
+from friction_control.nodes.timing import (restore_scheduling, set_realtime_priority,
+                                           thread_scheduling)
+
+def policy_in_proc(tid):  # the kernel's view: fields 41 and 40 of /proc/<pid>/task/<tid>/stat
+    with open(f'/proc/self/task/{tid}/stat') as f:
+        fields = f.read().rsplit(')', 1)[1].split()
+    return int(fields[38]), int(fields[37])  # policy, rt_priority
+
+out = {}
+stop = threading.Event()
+other = threading.Thread(target=stop.wait)
+other.start()
+
+def worker():
+    me = threading.get_native_id()
+    out['before'] = str(thread_scheduling())
+    previous = set_realtime_priority(10)
+    out['during'] = str(thread_scheduling())
+    out['during_proc'] = policy_in_proc(me)
+    out['main'] = str(thread_scheduling(os.getpid()))
+    out['other'] = str(thread_scheduling(other.native_id))
+    started = []
+    child = threading.Thread(target=lambda: started.append(str(thread_scheduling())))
+    child.start()
+    child.join()
+    out['started_by_it'] = started[0]
+    restore_scheduling(previous)
+    out['after'] = str(thread_scheduling())
+    out['after_proc'] = policy_in_proc(me)
+
+t = threading.Thread(target=worker)
+t.start()
+t.join()
+stop.set()
+other.join()
+print(json.dumps(out))
+"""
+
+
+def test_fifo_applies_to_the_calling_thread_only_and_is_restored() -> None:
+    require_root('SCHED_FIFO')
+    import os
+    got = run_child(FIFO_CHILD)
+    assert got['before'] == 'SCHED_OTHER' and got['after'] == 'SCHED_OTHER'
+    assert got['during'] == 'SCHED_FIFO priority 10'
+    assert got['during_proc'] == [os.SCHED_FIFO, 10]  # the kernel's view, from /proc
+    assert got['after_proc'] == [os.SCHED_OTHER, 0]
+    assert got['main'] == 'SCHED_OTHER' and got['other'] == 'SCHED_OTHER'
+    assert got['started_by_it'] == 'SCHED_OTHER'  # reset on fork: nothing inherits it
+
+
+UNPRIVILEGED_CHILD = """
+import json, os, resource, sys
+from friction_control.nodes import timing
+
+timing._libc()  # find_library runs ldconfig: before dropping to a user who cannot
+what, limit = sys.argv[1], int(sys.argv[2])
+rlimit = resource.RLIMIT_RTPRIO if what == 'fifo' else resource.RLIMIT_MEMLOCK
+hard = resource.getrlimit(rlimit)[1]
+if hard != resource.RLIM_INFINITY:
+    limit = min(limit, hard)
+resource.setrlimit(rlimit, (limit, hard))  # the soft limit is the one that counts
+os.setgid(65534)
+os.setuid(65534)  # nobody: no capabilities left
+out = {}
+try:
+    if what == 'fifo':
+        timing.set_realtime_priority(10)
+    else:
+        timing.lock_memory()
+    out['applied'] = str(timing.thread_scheduling())
+except ValueError as exc:
+    out['error'] = str(exc)
+out['scheduling'] = str(timing.thread_scheduling())
+out['locked_kb'] = timing.memory_locked_kb()
+print(json.dumps(out))
+"""
+
+
+def test_fifo_refused_to_an_unprivileged_process_says_why() -> None:
+    require_root('dropping to another user')
+    got = run_child(UNPRIVILEGED_CHILD, 'fifo', '0')
+    error = got['error']
+    assert error.startswith('realtime_priority 10: SCHED_FIFO refused (EPERM): this process '
+                            '(uid 65534, not root) lacks CAP_SYS_NICE and its RLIMIT_RTPRIO is '
+                            '0 (ulimit -r), below 10'), error
+    assert 'run it as root' in error and 'rtprio in /etc/security/limits.conf' in error
+    assert got['scheduling'] == 'SCHED_OTHER'  # nothing changed
+
+
+LOCK_CHILD = """
+import json
+from friction_control.nodes.timing import lock_memory, memory_locked_kb, proc_status_kb
+before, mapped = memory_locked_kb(), proc_status_kb('VmSize')
+lock = lock_memory()
+print(json.dumps({'before': before, 'mapped': mapped, 'after': memory_locked_kb(),
+                  'text': str(lock), 'prefaulted': lock.prefaulted_bytes}))
+"""
+
+
+def test_lock_memory_locks_the_process() -> None:
+    require_root('mlockall of a whole process')
+    got = run_child(LOCK_CHILD)
+    assert got['before'] == 0  # VmLck, kB
+    assert got['after'] >= got['mapped']  # every page mapped before, and the ones after
+    assert got['prefaulted'] == 8 * 2 ** 20
+    assert got['text'].startswith('memory locked (mlockall, current and future pages; VmLck')
+    assert 'binds' not in got['text']  # root: RLIMIT_MEMLOCK does not apply
+
+
+@pytest.mark.parametrize('limit, words', [
+    (2 ** 20, ('mlockall refused (ENOMEM)', 'kB (ulimit -l) lets it lock', 'MB (VmSize)')),
+    (0, ('mlockall refused (EPERM)', 'its RLIMIT_MEMLOCK is 0 (ulimit -l)'))])
+def test_lock_memory_refused_to_an_unprivileged_process_says_why(
+        limit: int, words: tuple[str, ...]) -> None:
+    require_root('dropping to another user')
+    got = run_child(UNPRIVILEGED_CHILD, 'mlock', str(limit))
+    error = got['error']
+    assert error.startswith('lock_memory: '), error
+    assert all(w in error for w in words) and 'lacks CAP_IPC_LOCK' in error, error
+    assert 'memlock in /etc/security/limits.conf' in error
+    assert got['locked_kb'] == 0
+
+
+def test_priorities_outside_the_range_are_refused_before_asking_the_os() -> None:
+    from friction_control.nodes.timing import MAX_REALTIME_PRIORITY, set_realtime_priority
+    from friction_control.sim.parameters import spec
+    for section in ('plant', 'controller'):
+        assert spec(section, 'realtime_priority').high == MAX_REALTIME_PRIORITY
+    for bad in (0, 99, -1, True):
+        with pytest.raises(ValueError, match=r'must be in 1\.\.98'):
+            set_realtime_priority(bad)

@@ -20,6 +20,12 @@ ratio, because absolute numbers on a shared 2-core machine mean little:
   stamp to the command's arrival, which is when the plant applies it), samples lost, CPU and
   RSS per node from /proc. Jitter is given as a fraction of the period, like ros2/demos
   pendulum_control (bar: mean < 3 %).
+* **realtime setups**: that realtime run under each real-time setup of
+  :data:`REALTIME_SETUPS`, one after the other: default, SCHED_FIFO (the plant's sampler and
+  executor threads, the controller's executor thread), SCHED_FIFO with both processes' memory
+  locked; per setup wake-up lateness mean/p99/max, misses and command latency p50/p99 against
+  the goal :data:`REALTIME_GOAL`. Where the OS refuses a setup, its row says so, with the
+  node's reason.
 * **offline**: simulation steps/s at 1x and 10x the scenario's duration (cost growth), and the
   plant's general and fast slip methods side by side (:func:`offline_methods`).
 * **sweep**: points/s of a small study (:mod:`friction_control.commands.sweep`) on a local
@@ -369,9 +375,20 @@ def realtime_figures(mcap: Path, period_ns: int, expected: int) -> dict[str, Any
     }
 
 
-def bench_realtime(scenario_path: str, *, duration: float, domain_id: int,
-                   log_dir: Path) -> dict[str, Any]:
-    """A realtime run with recording; timing, losses, CPU and RSS per node."""
+def setup_lines(log: str) -> list[str]:
+    """What a node's real-time setup applied, from its log (:data:`SETUP_MESSAGE` lines)."""
+    from friction_control.nodes.timing import SETUP_MESSAGE
+    return [line.split(SETUP_MESSAGE, 1)[1] for line in log.splitlines()
+            if SETUP_MESSAGE in line]
+
+
+def bench_realtime(scenario_path: str, *, duration: float, domain_id: int, log_dir: Path,
+                   overrides: dict[str, dict[str, Any]] | None = None) -> dict[str, Any]:
+    """A realtime run with recording; timing, losses, CPU and RSS per node.
+
+    :param overrides: more parameters per node (the real-time setup of
+        :data:`REALTIME_SETUPS`); what the plant and the controller then logged they applied
+        is in ``applied``."""
     from friction_control.commands.rigs.pipeline import Rig, proc_stats
     from friction_control.sim.metrics import compute_metrics
     from friction_control.recording.reader import read_recording
@@ -381,6 +398,8 @@ def bench_realtime(scenario_path: str, *, duration: float, domain_id: int,
     if out.exists():  # the bench's own output of an earlier run (--log-dir given again)
         out.unlink()
     rig.standard(record=out)
+    for name, values in (overrides or {}).items():
+        rig.specs[name].overrides.update(values)
     with rig:
         rig.start()
         if not rig.wait_stepping(120.0):
@@ -396,6 +415,8 @@ def bench_realtime(scenario_path: str, *, duration: float, domain_id: int,
     figures = realtime_figures(out, period_ns, rig.samples + 1)
     figures['wakeup_lateness_frac'] = plant_wakeups(rig.log('plant'))
     figures['duration_s'] = duration
+    figures['sample_period_s'] = rig.scenario.sample_period
+    figures['applied'] = {n: setup_lines(rig.log(n)) for n in ('plant', 'controller')}
     figures['cpu_percent_of_one_core'] = {
         n: 100.0 * (after[n]['cpu_s'] - before[n]['cpu_s']) / wall for n in NODES}
     figures['rss_mb'] = {n: after[n]['rss_mb'] for n in NODES}
@@ -408,6 +429,74 @@ def bench_realtime(scenario_path: str, *, duration: float, domain_id: int,
         figures['rms_tracking_error_m'] = None
         figures['tracking_note'] = str(exc)
     return figures
+
+
+PLANT_PRIORITY = 80
+"""SCHED_FIFO priority of the plant's sampler thread in the real-time rows."""
+CONTROLLER_PRIORITY = 70
+"""SCHED_FIFO priority of the controller's executor thread in the real-time rows: below the
+sampler's, so that on a shared CPU the sample goes out first."""
+REALTIME_SETUPS: tuple[tuple[str, dict[str, dict[str, Any]]], ...] = (
+    ('default', {}),
+    ('FIFO', {'plant': {'realtime_priority': PLANT_PRIORITY},
+              'controller': {'realtime_priority': CONTROLLER_PRIORITY}}),
+    ('FIFO + mlock', {'plant': {'realtime_priority': PLANT_PRIORITY, 'lock_memory': True},
+                      'controller': {'realtime_priority': CONTROLLER_PRIORITY,
+                                     'lock_memory': True}}))
+"""The realtime runs ``bench`` puts side by side: normal scheduling; the plant's sampler (and
+its executor thread one below) and the controller's executor thread under SCHED_FIFO; the same
+with both processes' memory locked (``realtime_priority``, ``lock_memory``:
+:mod:`friction_control.nodes.timing`)."""
+REFUSAL = re.compile(r'^error: ((?:realtime_priority|lock_memory)\b.*)$', re.MULTILINE)
+"""A node's reason for refusing its real-time setup, in the error the rig reports."""
+
+
+def bench_realtime_setups(scenario_path: str, *, duration: float, domain_id: int,
+                          log_dir: Path, run: Callable[..., dict[str, Any]] | None = None
+                          ) -> list[dict[str, Any]]:
+    """The same realtime run under each of :data:`REALTIME_SETUPS`, one after the other: per
+    setup its name and the :func:`bench_realtime` figures, or, where the OS refused the setup
+    (the node did not start and said why), ``refused`` with the node's reason.
+
+    :param run: the runner (default :func:`bench_realtime`; a test may stand in for it).
+    :raises RuntimeError: for any other failure of a run.
+    """
+    run = run or bench_realtime
+    rows: list[dict[str, Any]] = []
+    for index, (name, overrides) in enumerate(REALTIME_SETUPS):
+        try:
+            figures = run(scenario_path, duration=duration, domain_id=domain_id,
+                          log_dir=log_dir / f'setup_{index}', overrides=overrides)
+        except RuntimeError as exc:
+            refusal = REFUSAL.search(str(exc))
+            if not overrides or refusal is None:
+                raise
+            rows.append({'setup': name, 'refused': refusal.group(1)})
+            continue
+        rows.append({'setup': name, **figures})
+    return rows
+
+
+REALTIME_GOAL = {'p99': 0.03, 'misses': 0}
+"""Issue 18's goal for the real-time setup: p99 wake-up lateness under 3 % of Delta, no miss."""
+
+
+def setup_summary(row: dict[str, Any]) -> dict[str, Any]:
+    """The figures of one :func:`bench_realtime_setups` row that its table line shows: what was
+    applied, wake-up lateness (fractions of Delta), misses, command latency (ms), and whether
+    :data:`REALTIME_GOAL` held; or the refusal."""
+    if 'refused' in row:
+        return {'setup': row['setup'], 'refused': row['refused']}
+    w = row['wakeup_lateness_frac']
+    latency = row['command_latency_ms']
+    return {'setup': row['setup'], 'applied': row['applied'],
+            'sample_period_s': row['sample_period_s'],
+            'wakeup_lateness_frac': {k: w.get(k) for k in ('mean', 'p99', 'max')},
+            'wakeups': w.get('count'), 'misses': w.get('misses'),
+            'command_latency_ms': {k: latency.get(k) for k in ('p50', 'p99')},
+            'samples_lost': row['samples_missing_in_recording'],
+            'goal_met': bool(w) and w['p99'] < REALTIME_GOAL['p99']
+            and w['misses'] <= REALTIME_GOAL['misses']}
 
 
 # -- sweep -------------------------------------------------------------------------------------
@@ -528,8 +617,8 @@ def bench_sweep(scenario_path: str, *, quick: bool, log_dir: Path) -> dict[str, 
 # -- command -----------------------------------------------------------------------------------
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--quick', action='store_true',
-                        help='short runs (lockstep 10 s, realtime 10 s, ceilings 1000 round '
-                        'trips) instead of 60 s each')
+                        help='short runs (lockstep 10 s, realtime 10 s per setup, ceilings '
+                        '1000 round trips) instead of 60 s each')
     parser.add_argument('--json', action='store_true', help='print the figures as JSON')
     parser.add_argument('--scenario', default=DEFAULT_SCENARIO)
     parser.add_argument('--only', choices=('offline', 'lockstep', 'realtime', 'sweep'),
@@ -576,8 +665,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                            log_dir=log_dir / 'profiled', profile_dir=profile_dir)
             result['profile'] = profile_summary(profile_dir)
     if 'realtime' in parts:
-        result['realtime'] = bench_realtime(args.scenario, duration=duration,
-                                            domain_id=domain, log_dir=log_dir / 'realtime')
+        rows = bench_realtime_setups(args.scenario, duration=duration, domain_id=domain,
+                                     log_dir=log_dir / 'realtime')
+        result['realtime'] = {k: v for k, v in rows[0].items() if k != 'setup'}
+        result['realtime_setups'] = [setup_summary(r) for r in rows]
     if 'sweep' in parts:
         result['sweep'] = bench_sweep(args.scenario, quick=args.quick, log_dir=log_dir / 'sweep')
     return result
@@ -590,6 +681,39 @@ def _f(value: Any, fmt: str = '.3g') -> str:
 def _per_node(pipeline: dict[str, Any]) -> str:
     """``plant 443, controller 445, ...``: a pipeline run's CPU us per sample by node."""
     return ', '.join(f'{n} {_f(v, ".0f")}' for n, v in pipeline['cpu_us_per_sample'].items())
+
+
+FIFO_APPLIED = re.compile(r'SCHED_FIFO priority (\d+) for (?:the (sampler) thread|thread \d+'
+                          r'(?: \(the (executor) thread)?)')
+"""A thread put under SCHED_FIFO in a :func:`setup_lines` line: priority and which thread."""
+
+
+def applied_short(lines: list[str]) -> str:
+    """A node's :func:`setup_lines` in brief: ``sampler FIFO 80, executor FIFO 79, mlock
+    911 MB`` ('' for none)."""
+    text = ' '.join(lines)
+    parts = [f'{m.group(2) or m.group(3) or "thread"} FIFO {m.group(1)}'
+             for m in FIFO_APPLIED.finditer(text)]
+    parts += [f'mlock {m.group(1)} MB' for m in re.finditer(r'VmLck (\d+) MB', text)]
+    return ', '.join(parts)
+
+
+def setup_line(row: dict[str, Any]) -> str:
+    """One table line of a :func:`setup_summary`: the refusal, or the figures and the goal."""
+    name = row['setup']
+    if 'refused' in row:
+        return f'| realtime setup: {name} | refused by the OS: {row["refused"]} | | |'
+    w, lat = row['wakeup_lateness_frac'], row['command_latency_ms']
+    applied = '; '.join(f'{node} {short}' for node, lines in row['applied'].items()
+                        if (short := applied_short(lines))) or 'no real-time setup'
+    goal = (f'goal p99 < {REALTIME_GOAL["p99"]:g}, {REALTIME_GOAL["misses"]} misses: '
+            + ('met' if row['goal_met'] else 'not met'))
+    return (f'| realtime setup: {name} (Delta = {_f(1e3 * row["sample_period_s"])} ms; '
+            f'{applied}) | wake-up lateness mean {_f(w["mean"])}, p99 {_f(w["p99"])}, max '
+            f'{_f(w["max"])}; {row["misses"]} miss{"" if row["misses"] == 1 else "es"} in '
+            f'{row["wakeups"]} | command latency '
+            f'p50 {_f(lat["p50"])} ms, p99 {_f(lat["p99"])} ms; {row["samples_lost"]} samples '
+            f'lost | {goal} |')
 
 
 def table(result: dict[str, Any]) -> str:
@@ -708,9 +832,10 @@ def table(result: dict[str, Any]) -> str:
         lines.append(f'| realtime period error (fraction of Delta) | mean {_f(p["mean"])}, '
                      f'p99 {_f(p["p99"])}, max {_f(p["max"])} | {rt["samples_expected"]} '
                      f'samples | |')
+        delta_ms = 1e3 * rt.get('sample_period_s', 0.01)
         lines.append(f'| command latency, stamp to plant (ms) | p50 {_f(lat.get("p50"))}, '
-                     f'p99 {_f(lat.get("p99"))}, max {_f(lat.get("max"))} | Delta = 10 ms | '
-                     f'{_f(lat.get("p50", 0) / 10.0, ".2f")} |')
+                     f'p99 {_f(lat.get("p99"))}, max {_f(lat.get("max"))} | Delta = '
+                     f'{_f(delta_ms)} ms | {_f(lat.get("p50", 0) / delta_ms, ".2f")} |')
         lines.append(f'| samples lost (recorded / expected; unanswered) | '
                      f'{rt["samples_recorded"]} / {rt["samples_expected"]}; '
                      f'{rt["unanswered_samples"]} | gaps inside the recording: '
@@ -721,6 +846,8 @@ def table(result: dict[str, Any]) -> str:
         lines.append(f'| RSS per node (MB) | {rss} | | |')
         lines.append(f'| realtime RMS tracking error (m) | {_f(rt.get("rms_tracking_error_m"))} '
                      f'| | |')
+    for row in result.get('realtime_setups', ()):
+        lines.append(setup_line(row))
     sw = result.get('sweep')
     if sw:
         runs = ', '.join(_f(s['points_per_s'], '.3g') for s in sw['serial'])
