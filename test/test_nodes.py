@@ -5,6 +5,7 @@ Each test has its own Context and domain id; a test node plays the missing peer.
 from __future__ import annotations
 
 import math
+import re
 import subprocess
 import sys
 import time
@@ -16,6 +17,7 @@ import pytest
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
@@ -27,6 +29,7 @@ from friction_control.sim.metrics import compute_metrics
 from friction_control.interface import (CLOCK_TOPIC, COMMAND_TOPIC, CONTROLLER_STATE_TOPIC,
                                         DIAGNOSTICS_TOPIC, ENCODER_TOPIC, GROUND_TRUTH_TOPIC,
                                         REFERENCE_TOPIC)
+from friction_control.nodes.configured_node import DIAGNOSTICS_PERIOD_S
 from friction_control.nodes.messages import (encoder_msg, ns_to_stamp, parse_command,
                                              parse_named_values, parse_reference, reference_msg,
                                              stamp_to_ns)
@@ -307,22 +310,32 @@ def test_recorder_never_overwrites_a_bag(tmp_path: Path, node_env: dict[str, str
 
 # -- plant: start-up ---------------------------------------------------------------------------
 def test_plant_waits_for_its_recording_readers(ros_context: Any) -> None:
-    """wait_for_recorders: with controller and reference there, sample 0 waits for the
-    recording readers (a controller's own ground-truth subscription does not count)."""
+    """wait_for_recorders: with controller and reference there, sample 0 waits for a
+    recording reader that appears only after the plant was created (a controller's own
+    ground-truth subscription does not count); that reader, volatile, then gets every sample
+    from 0 on. startup_timeout_s is longer than this test waits, so only the reader can have
+    started the plant."""
+    from friction_control.commands.run import make_collector
     plant, fake, executor = plant_with_fake(ros_context, lambda k: [command([0.0])],
-                                            duration=0.05, wait_for_recorders=1)
+                                            duration=0.05, wait_for_recorders=1,
+                                            startup_timeout_s=4 * WAIT_S)
     recorder = None
     try:
         spin_until(executor, lambda: plant.started, timeout=3.0)  # > STARTUP_GRACE_S
         assert not plant.started
         assert any('1 recording readers of /plant/ground_truth (0 seen)' in m
                    for m in plant._peers())
-        recorder = Node('recorder_like', context=ros_context)
-        recorder.create_subscription(JointState, GROUND_TRUTH_TOPIC, lambda _: None,
-                                     COLLECTOR_QOS)
+        # run's own recording reader: subscribed to every topic of the run, volatile (no
+        # history to fall back on: only the plant's wait can give it sample 0).
+        assert COLLECTOR_QOS.durability == DurabilityPolicy.VOLATILE
+        recorder = make_collector(ros_context)
         executor.add_node(recorder)
-        assert spin_until(executor, lambda: plant.done)
-        assert 0 in fake.truth  # nothing was missed
+        assert spin_until(executor, lambda: plant.done and len(
+            recorder.raw[GROUND_TRUTH_TOPIC]) == plant.samples + 1), (
+            plant.started, plant._peers(), len(recorder.raw[GROUND_TRUTH_TOPIC]))
+        truth = recorder.decode().truth
+        assert sorted(truth) == [k * plant.period_ns for k in range(plant.samples + 1)]
+        assert recorder.malformed == 0
     finally:
         executor.shutdown()
         for node in (recorder, fake, plant):
@@ -359,26 +372,57 @@ def test_malformed_commands_never_reach_the_physics(ros_context: Any) -> None:
 
 
 def test_command_timeout_zeroes_the_force(ros_context: Any) -> None:
-    def answer(k: int) -> list[JointState] | None:
-        return [command([1.5])] if k <= 19 else None  # the controller dies after sample 19
+    """The controller dies after sample 19: the plant holds its last command for
+    command_timeout_s (sim time), then applies zero, and each of the five unanswered samples
+    before the last waits lockstep_timeout_s (wall) and steps on. /diagnostics says so: WARN
+    with the reason, and the timeouts counted report by report.
 
-    plant, fake, executor = plant_with_fake(ros_context, answer, duration=0.4,
-                                            command_timeout_s=0.05, lockstep_timeout_s=0.02)
+    lockstep_timeout_s is 0.5 s, twice the longest stall seen on this machine (240 ms), so the
+    answered samples do not time out; should one (a stall longer still), the assertions hold
+    anyway: its late answer is one more timeout and one stale command, and the held force was
+    applied meanwhile."""
+    def answer(k: int) -> list[JointState] | None:
+        return [command([1.5])] if k <= 19 else None
+
+    command_timeout_s, period = 0.02, 10_000_000
+    plant, fake, executor = plant_with_fake(ros_context, answer, duration=0.25,
+                                            command_timeout_s=command_timeout_s,
+                                            lockstep_timeout_s=0.5)
+    probe = DiagnosticsProbe(ros_context)
+    executor.add_node(probe)
     try:
-        assert spin_until(executor, lambda: plant.done and len(fake.truth) == 41)
-        applied = [fake.truth[k]['applied_force'] for k in range(41)]
-        # Held for command_timeout_s after the last command (t19), zero from t25 on.
-        assert applied[1:26] == [1.5] * 25
-        assert applied[26:] == [0.0] * 15
-        assert plant.lockstep_timeouts == 20
+        assert spin_until(executor, lambda: plant.done and len(fake.truth) == 26)
+        assert spin_until(executor, lambda: any(
+            s.message.startswith('done') for s in probe.of('plant: stage simulator')))
+        applied = [fake.truth[k]['applied_force'] for k in range(26)]
+        late = plant.stale_commands  # answers that came after their sample timed out
+        assert plant.lockstep_timeouts - late == 5, (plant.lockstep_timeouts, late)
+        last = plant.last_command_ns  # the last command taken: t19, unless its answer was late
+        assert last == 19 * period or late, last
+        # Held while the interval starts within command_timeout_s of it (to t21), then zero.
+        held = [(k - 1) * period - last <= s_to_ns(command_timeout_s) for k in range(2, 26)]
+        assert applied[2:] == [1.5 if h else 0.0 for h in held], applied
+        assert held.count(False) == 3 or late, held
+        assert applied[1] == 1.5 or late, applied  # sample 0's answer, unless it came late
         assert plant._command_timed_out
-        # /diagnostics says so: WARN with the reason and the counts.
-        level, message, values = plant.health()
-        assert level == DiagnosticStatus.WARN
-        assert 'force set to zero' in message and '20 lockstep timeouts so far' in message
-        assert values['samples_published'] == 41 and values['command_timed_out']
+        reports = probe.of('plant: stage simulator')
+        final = reports[-1]
+        values = diagnostic_values(final)
+        assert final.level == DiagnosticStatus.WARN, final.message
+        assert final.message.startswith('done; no valid command: force set to zero'), \
+            final.message
+        assert values['samples_published'] == '26' and values['command_timed_out'] == 'true'
+        assert values['lockstep_timeouts'] == str(plant.lockstep_timeouts)
+        # Each report names the timeouts since the one before: they add up to the total.
+        counted = [int(m.group(1)) for m in (
+            re.search(r'\b(\d+) lockstep timeouts since the last report', r.message)
+            for r in reports) if m]
+        assert sum(counted) == plant.lockstep_timeouts, [r.message for r in reports]
+        assert all(r.level == DiagnosticStatus.WARN for r in reports
+                   if 'lockstep timeouts' in r.message or 'force set to zero' in r.message)
     finally:
         executor.shutdown()
+        probe.destroy_node()
         fake.destroy_node()
         plant.destroy_node()
 
@@ -657,6 +701,107 @@ def test_lockstep_controller_rejects_a_sample_beyond_the_next(ros_context: Any) 
         controller.destroy_node()
 
 
+SHORT_LOSS = range(61, 66)
+"""Samples lost in a first burst: 60 ms from the last one taken to the next, under the
+controller's max_sample_gap_s (0.1 s): the differences go on, with the real stamps."""
+LONG_LOSS = range(121, 146)
+"""Samples lost in a second burst: 260 ms between the samples either side, over it."""
+EXACT_N = 1e-9
+"""Bound on |psi_hat - psi_mean| where the estimate is the force balance of two fresh samples:
+exact but for the Hermite mean of x and rounding (6e-11 N offline on this scenario)."""
+CONTROLLER_STATUS = 'controller: friction compensation'
+
+
+def test_a_gap_in_the_samples_re_initialises_the_estimator(ros_context: Any) -> None:
+    """A burst of encoder samples lost for longer than max_sample_gap_s: the realtime
+    controller re-initialises its estimator once and says so (one warning on /rosout, one
+    estimator reset on /diagnostics, WARN), and takes no difference across the gap: no
+    compensation at the first sample after it (psi_hat 0, not a balance over 260 ms), the
+    exact window-mean psi again from the second. A shorter burst resets nothing.
+
+    The test plays the plant (the scenario's SampledPlant, holding the last command while
+    samples are lost, as the plant does until command_timeout_s) and a constant-velocity
+    reference, published once: with reference_timeout_s 0 the controller extrapolates it to
+    every sample exactly, so its answers are those of the core's controller, reset at the
+    gap, on the same samples."""
+    from rcl_interfaces.msg import Log
+
+    path = scenario_path(FIG3)
+    scenario = Scenario.from_file(path)
+    controller = ControllerNode(context=ros_context, parameter_overrides=scenario_overrides(
+        path, 'controller', {'timing_mode': 'realtime', 'reference_timeout_s': 0.0}))
+    feeder = Feeder(ros_context)
+    probe = DiagnosticsProbe(ros_context)
+    logged: list[tuple[int, str]] = []  # the controller's /rosout lines, in order
+    rosout = feeder.create_subscription(
+        Log, '/rosout', lambda m: logged.append((m.level, m.msg)) if m.name == 'controller'
+        else None, QOS)
+    executor = SingleThreadedExecutor(context=ros_context)
+    for node in (controller, feeder, probe):
+        executor.add_node(node)
+    period = controller.period_ns
+    max_gap_ns = s_to_ns(scenario.values['controller']['max_sample_gap_s'])  # 0.1 s
+    n = 200
+    # Stamps in the past (a realtime controller refuses stamps from the future); the
+    # controller's times are stamps less the first sample's, as the plant's are.
+    base = controller.get_clock().now().nanoseconds - (n + 100) * period
+    ramp = ReferenceSample(0.0, 0.2, 0.0)  # y = 0.2 t from x(0) = 0
+    try:
+        assert spin_until(executor, lambda: feeder.encoder.get_subscription_count() > 0
+                          and feeder.reference.get_subscription_count() > 0
+                          and len(feeder.get_publishers_info_by_topic(COMMAND_TOPIC)) > 0
+                          and rosout.get_publisher_count() >= 3)
+        feeder.reference.publish(reference_msg(base, ramp))
+        assert spin_until(executor, lambda: controller._latest_reference is not None)
+        plant = SampledPlant.from_scenario(scenario)
+        core = scenario.controller()
+        taken: list[int] = []
+        truth_at: dict[int, Any] = {}
+        expected: list[float] = []
+        tau2 = 0.0
+        for k in range(n + 1):
+            meas, truth = plant.sample()
+            if k not in SHORT_LOSS and k not in LONG_LOSS:
+                if taken and (k - taken[-1]) * period > max_gap_ns:
+                    core.reset()  # what the controller must do, here on the core directly
+                expected.append(core.update(meas, ramp.extrapolate(meas.t)).tau2)
+                feeder.encoder.publish(encoder_msg(base + k * period, meas))
+                assert spin_until(executor, lambda: len(feeder.commands) == len(taken) + 1), k
+                stamp, tau2 = feeder.commands[-1]
+                assert stamp == base + k * period
+                taken.append(k)
+                truth_at[k] = truth
+            plant.advance_to((k + 1) * period, tau2)  # the command held while samples are lost
+        assert spin_until(executor, lambda: len(feeder.states) == len(taken))
+        assert controller.resets == 1
+        # Said so: a warning, and the next report counts the reset.
+
+        def reported() -> list[DiagnosticStatus]:
+            return [s for s in probe.of(CONTROLLER_STATUS)
+                    if diagnostic_values(s)['estimator_resets'] != '0']
+
+        assert spin_until(executor, reported), probe.statuses
+        status = reported()[0]
+        assert diagnostic_values(status)['estimator_resets'] == '1'
+        assert status.level == DiagnosticStatus.WARN and '1 estimator resets' in status.message
+        # A line logged now comes after every earlier one (one publisher, reliable).
+        assert controller.set_parameters([Parameter('g1', value=2.0)])[0].successful
+        assert spin_until(executor, lambda: any('g1 set to' in m for _, m in logged))
+        resets = [(level, m) for level, m in logged if 'estimator re-initialised' in m]
+        assert resets == [(Log.WARN, '0.260 s since the last sample: estimator re-initialised')]
+    finally:
+        executor.shutdown()
+        for node in (probe, feeder, controller):
+            node.destroy_node()
+    np.testing.assert_array_equal([t for _, t in feeder.commands], expected)
+    states = {stamp: values for stamp, values in feeder.states}
+    error = {k: states[base + k * period]['psi_hat'] - truth_at[k].psi_mean for k in taken}
+    first, second = LONG_LOSS.stop, LONG_LOSS.stop + 1
+    assert states[base + first * period]['psi_hat'] == 0.0  # no estimate from one sample
+    assert max(abs(error[k]) for k in taken if k >= second) <= EXACT_N
+    assert max(abs(error[k]) for k in taken if 1 <= k < SHORT_LOSS.start) <= EXACT_N
+
+
 # -- reference ---------------------------------------------------------------------------------
 def test_reference_frequency_change_keeps_the_sine_continuous(ros_context: Any) -> None:
     node = ReferenceNode(context=ros_context, parameter_overrides=[
@@ -696,6 +841,38 @@ def test_reference_frequency_change_keeps_the_sine_continuous(ros_context: Any) 
         assert node.published == 5
         bad = node.set_parameters([Parameter('frequency_rad_s', value=-1.0)])[0]
         assert not bad.successful and 'frequency_rad_s' in bad.reason
+    finally:
+        executor.shutdown()
+        ticker.destroy_node()
+        node.destroy_node()
+
+
+def test_a_clock_tick_after_the_runs_end_is_ignored(ros_context: Any) -> None:
+    """Lockstep: one /clock tick at 1e5 s (a stranger, another run's plant) is beyond the
+    run's last sample; it is ignored and counted, and the reference goes on answering the
+    real ticks (taken, it ended the reference for good)."""
+    node = ReferenceNode(context=ros_context, parameter_overrides=[
+        Parameter('timing_mode', value='lockstep'), Parameter('duration_s', value=10.0)])
+    ticker = Node('ticker', context=ros_context)
+    clock = ticker.create_publisher(ClockMsg, CLOCK_TOPIC, QOS)
+    got: dict[int, ReferenceSample] = {}
+    ticker.create_subscription(JointTrajectory, REFERENCE_TOPIC,
+                               lambda m: got.__setitem__(*parse_reference(m)), QOS)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    executor.add_node(ticker)
+    ms = 1_000_000
+    try:
+        assert spin_until(executor, lambda: clock.get_subscription_count() > 0 and len(
+            ticker.get_publishers_info_by_topic(REFERENCE_TOPIC)) > 0)
+        spin_until(executor, lambda: False, 0.3)
+        clock.publish(ClockMsg(clock=ns_to_stamp(0)))
+        assert spin_until(executor, lambda: 10 * ms in got)
+        clock.publish(ClockMsg(clock=ns_to_stamp(100_000_000 * ms)))
+        assert spin_until(executor, lambda: node.future_ticks == 1)
+        assert not node.last_needed and max(got) == 10 * ms
+        clock.publish(ClockMsg(clock=ns_to_stamp(10 * ms)))
+        assert spin_until(executor, lambda: 20 * ms in got)
     finally:
         executor.shutdown()
         ticker.destroy_node()
@@ -853,33 +1030,81 @@ def test_an_executor_error_is_logged_and_spinning_goes_on(ros_context: Any) -> N
     assert calls == [0, 1]
 
 
-def test_plant_and_controller_publish_diagnostics(ros_context: Any) -> None:
-    """Both nodes report their health on /diagnostics every DIAGNOSTICS_PERIOD_S."""
+class DiagnosticsProbe(Node):
+    """Every status received on /diagnostics, in order of arrival."""
+
+    def __init__(self, context: Any) -> None:
+        super().__init__('diagnostics_probe', context=context)
+        self.statuses: list[tuple[int, DiagnosticStatus]] = []
+        self.create_subscription(
+            DiagnosticArray, DIAGNOSTICS_TOPIC, lambda m: self.statuses.extend(
+                (stamp_to_ns(m.header.stamp), s) for s in m.status), SUBSCRIPTION_QOS)
+
+    def of(self, name: str) -> list[DiagnosticStatus]:
+        return [s for _, s in self.statuses if s.name == name]
+
+    def stamps(self, name: str) -> list[int]:
+        return [t for t, s in self.statuses if s.name == name]
+
+
+def diagnostic_values(status: DiagnosticStatus) -> dict[str, str]:
+    return {kv.key: kv.value for kv in status.values}
+
+
+DIAGNOSTICS = {
+    'plant: stage simulator': (
+        'waiting for controller and reference',
+        {'timing_mode': 'lockstep', 'samples_published': '0', 'command_timed_out': 'false',
+         **{k: '0' for k in ('dropped_commands', 'stale_commands', 'lockstep_timeouts',
+                             'wakeup_misses')}}),
+    'controller: friction compensation': (
+        'waiting for samples',
+        {'law': 'force_balance', 'answered_samples': '0', 'ignored_samples': '0',
+         'dropped_samples': '0', 'estimator_resets': '0', 'holding_reference': 'false'})}
+"""What an idle plant (no reference yet) and controller (no samples yet) report: message and
+the values among theirs."""
+
+
+def test_plant_and_controller_publish_diagnostics(ros_context: Any, tmp_path: Path) -> None:
+    """Every report of both nodes, idle, is OK with their state and figures, stamped by the
+    node; between the stamps of a node's first and fifth report lie four periods of 1 s (the
+    median step: a stall of the machine delays a report, and so lengthens one step and
+    shortens the next, not the median). The reference and the recorder publish none."""
+    from friction_control.nodes.recorder_node import RecorderNode
     plant = PlantNode(context=ros_context, parameter_overrides=[
         Parameter('timing_mode', value='lockstep')])
     controller = ControllerNode(context=ros_context, parameter_overrides=[
         Parameter('timing_mode', value='lockstep')])
-    probe = Node('diagnostics_probe', context=ros_context)
-    seen: dict[str, DiagnosticArray] = {}
-    probe.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC,
-                              lambda m: seen.setdefault(m.status[0].name, m),
-                              SUBSCRIPTION_QOS)
+    reference = ReferenceNode(context=ros_context, parameter_overrides=[
+        Parameter('timing_mode', value='realtime')])
+    recorder = RecorderNode(context=ros_context, parameter_overrides=[
+        Parameter('output', value=str(tmp_path / 'diagnostics.mcap'))])
+    probe = DiagnosticsProbe(ros_context)
     executor = SingleThreadedExecutor(context=ros_context)
-    for node in (plant, controller, probe):
+    nodes = (plant, controller, reference, recorder, probe)
+    for node in nodes:
         executor.add_node(node)
     try:
-        assert spin_until(executor, lambda: len(seen) == 2, 10.0), seen
-        plant_status = seen['plant: stage simulator'].status[0]
-        assert plant_status.level == DiagnosticStatus.OK
-        assert plant_status.message == 'waiting for controller and reference' or \
-            plant_status.message.startswith('stepping')
-        keys = {kv.key for kv in plant_status.values}
-        assert {'samples_published', 'dropped_commands', 'lockstep_timeouts'} <= keys
-        ctrl_status = seen['controller: friction compensation'].status[0]
-        assert {kv.key: kv.value for kv in ctrl_status.values}['law'] == 'force_balance'
+        assert spin_until(executor, lambda: all(len(probe.of(n)) >= 5 for n in DIAGNOSTICS),
+                          WAIT_S), probe.statuses
+        assert {s.name for _, s in probe.statuses} == set(DIAGNOSTICS)
+        for name, (message, expected) in DIAGNOSTICS.items():
+            for status in probe.of(name):
+                values = diagnostic_values(status)
+                assert (status.level, status.message) == (DiagnosticStatus.OK, message), name
+                assert status.hardware_id == 'friction_control simulated stage'
+                assert {k: values.get(k) for k in expected} == expected, (name, values)
+            stamps = probe.stamps(name)[:5]
+            steps = sorted(b - a for a, b in zip(stamps, stamps[1:]))
+            assert steps[len(steps) // 2] / 1e9 == pytest.approx(DIAGNOSTICS_PERIOD_S,
+                                                                 rel=0.1), (name, steps)
+            span = (stamps[-1] - stamps[0]) / 1e9  # never more often than the period:
+            assert len(stamps) - 1 <= span / DIAGNOSTICS_PERIOD_S * 1.05 + 1, (name, stamps)
+        values = diagnostic_values(probe.of('plant: stage simulator')[0])
+        assert float(values['sim_time_s']) == 0.0
     finally:
         executor.shutdown()
-        for node in (probe, controller, plant):
+        for node in reversed(nodes):
             node.destroy_node()
 
 
@@ -916,3 +1141,88 @@ def test_the_shutdown_watchdog_ends_a_hung_teardown() -> None:
                           timeout=60, cwd=Path(__file__).resolve().parents[1])
     assert proc.returncode == 1
     assert WATCHDOG_MARKER in proc.stderr and 'most recent call first' in proc.stderr
+
+
+# -- real-time setup ---------------------------------------------------------------------------
+def threads_of(pid: int) -> dict[int, tuple[str, str]]:
+    """(OS name, scheduling) of every thread of process ``pid``, by thread id."""
+    import os
+    from friction_control.nodes.timing import thread_scheduling
+    out = {}
+    for tid in map(int, os.listdir(f'/proc/{pid}/task')):
+        try:
+            name = Path(f'/proc/{pid}/task/{tid}/comm').read_text().strip()
+            out[tid] = (name, str(thread_scheduling(tid)))
+        except (OSError, ProcessLookupError):
+            pass  # the thread ended meanwhile
+    return out
+
+
+@pytest.mark.parametrize('module, mode, loop_thread', [
+    ('plant_node', 'realtime', 'sampler'),  # the sampler, not the DDS threads
+    ('plant_node', 'lockstep', 'main'),  # the executor's thread runs the lockstep loop
+    ('controller_node', 'realtime', 'main')])  # the executor's thread: the one that built it
+def test_realtime_priority_puts_only_the_loop_threads_under_fifo(
+        tmp_path: Path, node_env: dict[str, str], module: str, mode: str,
+        loop_thread: str) -> None:
+    from test_timing import require_root
+    require_root('SCHED_FIFO and mlockall')
+    import signal
+    from friction_control.nodes.plant_node import SAMPLER_THREAD
+    from friction_control.nodes.timing import SETUP_MESSAGE, memory_locked_kb
+    realtime_plant = module == 'plant_node' and mode == 'realtime'
+    extra = (['-p', 'startup_timeout_s:=0.0', '-p', 'duration_s:=1.0', '-p',
+              'lockstep_timeout_s:=0.5', '-p', 'lock_memory:=true'] if realtime_plant else [])
+    log = tmp_path / 'node.log'
+    with open(log, 'wb') as out:
+        proc = subprocess.Popen(
+            [sys.executable, '-m', f'friction_control.nodes.{module}', '--ros-args',
+             '--params-file', str(scenario_path(FIG3)), '-p', f'timing_mode:={mode}',
+             '-p', 'realtime_priority:=10', *extra], env=node_env, cwd=REPO, stdout=out,
+            stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + WAIT_S
+        while SETUP_MESSAGE not in log.read_text() and time.monotonic() < deadline:
+            assert proc.poll() is None, log.read_text()
+            time.sleep(0.1)
+        assert 'SCHED_FIFO priority 10 for ' in log.read_text(), log.read_text()
+        threads = threads_of(proc.pid)
+        fifo = {tid: s for tid, (_, s) in threads.items() if s != 'SCHED_OTHER'}
+        if loop_thread == 'sampler':  # and the executor one below: they share the GIL
+            sampler = [tid for tid, (name, _) in threads.items() if name == SAMPLER_THREAD]
+            assert fifo == {sampler[0]: 'SCHED_FIFO priority 10',
+                            proc.pid: 'SCHED_FIFO priority 9'}, threads
+        else:  # the main thread: it builds the node and spins it
+            assert fifo == {proc.pid: 'SCHED_FIFO priority 10'}, threads
+        assert len(threads) > len(fifo) + 3, threads  # DDS's threads: normal priority
+        assert (memory_locked_kb(proc.pid) > 0) == realtime_plant
+        if realtime_plant:  # it samples under FIFO and ends by itself (no controller: 0.5 s)
+            assert proc.wait(timeout=WAIT_S) == 0, log.read_text()
+            text = log.read_text()
+            assert 'done: 101 samples' in text and ' misses in ' in text, text
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=WAIT_S) == 0, log.read_text()
+
+
+@pytest.mark.parametrize('module, option, words', [
+    ('plant_node', 'realtime_priority:=10', ('realtime_priority 10: SCHED_FIFO refused (EPERM)',
+                                             'lacks CAP_SYS_NICE', 'RLIMIT_RTPRIO is 0')),
+    ('controller_node', 'realtime_priority:=10', ('realtime_priority 10: SCHED_FIFO refused',
+                                                  'lacks CAP_SYS_NICE')),
+    ('plant_node', 'lock_memory:=true', ('lock_memory: mlockall refused (ENOMEM)',
+                                         'lacks CAP_IPC_LOCK', 'RLIMIT_MEMLOCK'))])
+def test_a_node_the_os_refuses_realtime_does_not_start_and_says_why(
+        node_env: dict[str, str], module: str, option: str, words: tuple[str, ...]) -> None:
+    from test_timing import WITHOUT_PRIVILEGES, require_root
+    require_root('dropping capabilities')
+    proc = subprocess.run(
+        [sys.executable, '-c', WITHOUT_PRIVILEGES, '-m', f'friction_control.nodes.{module}',
+         '--ros-args', '--params-file', str(scenario_path(FIG3)), '-p', 'timing_mode:=realtime',
+         '-p', option], env=node_env, cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    reason = proc.stderr.splitlines()[-1]
+    assert 'Traceback' not in proc.stderr and reason.startswith('error: '), proc.stderr
+    assert all(w in reason for w in words), proc.stderr
+    assert 'stepping' not in proc.stderr

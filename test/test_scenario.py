@@ -22,7 +22,8 @@ MAX_SIMULATED_S = 60.0  # long files (Fig. 2 runs 1500 s) are checked over their
 SHIPPED = {
     'paper_fig2_open_loop.yaml', 'paper_fig3_full_state.yaml', 'paper_fig3_position_only.yaml',
     'ideal_control.yaml', 'uncompensated_pd.yaml', 'noisy_quantized_encoder.yaml',
-    'stribeck_viscous.yaml', 'random_load.yaml', 'studies/estimators_delta_noise.yaml'}
+    'stribeck_viscous.yaml', 'random_load.yaml', 'ros2_control_stage.yaml',
+    'studies/estimators_delta_noise.yaml'}
 """Every file config/ ships (README, docs and tests name them): renaming, removing or adding
 one must be done here too."""
 

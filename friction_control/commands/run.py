@@ -126,8 +126,13 @@ class Recording:
         return {c: rows[:, i].copy() for i, c in enumerate(COLUMNS)}
 
 
-def make_collector(context: Any, recording: Recording | None = None) -> Any:
+def make_collector(context: Any, recording: Recording | None = None,
+                   command_interface: str = 'joint_state') -> Any:
     """A node that subscribes (reliably) to every topic and fills a :class:`Recording`.
+
+    With ``command_interface`` ``float64_multi_array`` (the scenario's) commands carry no
+    stamp: the collector counts them and takes the command answering sample k from the
+    controller's ``/controller/state`` stamped t_k (its ``tau2``, the force it sent).
 
     It also subscribes to ``/clock`` and ``/diagnostics``, whose messages it drops: the plant
     counts a recording reader (``wait_for_recorders``) only once it is subscribed to every
@@ -142,6 +147,7 @@ def make_collector(context: Any, recording: Recording | None = None) -> Any:
     from rclpy.serialization import deserialize_message
     from rosgraph_msgs.msg import Clock as ClockMsg
     from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
     from trajectory_msgs.msg import JointTrajectory
 
     from friction_control.interface import (CLOCK_TOPIC, COMMAND_TOPIC, CONTROLLER_STATE_TOPIC,
@@ -159,6 +165,10 @@ def make_collector(context: Any, recording: Recording | None = None) -> Any:
         CONTROLLER_STATE_TOPIC: (JointState, parse_named_values, 'state'),
     }
     dropped = {CLOCK_TOPIC: ClockMsg, DIAGNOSTICS_TOPIC: DiagnosticArray}
+    unstamped_commands = command_interface == 'float64_multi_array'
+    if unstamped_commands:
+        del topics[COMMAND_TOPIC]
+        dropped[COMMAND_TOPIC] = Float64MultiArray
 
     class Collector(Node):
         """Records the run; the ``run`` command's and the test harness's own node."""
@@ -200,6 +210,8 @@ def make_collector(context: Any, recording: Recording | None = None) -> Any:
                         self.malformed += 1
                         continue
                     target[got[0]] = got[1] if field_name != 'encoder' else got[1:]
+                    if unstamped_commands and field_name == 'state' and 'tau2' in got[1]:
+                        self.recording.command[got[0]] = got[1]['tau2']
             return self.recording
 
     return Collector()
@@ -637,7 +649,9 @@ def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: fl
     original_cpus: list[int] = []
     exits = NodeExits()
     try:
-        collector = make_collector(context)
+        collector = make_collector(context,
+                                   command_interface=scenario.values['shared'][
+                                       'command_interface'])
         # The collector takes five topics at the sample rate while the nodes compete for two
         # cores: the events executor's per-message overhead is a fraction of the wait-set one.
         executor = EventsExecutor(context=context)

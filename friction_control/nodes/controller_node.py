@@ -5,6 +5,12 @@ The control law is the core's (:func:`friction_control.sim.scenario.build_contro
 
 * ``/encoder`` + ``/reference`` in, ``/force_command`` (stamped with the encoder sample it
   answers) and ``/controller/state`` out; ``law: none`` publishes zero (open loop);
+* its joint (``joint_name``) is picked by name out of each sample, other joints ignored (a
+  joint_state_broadcaster's ``/joint_states``); with ``command_interface:
+  float64_multi_array`` the force goes out as ros2_control's JointGroupEffortController takes
+  it, at the joint's index in ``command_joints``; topics are renamed by ROS remapping
+  (``-r /encoder:=/joint_states``), and the end's count of ``/encoder`` publishers uses the
+  remapped name;
 * ``law: ideal`` is the oracle baseline: it alone subscribes to ``/plant/ground_truth`` (and
   warns about it); no other law reads ground truth;
 * **lockstep**: sample k is answered only once the reference stamped t_k is held (both are
@@ -30,6 +36,7 @@ from typing import Any, Mapping
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from friction_control.control.laws import Oracle, TrackingGains
@@ -42,7 +49,8 @@ from friction_control.interface import (COMMAND_TOPIC, CONTROLLER_STATE_NAMES,
                                         GROUND_TRUTH_TOPIC, REFERENCE_TOPIC)
 from friction_control.nodes.configured_node import (SOURCE_GONE_S, ConfiguredNode,
                                                     grown_counts)
-from friction_control.nodes.messages import (command_msg, named_values_msg, parse_encoder,
+from friction_control.nodes.messages import (command_array_msg, command_layout, command_msg,
+                                             named_values_msg, parse_encoder,
                                              parse_named_values, parse_reference)
 from friction_control.nodes.node_parameters import ConfigurationError, build_or_raise
 from friction_control.nodes.process import main_for
@@ -100,9 +108,19 @@ class ControllerNode(ConfiguredNode):
         self._latest_reference: tuple[int, ReferenceSample] | None = None
         self._truths: dict[int, Oracle] = {}
         self._holding = False
-        self._command_pub = self.create_publisher(JointState, COMMAND_TOPIC, QOS)
+        self.joint = values['joint_name']
+        """The joint this controller drives: picked by name out of every sample."""
+        self._command_layout = build_or_raise(
+            lambda: command_layout(self.joint, values['command_joints']))
+        """(index, size) of the force in a float64_multi_array command."""
+        self._command_array = values['command_interface'] == 'float64_multi_array'
+        self._command_pub = self.create_publisher(
+            Float64MultiArray if self._command_array else JointState, COMMAND_TOPIC, QOS)
         self._state_pub = self.create_publisher(JointState, CONTROLLER_STATE_TOPIC, QOS)
         self.report_health('friction compensation')
+        self._encoder_topic = self.resolve_topic_name(ENCODER_TOPIC)
+        """/encoder as remapped (``-r /encoder:=/joint_states`` on a ros2_control machine),
+        for :meth:`source_left`: rclpy's ``count_publishers`` does not remap."""
         self.watch_sources([ENCODER_TOPIC, REFERENCE_TOPIC])
         self.create_bounded_subscription(JointState, ENCODER_TOPIC, self._on_encoder,
                                          SUBSCRIPTION_QOS, self._sample_rejected)
@@ -192,7 +210,7 @@ class ControllerNode(ConfiguredNode):
 
     def _on_encoder(self, msg: JointState) -> None:
         try:
-            stamp, x, v, applied = parse_encoder(msg)
+            stamp, x, v, applied = parse_encoder(msg, self.joint)
         except ValueError as exc:
             self._sample_rejected(str(exc))
             return
@@ -231,7 +249,7 @@ class ControllerNode(ConfiguredNode):
 
     def _on_reference(self, msg: JointTrajectory) -> None:
         try:
-            stamp, ref = parse_reference(msg)
+            stamp, ref = parse_reference(msg, self.joint)
         except ValueError as exc:
             self._reference_rejected(str(exc))
             return
@@ -367,7 +385,9 @@ class ControllerNode(ConfiguredNode):
             self.get_logger().error(f'non-finite command {tau2} at {stamp / 1e9:.3f} s not '
                                     f'sent', throttle_duration_sec=1.0)
             return
-        self._command_pub.publish(command_msg(stamp, tau2))
+        self._command_pub.publish(command_array_msg(tau2, *self._command_layout)
+                                  if self._command_array else
+                                  command_msg(stamp, tau2, self.joint))
         self._state_pub.publish(named_values_msg(
             stamp, CONTROLLER_STATE_NAMES, (psi_hat, error, tau2, velocity, accel, ref.y)))
         self.answered += 1
@@ -379,8 +399,8 @@ class ControllerNode(ConfiguredNode):
     def _run_over(self) -> str | None:
         if self.answered_last:
             return f'answered the last sample (t = {ns_to_s(self.end_offset_ns):g} s)'
-        if self.last_ns is not None and self.source_left(ENCODER_TOPIC):
-            return f'no node has published {ENCODER_TOPIC} for {SOURCE_GONE_S:g} s'
+        if self.last_ns is not None and self.source_left(self._encoder_topic):
+            return f'no node has published {self._encoder_topic} for {SOURCE_GONE_S:g} s'
         return None
 
 

@@ -12,6 +12,7 @@ from typing import Any, Mapping, Sequence
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from friction_control.interface import GROUND_TRUTH_NAMES, JOINT
@@ -32,64 +33,157 @@ def ns_to_stamp(ns: int) -> TimeMsg:
     return TimeMsg(sec=sec, nanosec=nanosec)
 
 
+# -- joints ------------------------------------------------------------------------------------
+def joint_index(names: Sequence[str], joint: str, what: str) -> int:
+    """Index of ``joint`` in ``names``; ``ValueError`` when it is absent or not unique.
+
+    The package's own messages name one joint: that case costs one comparison, no search, as
+    it runs on every lockstep sample.
+    """
+    if len(names) == 1 and names[0] == joint:
+        return 0
+    count = names.count(joint)
+    if count != 1:
+        detail = 'not among them' if count == 0 else f'{count} times among them'
+        raise ValueError(f'{what} for joints {list(names)}: {joint!r} {detail}')
+    return names.index(joint)
+
+
+def checked_joint(joint: str) -> str:
+    """``joint`` (a ``joint_name`` parameter); ``ValueError`` for an empty or padded name,
+    which no machine's joint has and no message could match."""
+    if not joint or joint != joint.strip():
+        raise ValueError(f'joint_name must be a non-empty name without surrounding spaces, '
+                         f'got {joint!r}')
+    return joint
+
+
+def command_layout(joint: str, command_joints: Sequence[str]) -> tuple[int, int]:
+    """``(index, size)`` of ``joint``'s force in a ``Float64MultiArray`` command for a
+    ros2_control JointGroupEffortController whose ``joints`` are ``command_joints`` (empty: a
+    one-entry array); ``ValueError`` for a list that cannot hold it."""
+    checked_joint(joint)
+    if not command_joints:
+        return 0, 1
+    if any(not name for name in command_joints) or len(set(command_joints)) != len(
+            command_joints):
+        raise ValueError(f'command_joints must be distinct non-empty names, got '
+                         f'{list(command_joints)}')
+    if joint not in command_joints:
+        raise ValueError(f'command_joints {list(command_joints)} must contain joint_name '
+                         f'{joint!r}')
+    return list(command_joints).index(joint), len(command_joints)
+
+
 # -- messages ----------------------------------------------------------------------------------
-def encoder_msg(stamp_ns: int, meas: Measurement) -> JointState:
+def encoder_msg(stamp_ns: int, meas: Measurement, joint: str = JOINT,
+                extra_joints: Sequence[str] = ()) -> JointState:
     """``/encoder``: position, velocity (empty without a velocity sensor), effort = mean force
-    applied over the interval ending at the stamp (empty while unknown, on the first sample)."""
+    applied over the interval ending at the stamp (empty while unknown, on the first sample).
+
+    ``extra_joints`` follow ``joint`` with zero position, velocity and effort, as a
+    joint_state_broadcaster publishes every joint of a machine in one message.
+    """
     msg = JointState()
     msg.header.stamp = ns_to_stamp(stamp_ns)
-    msg.name = [JOINT]
+    if extra_joints:
+        zeros = [0.0] * len(extra_joints)
+        msg.name = [joint, *extra_joints]
+        msg.position = [float(meas.x), *zeros]
+        msg.velocity = [] if meas.v is None else [float(meas.v), *zeros]
+        msg.effort = ([float(meas.applied_force), *zeros] if math.isfinite(meas.applied_force)
+                      else [])
+        return msg
+    msg.name = [joint]
     msg.position = [float(meas.x)]
     msg.velocity = [] if meas.v is None else [float(meas.v)]
     msg.effort = [float(meas.applied_force)] if math.isfinite(meas.applied_force) else []
     return msg
 
 
-def parse_encoder(msg: JointState) -> tuple[int, float, float | None, float]:
-    """``(stamp_ns, x, v or None, applied force or NaN)``; ``ValueError`` for a malformed one.
+def parse_encoder(msg: JointState, joint: str = JOINT
+                  ) -> tuple[int, float, float | None, float]:
+    """``(stamp_ns, x, v or None, applied force or NaN)`` of ``joint``; ``ValueError`` for a
+    malformed sample or one without the joint.
 
-    The applied force is NaN only for an empty ``effort`` (the plant's first sample); a
-    non-finite one is malformed: a NaN would pass for a plant's sample 0.
+    Other joints are ignored, as a controller of one joint reads a joint_state_broadcaster's
+    ``/joint_states``; ``position`` must have an entry per joint, ``velocity`` and ``effort``
+    one per joint or none. The applied force is NaN only for an empty ``effort`` (the plant's
+    first sample); a non-finite one is malformed: a NaN would pass for a plant's sample 0.
     """
-    if list(msg.name) != [JOINT]:
-        raise ValueError(f'encoder sample for joints {list(msg.name)}, expected [{JOINT!r}]')
-    if len(msg.position) != 1 or len(msg.velocity) > 1 or len(msg.effort) > 1:
-        raise ValueError('encoder sample needs one position and at most one velocity and '
-                         'effort')
-    x = float(msg.position[0])
-    v = float(msg.velocity[0]) if len(msg.velocity) else None
-    applied = float(msg.effort[0]) if len(msg.effort) else None
+    names = msg.name
+    i = joint_index(names, joint, 'encoder sample')
+    n = len(names)
+    position, velocity, effort = msg.position, msg.velocity, msg.effort
+    if len(position) != n or len(velocity) not in (0, n) or len(effort) not in (0, n):
+        if n == 1:
+            raise ValueError('encoder sample needs one position and at most one velocity and '
+                             'effort')
+        raise ValueError(f'encoder sample of {n} joints needs {n} positions and 0 or {n} '
+                         f'velocities and efforts, got {len(position)}, {len(velocity)} and '
+                         f'{len(effort)}')
+    x = float(position[i])
+    v = float(velocity[i]) if len(velocity) else None
+    applied = float(effort[i]) if len(effort) else None
     if not all(math.isfinite(value) for value in (x, v, applied) if value is not None):
         raise ValueError(f'encoder sample is not finite (position {x}, velocity {v}, '
                          f'effort {applied})')
     return stamp_to_ns(msg.header.stamp), x, v, math.nan if applied is None else applied
 
 
-def command_msg(stamp_ns: int, tau2: float) -> JointState:
+def command_msg(stamp_ns: int, tau2: float, joint: str = JOINT) -> JointState:
     """``/force_command``: effort [tau2], stamped with the encoder sample it answers."""
     msg = JointState()
     msg.header.stamp = ns_to_stamp(stamp_ns)
-    msg.name = [JOINT]
+    msg.name = [joint]
     msg.effort = [float(tau2)]
     return msg
 
 
-def parse_command(msg: JointState, limit: float = math.inf) -> tuple[int, float]:
-    """``(stamp_ns, tau2)``; ``ValueError`` saying why for a command that must be dropped.
-
-    :param limit: largest plausible magnitude (N); a larger command is dropped, not clamped,
-        since it signals a broken sender rather than a saturated loop.
-    """
-    if list(msg.name) != [JOINT]:
-        raise ValueError(f'command for joints {list(msg.name)}, expected [{JOINT!r}]')
-    if len(msg.effort) != 1:
-        raise ValueError(f'command has {len(msg.effort)} efforts, expected 1')
-    tau2 = float(msg.effort[0])
+def _checked_force(tau2: float, limit: float) -> float:
     if not math.isfinite(tau2):
         raise ValueError(f'command force is not finite ({tau2})')
     if abs(tau2) > limit:
         raise ValueError(f'command force {tau2:g} N exceeds the plausible {limit:g} N')
-    return stamp_to_ns(msg.header.stamp), tau2
+    return tau2
+
+
+def parse_command(msg: JointState, limit: float = math.inf,
+                  joint: str = JOINT) -> tuple[int, float]:
+    """``(stamp_ns, tau2)`` of ``joint`` (one effort per joint named; other joints ignored);
+    ``ValueError`` saying why for a command that must be dropped.
+
+    :param limit: largest plausible magnitude (N); a larger command is dropped, not clamped,
+        since it signals a broken sender rather than a saturated loop.
+    """
+    i = joint_index(msg.name, joint, 'command')
+    if len(msg.effort) != len(msg.name):
+        raise ValueError(f'command has {len(msg.effort)} efforts, expected {len(msg.name)}')
+    return stamp_to_ns(msg.header.stamp), _checked_force(float(msg.effort[i]), limit)
+
+
+def command_array_msg(tau2: float, index: int = 0, size: int = 1) -> Float64MultiArray:
+    """``/force_command`` as ros2_control's JointGroupEffortController takes it: ``data`` of
+    ``size`` forces, ``tau2`` at ``index``, zeros elsewhere (no stamp: see
+    :func:`parse_command_array`)."""
+    msg = Float64MultiArray()
+    if size == 1:
+        msg.data = [float(tau2)]
+    else:
+        data = [0.0] * size
+        data[index] = float(tau2)
+        msg.data = data
+    return msg
+
+
+def parse_command_array(msg: Float64MultiArray, limit: float = math.inf, index: int = 0,
+                        size: int = 1) -> float:
+    """tau2 at ``index`` of a ``Float64MultiArray`` command of ``size`` entries; ``ValueError``
+    saying why for one that must be dropped. The message has no stamp: which sample it
+    answers is the receiver's assumption (the plant: the newest it published)."""
+    if len(msg.data) != size:
+        raise ValueError(f'command has {len(msg.data)} entries, expected {size}')
+    return _checked_force(float(msg.data[index]), limit)
 
 
 def named_values_msg(stamp_ns: int, names: Sequence[str],
@@ -116,25 +210,31 @@ def ground_truth_msg(stamp_ns: int, truth: GroundTruth) -> JointState:
                              truth.applied_force, truth.psi_mean, truth.stuck_time))
 
 
-def reference_msg(stamp_ns: int, ref: ReferenceSample) -> JointTrajectory:
+def reference_msg(stamp_ns: int, ref: ReferenceSample, joint: str = JOINT) -> JointTrajectory:
     """``/reference``: one point with y, y', y'' at ``time_from_start`` 0."""
     msg = JointTrajectory()
     msg.header.stamp = ns_to_stamp(stamp_ns)
-    msg.joint_names = [JOINT]
+    msg.joint_names = [joint]
     msg.points = [JointTrajectoryPoint(positions=[float(ref.y)], velocities=[float(ref.yd)],
                                        accelerations=[float(ref.ydd)])]
     return msg
 
 
-def parse_reference(msg: JointTrajectory) -> tuple[int, ReferenceSample]:
-    """``(stamp_ns, ReferenceSample)``; ``ValueError`` for a malformed or non-finite one."""
-    if list(msg.joint_names) != [JOINT] or len(msg.points) != 1:
-        raise ValueError(f'reference must have joint_names [{JOINT!r}] and one point')
+def parse_reference(msg: JointTrajectory, joint: str = JOINT) -> tuple[int, ReferenceSample]:
+    """``(stamp_ns, ReferenceSample)`` of ``joint`` (other joints ignored); ``ValueError`` for
+    a malformed or non-finite one."""
+    names = msg.joint_names
+    if len(msg.points) != 1 or names.count(joint) != 1:
+        raise ValueError(f'reference must name {joint!r} once in joint_names (got '
+                         f'{list(names)}) and have one point')
+    i = 0 if len(names) == 1 else names.index(joint)
     p = msg.points[0]
-    if len(p.positions) != 1 or len(p.velocities) != 1 or len(p.accelerations) != 1:
-        raise ValueError('reference point needs one position, velocity and acceleration')
-    ref = ReferenceSample(float(p.positions[0]), float(p.velocities[0]),
-                          float(p.accelerations[0]))
+    n = len(names)
+    if len(p.positions) != n or len(p.velocities) != n or len(p.accelerations) != n:
+        raise ValueError('reference point needs one position, velocity and acceleration per '
+                         'joint')
+    ref = ReferenceSample(float(p.positions[i]), float(p.velocities[i]),
+                          float(p.accelerations[i]))
     if not all(math.isfinite(v) for v in (ref.y, ref.yd, ref.ydd)):
         raise ValueError('reference is not finite')
     return stamp_to_ns(msg.header.stamp), ref

@@ -7,8 +7,12 @@ It runs :class:`~friction_control.sim.simulation.SampledPlant` and only wires it
   depends on that order: the controller matches encoder and reference by stamp, the
   reference uses ``/clock`` only to publish the next sample's reference ahead;
 * takes ``/force_command`` (zero-order hold from the moment it is applied); a command that is
-  not finite or not shaped ``name: [stage], effort: [tau2]`` is dropped and counted, never
+  not finite or not shaped ``name: [stage], effort: [tau2]`` (``joint_name``; with
+  ``command_interface: float64_multi_array`` a ``Float64MultiArray`` with one entry per
+  ``command_joints``, unstamped: it answers the newest sample) is dropped and counted, never
   integrated; no valid command for ``command_timeout_s`` (sim seconds) drops the force to zero;
+  ``extra_joints`` are published on ``/encoder`` beside the stage's, as a
+  joint_state_broadcaster publishes a machine's joints;
 * **lockstep**: the plant owns time (it never uses sim time itself) and publishes sample k,
   then waits for the command stamped t_k before integrating to t_{k+1}; a steady-clock
   ``lockstep_timeout_s`` continues with the last command, so a dead controller cannot hang it.
@@ -31,6 +35,17 @@ reference (publishing ``/reference``, in lockstep subscribed to ``/clock``) are 
 :mod:`~friction_control.nodes.qos`), so this wait, not a stored history, is what makes a
 recording complete.
 
+The real-time setup, both off by default and read-only: ``lock_memory`` locks the process's
+memory at configure time (:func:`~friction_control.nodes.timing.lock_memory`: ``mlockall`` of
+current and future pages after a heap pre-fault); ``realtime_priority`` puts the thread that
+runs the loop under SCHED_FIFO at that priority: in realtime the sampler thread (started at
+configure time for it, waiting for sample 0), and the executor thread one below it (they share
+the GIL and a lock: see :meth:`PlantNode._real_time_setup`); in lockstep the thread that
+builds the node, which spins its executor and so runs the loop. DDS's threads keep normal
+priority. A refusal by the OS is a
+:class:`~friction_control.nodes.node_parameters.ConfigurationError` naming the cause: the node
+does not start. What was applied is logged in one line (:data:`SETUP_MESSAGE`).
+
 After ``duration_s`` it stops, logs ``done`` and publishes nothing more. With ``exit_at_end``
 it then waits for the answer to its last sample (at most ``lockstep_timeout_s``, in both
 modes) and for every reader to acknowledge what it published, and exits with 0.
@@ -49,16 +64,21 @@ from rclpy.topic_endpoint_info import TopicEndpointInfo
 from diagnostic_msgs.msg import DiagnosticStatus
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 
 from friction_control.sim.scenario import ScenarioError
 from friction_control.sim.simulation import SampledPlant, last_sample_index, s_to_ns
-from friction_control.nodes.timing import LatenessStats, tighten_timer_slack
+from friction_control.nodes.timing import (SETUP_MESSAGE, LatenessStats, Scheduling,
+                                           realtime_setup, set_realtime_priority,
+                                           set_thread_name, thread_scheduling,
+                                           tighten_timer_slack)
 from friction_control.interface import (CLOCK_TOPIC, COMMAND_TOPIC, CONTROLLER_STATE_TOPIC,
                                         DIAGNOSTICS_TOPIC, ENCODER_TOPIC, FIRST_SAMPLE_KEY,
                                         GROUND_TRUTH_TOPIC, REFERENCE_TOPIC)
 from friction_control.nodes.configured_node import ConfiguredNode, grown_counts
-from friction_control.nodes.messages import (encoder_msg, ground_truth_msg, ns_to_stamp,
-                                             parse_command)
+from friction_control.nodes.messages import (checked_joint, command_layout, encoder_msg,
+                                             ground_truth_msg, ns_to_stamp, parse_command,
+                                             parse_command_array)
 from friction_control.nodes.node_parameters import ConfigurationError, build_or_raise
 from friction_control.nodes.process import main_for
 from friction_control.nodes.qos import QOS, SUBSCRIPTION_QOS
@@ -67,6 +87,10 @@ STARTUP_POLL_S = 0.05
 """How often the graph is checked for peers before the start (steady time, s)."""
 SAMPLER_POLL_S = 0.1
 """Longest single sleep of the realtime sampler (s): how soon it sees a stop request."""
+SAMPLER_THREAD = 'plant_sampler'
+"""Name of the realtime sampler thread, in Python and for the OS (``ps -L``, ``top -H``)."""
+SAMPLER_SETUP_TIMEOUT_S = 5.0
+"""Longest wait at configure time for the sampler thread to report its own setup (steady s)."""
 LOCKSTEP_CHECKS = 4
 """Lockstep: how often per ``lockstep_timeout_s`` the wait for a command is checked, so a
 timeout is noticed between 1 and 1.25 timeouts after the sample went out."""
@@ -139,12 +163,20 @@ class PlantNode(ConfiguredNode):
         self._start_ns = 0
         self._stepping_began: Any = None
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.joint = values['joint_name']
+        self.extra_joints = tuple(build_or_raise(lambda: self._extra_joints(values)))
+        """Other joints published with zeros on /encoder, as a joint_state_broadcaster would."""
+        self._command_array = values['command_interface'] == 'float64_multi_array'
+        """Whether commands are unstamped Float64MultiArrays (ros2_control's effort input)."""
+        self._command_layout = build_or_raise(
+            lambda: command_layout(self.joint, values['command_joints']))
         self._encoder_pub = self.create_publisher(JointState, ENCODER_TOPIC, QOS)
         self._truth_pub = self.create_publisher(JointState, GROUND_TRUTH_TOPIC, QOS)
         self._clock_pub = (self.create_publisher(ClockMsg, CLOCK_TOPIC, QOS)
                            if self.lockstep else None)
         self._command_sub = self.create_bounded_subscription(
-            JointState, COMMAND_TOPIC, self._on_command, SUBSCRIPTION_QOS, self._rejected)
+            Float64MultiArray if self._command_array else JointState, COMMAND_TOPIC,
+            self._on_command, SUBSCRIPTION_QOS, self._rejected)
         self._lockstep_timer = None
         self._published_at_ns = 0
         """Steady time the current sample went out (the lockstep timeout counts from it)."""
@@ -152,20 +184,81 @@ class PlantNode(ConfiguredNode):
         """Serialises stepping between the executor (commands, lockstep) and the sampler."""
         self._stop = threading.Event()
         self._sampler: threading.Thread | None = None
+        self._go = threading.Event()
+        """Set at sample 0: the realtime sampler, waiting since configure time, starts."""
+        self._sampler_ready = threading.Event()
+        self._sampler_error: str | None = None
+        self.sampler_scheduling: Scheduling | None = None
+        """The realtime sampler thread's scheduling, once it set itself up (None: lockstep)."""
+        self.sampler_tid = 0
+        """The realtime sampler's thread id (/proc/<pid>/task/<tid>; 0: lockstep)."""
         self.failure: str | None = None
         """Why the realtime sampler stopped, if it failed (the process then exits 1)."""
         self.wakeups = LatenessStats(self.period_ns)
         """Realtime: how late the sampler woke against t0 + k Delta."""
         self.report_health('stage simulator')
+        self._run_topic_of = {self.resolve_topic_name(t): t for t in RUN_TOPICS}
+        """The run's topic of each name as remapped (``-r /encoder:=/joint_states``), which
+        is the name a publisher reports; the graph queries take the run's names and remap
+        them themselves."""
         self.watch_sources([COMMAND_TOPIC])
         self._startup_began = self._steady.now()
         self._ready_since = None
         self._startup_timer = self.create_timer(STARTUP_POLL_S, self._on_startup_poll,
                                                 clock=self._steady)
+        self._real_time_setup()
         self.get_logger().info(
             f'{values["timing_mode"]} plant: Delta = {values["sample_period_s"]} s, '
             f'{self.samples + 1} samples to t = {self.samples * self.period_ns / 1e9:g} s; '
             f'waiting for controller and reference')
+
+    def _real_time_setup(self) -> None:
+        """Apply ``lock_memory`` (the process) and ``realtime_priority`` (the loop's threads)
+        and log what holds.
+
+        In realtime the sampler thread is started here, to set itself up (SCHED_FIFO acts on
+        the calling thread), and the executor thread (this one: it spins the executor) takes
+        one priority below it. Both hold the GIL and :attr:`_lock` in turn; an executor at
+        normal priority, preempted by other load while holding either, held the sampler back
+        for up to 0.8 Delta (measured with two CPUs kept busy; none beyond 0.17 Delta with
+        it). In lockstep the executor thread runs the loop and takes ``realtime_priority``.
+        DDS's threads keep normal priority in both modes.
+
+        :raises ConfigurationError: if the OS refuses either (the message names the cause).
+        """
+        values = self.params.values
+        priority, lock = values['realtime_priority'], values['lock_memory']
+        parts = [build_or_raise(lambda: realtime_setup(0, lock))]
+        if not self.lockstep:
+            self._sampler = threading.Thread(target=self._sampler_main, name=SAMPLER_THREAD,
+                                             daemon=True)
+            self._sampler.start()
+            if not self._sampler_ready.wait(SAMPLER_SETUP_TIMEOUT_S):
+                raise ConfigurationError(f'the realtime sampler thread did not set itself up '
+                                         f'within {SAMPLER_SETUP_TIMEOUT_S:g} s')
+            if self._sampler_error is not None:
+                raise ConfigurationError(self._sampler_error)
+            if priority:
+                parts.append(f'{self.sampler_scheduling} for the sampler thread '
+                             f'{self.sampler_tid}')
+        if priority:
+            executor = priority if self.lockstep else max(1, priority - 1)
+            parts.append(build_or_raise(lambda: realtime_setup(executor, False))
+                         + (' (the executor thread, which runs the lockstep loop)'
+                            if self.lockstep else ' (the executor thread)')
+                         + '; DDS threads keep normal priority')
+        applied = '; '.join(p for p in parts if p)
+        if applied:
+            self.get_logger().info(f'{SETUP_MESSAGE}{applied}')
+
+    @staticmethod
+    def _extra_joints(values: Mapping[str, Any]) -> list[str]:
+        """``extra_joints``, checked: distinct non-empty names other than ``joint_name``."""
+        joint, extra = checked_joint(values['joint_name']), list(values['extra_joints'])
+        if any(not n for n in extra) or len(set(extra)) != len(extra) or joint in extra:
+            raise ValueError(f'extra_joints must be distinct non-empty names other than '
+                             f'joint_name {joint!r}, got {extra}')
+        return extra
 
     def _build(self) -> SampledPlant:
         try:
@@ -221,8 +314,8 @@ class PlantNode(ConfiguredNode):
         # Every reader the graph knows of (controller, recorder, run collector) matched, so
         # none misses sample 0.
         for pub in self.publishers:
-            topic = pub.topic_name
-            if topic in RUN_TOPICS and pub.get_subscription_count() < len(self._readers(topic)):
+            topic = self._run_topic_of.get(pub.topic_name)  # the name remapped back
+            if topic is not None and pub.get_subscription_count() < len(self._readers(topic)):
                 missing.append(f'matching every subscriber of {topic}')
         return missing
 
@@ -272,10 +365,8 @@ class PlantNode(ConfiguredNode):
             self._publish_sample()
             if self.k >= self.samples:
                 self._finish()
-        if not self.lockstep and not self.done:
-            self._sampler = threading.Thread(target=self._sample_loop, name='plant_sampler',
-                                             daemon=True)
-            self._sampler.start()
+        if not self.lockstep:
+            self._go.set()  # the sampler, waiting since configure time (it returns if done)
 
     def _create_lockstep_timer(self) -> Any:
         """A steady timer checking, LOCKSTEP_CHECKS times per ``lockstep_timeout_s``, whether
@@ -294,7 +385,7 @@ class PlantNode(ConfiguredNode):
         """Sample k: encoder (critical), then clock (lockstep), then ground truth, stamped t_k."""
         meas, truth = self.sim.sample()
         stamp = self._stamp(self.sim.t_ns)
-        self._encoder_pub.publish(encoder_msg(stamp, meas))
+        self._encoder_pub.publish(encoder_msg(stamp, meas, self.joint, self.extra_joints))
         if self._clock_pub is not None:
             self._clock_pub.publish(ClockMsg(clock=ns_to_stamp(stamp)))
         self._truth_pub.publish(ground_truth_msg(stamp, truth))
@@ -360,7 +451,7 @@ class PlantNode(ConfiguredNode):
             self._command_timed_out = False
             self.get_logger().info(f'commands resumed at t = {t_ns / 1e9:.3f} s')
 
-    def _on_command(self, msg: JointState) -> None:
+    def _on_command(self, msg: JointState | Float64MultiArray) -> None:
         with self._lock:
             self._command(msg)
 
@@ -370,9 +461,17 @@ class PlantNode(ConfiguredNode):
         self.get_logger().warning(f'dropped command ({self.dropped_commands} so far): '
                                   f'{reason}', throttle_duration_sec=1.0)
 
-    def _command(self, msg: JointState) -> None:
+    def _command(self, msg: JointState | Float64MultiArray) -> None:
+        """Apply a command. An unstamped (Float64MultiArray) one answers the newest sample
+        published, in lockstep the current one; stamps cannot tell its sources apart, so
+        it is not checked for conflicts (:meth:`watch_sources` still counts publishers)."""
+        limit = self.params.values['max_command_n']
         try:
-            stamp, tau2 = parse_command(msg, self.params.values['max_command_n'])
+            if self._command_array:
+                stamp = self._last_stamp
+                tau2 = parse_command_array(msg, limit, *self._command_layout)
+            else:
+                stamp, tau2 = parse_command(msg, limit, self.joint)
         except ValueError as exc:
             self.dropped_commands += 1
             self.get_logger().warning(f'dropped command ({self.dropped_commands} so far): '
@@ -383,13 +482,13 @@ class PlantNode(ConfiguredNode):
             return
         if not self.started or self.done:
             return
-        if self._conflicting(stamp, tau2):
+        if not self._command_array and self._conflicting(stamp, tau2):
             return
         if self.lockstep:
             if stamp != self.sim.t_ns:
                 self.stale_commands += 1  # answers an earlier sample, already stepped past
                 return
-            self._take(tau2, self.sim.t_ns)
+            self._take(tau2, self.sim.t_ns, stamp)
             self._next_sample()
         else:
             if stamp > self._last_stamp:
@@ -404,7 +503,7 @@ class PlantNode(ConfiguredNode):
             if self.done:
                 return
             self._advance(max(now, self.sim.t_ns))
-            self._take(tau2, self.sim.t_ns)
+            self._take(tau2, self.sim.t_ns, stamp)
 
     def _on_lockstep_check(self) -> None:
         timeout_ns = s_to_ns(self.params.values['lockstep_timeout_s'])
@@ -490,6 +589,31 @@ class PlantNode(ConfiguredNode):
         while not self.done and (self.k + 1) * self.period_ns <= now_ns:
             self._next_sample()
 
+    def _sampler_main(self) -> None:
+        """The realtime sampler thread: its own setup first (timer slack, OS name, SCHED_FIFO
+        at ``realtime_priority``: each acts on the calling thread only), reported to
+        :meth:`_real_time_setup`; then, from sample 0 on, :meth:`_sample_loop`."""
+        try:
+            tighten_timer_slack()
+            set_thread_name(SAMPLER_THREAD)
+            self.sampler_tid = threading.get_native_id()
+            priority = self.params.values['realtime_priority']
+            if priority:
+                set_realtime_priority(priority)
+                self.sampler_scheduling = thread_scheduling()
+        except ValueError as exc:
+            self._sampler_error = str(exc)
+            return
+        except Exception as exc:  # noqa: B902 - reported by _real_time_setup, node not started
+            self._sampler_error = f'the realtime sampler thread failed to set itself up: {exc!r}'
+            return
+        finally:
+            self._sampler_ready.set()
+        while not self._go.wait(SAMPLER_POLL_S):
+            if self._stop.is_set():
+                return
+        self._sample_loop()
+
     def _sample_loop(self) -> None:
         """Sleep to each t0 + k Delta, note how late the wake-up was, take the sample.
 
@@ -497,7 +621,6 @@ class PlantNode(ConfiguredNode):
         ``Event.wait`` adds a lock hand-over); sleeps last at most ``SAMPLER_POLL_S``, so a
         stop request is seen within that.
         """
-        tighten_timer_slack()
         while not self._stop.is_set():
             with self._lock:
                 if self.done:

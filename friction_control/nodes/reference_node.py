@@ -10,7 +10,9 @@
   delivered;
 * **realtime**: a wall-clock timer at ``publish_rate_hz``, stamped with the node clock. Time 0
   is the stamp of the first ``/encoder`` sample, i.e. the plant's start, so that y(0) meets
-  x(0) as in ``simulate``; until the plant starts, y(0) is published (stamped now);
+  x(0) as in ``simulate``; until the plant starts, y(0) is published (stamped now). Samples
+  whose source publishes no plant diagnostics (a ros2_control machine) start it at the first
+  sample seen, after :data:`ORIGIN_WAIT_S`;
 * **the end** (``exit_at_end``): once no more reference is needed it exits, when its readers
   acknowledged what it published: in lockstep at the tick of the plant's last sample t_n
   (y(t_n) went out a tick earlier), in realtime once it has seen the plant's last sample on
@@ -29,6 +31,7 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -48,6 +51,12 @@ from friction_control.nodes.node_parameters import (ConfigurationError, build_or
                                                     check_combination)
 from friction_control.nodes.process import main_for
 from friction_control.nodes.qos import QOS, SUBSCRIPTION_QOS
+
+ORIGIN_WAIT_S = 5.0
+"""Realtime, started while samples flow: how long to wait for the plant's diagnostics to give
+its time 0 (steady s; the plant publishes them every second). Without them the samples are
+not the package's plant's (a ros2_control machine's /joint_states): time 0 is then the first
+sample seen, and the reference starts at y(0) there."""
 
 
 class ReferenceNode(ConfiguredNode):
@@ -89,10 +98,17 @@ class ReferenceNode(ConfiguredNode):
             self._origin_ns: int | None = None
             self._origin_pending = False
             """A plant already running when this node came: wait for its time 0."""
+            self._pending_since = 0.0
+            self._first_seen_ns = 0
+            """Since when (steady s) and from which sample stamp it waits."""
             self._diagnostics_sub: Any = None
             self._encoder_sub = self.create_subscription(JointState, ENCODER_TOPIC,
                                                          self._on_encoder, SUBSCRIPTION_QOS)
             self.create_timer(1.0 / values['publish_rate_hz'], self._on_timer)
+        self._source_topic = self.resolve_topic_name(CLOCK_TOPIC if self.lockstep
+                                                     else ENCODER_TOPIC)
+        """The topic that drives this node, as remapped (``-r /encoder:=/joint_states``),
+        for :meth:`source_left`: rclpy's ``count_publishers`` does not remap."""
         self.watch_sources([CLOCK_TOPIC if self.lockstep else ENCODER_TOPIC])
         self.get_logger().info(f'{values["timing_mode"]} reference: {values["shape"]}')
 
@@ -172,6 +188,8 @@ class ReferenceNode(ConfiguredNode):
             # say when its sample 0 was. Nothing is published until then (the controller
             # holds the last reference meanwhile).
             self._origin_pending = True
+            self._pending_since = time.monotonic()
+            self._first_seen_ns = stamp
             self._diagnostics_sub = self.create_subscription(
                 DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, SUBSCRIPTION_QOS)
             self.get_logger().info('the plant is running already: waiting for its diagnostics '
@@ -208,7 +226,7 @@ class ReferenceNode(ConfiguredNode):
     def _run_over(self) -> str | None:
         if self.last_needed:
             return f"the plant's last sample (t = {ns_to_s(self.end_ns):g} s) came"
-        source = CLOCK_TOPIC if self.lockstep else ENCODER_TOPIC
+        source = self._source_topic
         if self.plant_seen and self.source_left(source):
             return f'no node has published {source} for {SOURCE_GONE_S:g} s'
         return None
@@ -217,7 +235,16 @@ class ReferenceNode(ConfiguredNode):
         if self.exiting:
             return  # nothing more is needed, and the readers' acknowledgements are awaited
         if self._origin_pending:
-            return  # a running plant's time 0 is not known yet: y(0) would be a jump
+            if time.monotonic() - self._pending_since < ORIGIN_WAIT_S:
+                return  # a running plant's time 0 is not known yet: y(0) would be a jump
+            self._origin_ns, self._origin_pending = self._first_seen_ns, False
+            if self._diagnostics_sub is not None:
+                self.destroy_subscription(self._diagnostics_sub)
+                self._diagnostics_sub = None
+            self.get_logger().warning(
+                f'no {FIRST_SAMPLE_KEY} in {DIAGNOSTICS_TOPIC} within {ORIGIN_WAIT_S:g} s: '
+                f'the samples are not from a plant of this package (a real machine?); '
+                f'reference time 0 set to the first sample seen')
         now = self.get_clock().now().nanoseconds
         t = 0.0 if self._origin_ns is None else ns_to_s(max(0, now - self._origin_ns))
         self._publish(now, t)

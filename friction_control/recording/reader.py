@@ -9,9 +9,10 @@ in the file, and joined by header stamp into one row per encoder sample, with th
   (lockstep), else seconds since the first encoder stamp (realtime);
 * ``x_meas``, ``v_meas`` from ``/encoder`` (``v_meas`` NaN when no velocity is measured);
 * ``tau2`` from the ``/force_command`` whose stamp is that of sample k (the command answering
-  it), ``psi_hat`` from ``/controller/state`` with that stamp. A sample left unanswered keeps
-  the previous value (what the plant went on applying) and is counted in the notes; with no
-  command topic at all the run is open loop, ``tau2 = 0``;
+  it; unstamped ``Float64MultiArray`` commands: the ``tau2`` of ``/controller/state``, the
+  force the controller sent), ``psi_hat`` from ``/controller/state`` with that stamp. A
+  sample left unanswered keeps the previous value (what the plant went on applying) and is
+  counted in the notes; with no command topic at all the run is open loop, ``tau2 = 0``;
 * ``x, v, tau1, psi, friction, applied, psi_mean, stuck_time`` from ``/plant/ground_truth``
   (looked up by joint name);
 * ``y, yd, ydd`` from the newest ``/reference`` valid at or before ``t_k``, extrapolated to
@@ -424,7 +425,17 @@ def join(messages: Mapping[str, list[_Msg]], source: str = '<messages>',
     recorded: dict[str, np.ndarray] = {}
     commands = messages.get(COMMAND_TOPIC, [])
     latency = np.array([], dtype=np.int64)
-    if commands:
+    if commands and not hasattr(commands[0].msg, 'header'):
+        # std_msgs/Float64MultiArray (command_interface float64_multi_array): no stamp says
+        # which sample a command answers; the controller's state, stamped, holds the tau2 it
+        # sent for each.
+        by_stamp, _ = _by_stamp(messages.get(STATE_TOPIC, []))
+        tau2, recorded['tau2'] = _held(
+            {s: _named(m.msg, ['tau2'], STATE_TOPIC)['tau2'] for s, m in by_stamp.items()},
+            stamps, 0.0)
+        notes.append(f'{COMMAND_TOPIC} is unstamped ({type(commands[0].msg).__name__}): tau2 '
+                     f"is the controller's from {STATE_TOPIC}, no command latency")
+    elif commands:
         by_stamp, dup = _by_stamp(commands)
         tau2, recorded['tau2'] = _held({s: _first(m.msg.effort) for s, m in by_stamp.items()},
                                        stamps, 0.0)

@@ -133,6 +133,20 @@ def _cpu_affinity() -> ParameterSpec:
               'empty: any (run --pin sets it, see the README)', 0, None, choices=_INT_LIST)
 
 
+def _realtime_setup(thread: str) -> tuple[ParameterSpec, ParameterSpec]:
+    """The real-time setup of the plant and the controller; ``thread`` says which thread
+    ``realtime_priority`` puts under SCHED_FIFO."""
+    return (
+        _p('realtime_priority', 0, 'SCHED_FIFO priority (as pendulum_control runs its loop) '
+           f'of {thread}; 0: normal scheduling. Needs root, CAP_SYS_NICE or an RLIMIT_RTPRIO '
+           '(ulimit -r) at least this; else the node does not start and says why', 0, 98),
+        _p('lock_memory', False, "Lock the process's memory in RAM (mlockall of current and "
+           'future pages, after pre-faulting 8 MB of heap), so that the loop takes no page '
+           'faults; every thread stack becomes resident (8 MB each). Needs root, CAP_IPC_LOCK '
+           "or an RLIMIT_MEMLOCK (ulimit -l) above the process's size; else the node does not "
+           'start and says why'))
+
+
 SPECS: dict[str, tuple[ParameterSpec, ...]] = {
     'shared': (
         _p('sample_period_s', 0.01, 'Sampling period Delta of encoder and controller (s)',
@@ -164,9 +178,24 @@ SPECS: dict[str, tuple[ParameterSpec, ...]] = {
            'answered it, the reference when no more reference is needed; the controller and '
            'reference also when the plant has been gone from the graph for 5 s. false: stay '
            'up until Ctrl-C (real hardware, where nothing ends)'),
+        _p('joint_name', 'stage', 'Name of the stage joint in every JointState, '
+           'JointTrajectory and command; the controller picks it out of a multi-joint '
+           "JointState (a joint_state_broadcaster's /joint_states) and ignores the others"),
+        _p('command_interface', 'joint_state', 'Type of /force_command: joint_state (the '
+           'stamped JointState effort, by joint name) or float64_multi_array (std_msgs/'
+           "Float64MultiArray, ros2_control's JointGroupEffortController input; no stamp: "
+           'the plant takes it as the answer to its newest sample). The controller publishes '
+           'it, the plant and run read it', choices=('joint_state', 'float64_multi_array')),
+        _p('command_joints', [], 'float64_multi_array: the joints of the array, as the '
+           "JointGroupEffortController's joints parameter lists them; the force goes to "
+           "joint_name's entry, zeros elsewhere; empty: a one-entry array",
+           choices=_STRING_LIST),
     ),
     'plant': (
         _cpu_affinity(),
+        *_realtime_setup('the threads that run the loop: in realtime the sampler thread, '
+                         'and the executor thread one below it (they share the GIL), in '
+                         'lockstep the executor thread; DDS threads keep normal priority'),
         _p('initial_position_m', 0.0, 'Initial position x(0) (m)', -1e9, 1e9),
         _p('initial_velocity_m_s', 0.0, "Initial velocity x'(0) (m/s)", -1e9, 1e9),
         _p('external_force.sine_amplitude_n', 0.0, 'Amplitude A of tau1 = A sin(Omega t) (N)',
@@ -189,6 +218,9 @@ SPECS: dict[str, tuple[ParameterSpec, ...]] = {
         _p('encoder.velocity_noise_m_s', 0.0, 'Std of additive velocity noise (m/s)',
            0.0, 1e3),
         _p('encoder.seed', 0, 'Seed of the encoder noise', 0, 2 ** 31 - 1),
+        _p('extra_joints', [], 'Other joints published on /encoder after joint_name, with '
+           'zero position, velocity and effort, as a joint_state_broadcaster publishes every '
+           'joint of a machine (for tests of the controller)', choices=_STRING_LIST),
         _p('actuator_limit_n', 0.0, 'Force the actuator can deliver (N); 0 for unlimited',
            0.0, 1e9),
         _p('max_command_n', 1e6, 'Commands larger than this in magnitude (N) are implausible: '
@@ -209,6 +241,8 @@ SPECS: dict[str, tuple[ParameterSpec, ...]] = {
     ),
     'controller': (
         _cpu_affinity(),
+        *_realtime_setup('the executor thread, which runs every callback (the thread that '
+                         'builds the node: under ros2 run the main thread)'),
         _p('law', 'force_balance', 'force_balance: eqs. 9-10; ideal: eq. 6 (oracle baseline, '
            'reads ground truth); pd: no friction compensation; none: open loop, tau2 = 0',
            choices=('force_balance', 'ideal', 'pd', 'none')),

@@ -97,7 +97,9 @@ class Harness:
                    signal_handler_options=SignalHandlerOptions.NO)
         try:
             self.executor = SingleThreadedExecutor(context=self.context)
-            self.collector = make_collector(self.context)
+            self.collector = make_collector(
+                self.context,
+                command_interface=self.scenario.values['shared']['command_interface'])
             self.executor.add_node(self.collector)
             for name in self.node_names:
                 extra = run_overrides(name, self.mode, self.duration, exit_at_end=False)
