@@ -222,3 +222,23 @@ def test_a_run_that_fails_for_another_reason_is_an_error_not_a_refusal(tmp_path:
     with pytest.raises(RuntimeError, match='sampler stopped'):
         bench.bench_realtime_setups('x.yaml', duration=1.0, domain_id=0, log_dir=tmp_path,
                                     run=failing)
+
+
+def test_the_main_job_is_timed_and_equals_simulate(tmp_path: Path, node_env: dict[str, str],
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """bench's main-job row: the README's ``run ... --out`` as a command, its metrics equal to
+    simulate's bit for bit, the recording it made complete; a failing run is an error, not a
+    row."""
+    from friction_control.commands.bench import bench_main_job
+    for key, value in node_env.items():
+        monkeypatch.setenv(key, value)
+    job = bench_main_job(tmp_path / 'job', duration=1.0)
+    assert job['equal_to_simulate'] and job['differing_metrics'] == [], job
+    assert job['run_wall_s'] > 0 and job['simulate_wall_s'] > 0
+    with open(tmp_path / 'job' / 'main_job.mcap', 'rb') as stream:
+        encoder = [m for _, c, m in make_reader(stream).iter_messages() if c.topic == '/encoder']
+    assert len(encoder) == 101
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('controller:\n  ros__parameters:\n    g1: -1.0\n')
+    with pytest.raises(RuntimeError, match='the main job failed'):
+        bench_main_job(tmp_path / 'bad_job', scenario_path=str(bad), duration=1.0)

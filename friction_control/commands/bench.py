@@ -44,6 +44,7 @@ import os
 import platform
 import pstats
 import re
+import subprocess
 import sys
 import tempfile
 import time
@@ -506,6 +507,45 @@ SWEEP_ROUNDS = 3
 with the median parallel efficiency is reported (as the lockstep rounds, for the drift)."""
 
 
+MAIN_JOB_SCENARIO = 'config/paper_fig3_full_state.yaml'
+"""The README's main job: ``run`` of this scenario with ``--out`` (60 s of the paper's Fig. 3)."""
+
+
+def bench_main_job(log_dir: Path, *, scenario_path: str | None = None,
+                   duration: float | None = None) -> dict[str, Any]:
+    """What the user feels: the README's main job (``run ... --out``, every node its own
+    process, recorded) timed from the command's start to its exit, against ``simulate`` of
+    the same scenario in this process, and whether its metrics equal simulate's exactly
+    (lockstep reproduces simulate bit for bit; any float that differs is listed)."""
+    from friction_control.sim.metrics import compute_metrics
+    from friction_control.sim.scenario import Scenario
+    from friction_control.sim.simulation import simulate
+    path = str(Path(__file__).resolve().parents[2] / MAIN_JOB_SCENARIO
+               if scenario_path is None else scenario_path)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    extra = [] if duration is None else ['--duration', str(duration)]
+    started = time.perf_counter()
+    proc = subprocess.run([sys.executable, '-m', 'friction_control', 'run', path, '--json',
+                           '--out', str(log_dir / 'main_job.mcap'), '--log-dir',
+                           str(log_dir / 'logs'), *extra], capture_output=True, text=True,
+                          timeout=1800)
+    run_wall = time.perf_counter() - started
+    if proc.returncode != 0:
+        raise RuntimeError(f'the main job failed ({proc.returncode}): {proc.stderr[-2000:]}')
+    metrics = json.loads(proc.stdout)
+    scenario = Scenario.from_file(path)
+    started = time.perf_counter()
+    offline = compute_metrics(simulate(scenario, duration))
+    simulate_wall = time.perf_counter() - started
+    differ = sorted(k for k, v in offline.items()
+                    if isinstance(v, float) and metrics.get(k) != v)
+    span = scenario.duration if duration is None else duration
+    return {'scenario': path, 'duration_s': span, 'run_wall_s': run_wall,
+            'run_realtime_factor': span / run_wall, 'simulate_wall_s': simulate_wall,
+            'run_over_simulate': run_wall / simulate_wall,
+            'equal_to_simulate': not differ, 'differing_metrics': differ}
+
+
 def run_points(tasks: list[Any]) -> tuple[float, float]:
     """Run points one after the other (a worker of the plain parallel baseline); its wall and
     CPU seconds."""
@@ -621,7 +661,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         '1000 round trips) instead of 60 s each')
     parser.add_argument('--json', action='store_true', help='print the figures as JSON')
     parser.add_argument('--scenario', default=DEFAULT_SCENARIO)
-    parser.add_argument('--only', choices=('offline', 'lockstep', 'realtime', 'sweep'),
+    parser.add_argument('--only', choices=('offline', 'lockstep', 'realtime', 'sweep',
+                                           'main_job'),
                         action='append',
                         help='run only these parts (repeatable)')
     parser.add_argument('--profile', metavar='DIR', default=None,
@@ -630,7 +671,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
-    parts = set(args.only or ('offline', 'lockstep', 'realtime', 'sweep'))
+    parts = set(args.only or ('offline', 'lockstep', 'realtime', 'sweep', 'main_job'))
     log_dir = Path(args.log_dir or tempfile.mkdtemp(prefix='friction_control_bench_'))
     # Held until this returns, so no run or test session on this host shares it.
     from friction_control.commands.domains import BENCH_DOMAINS, domain_for_run
@@ -671,6 +712,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         result['realtime_setups'] = [setup_summary(r) for r in rows]
     if 'sweep' in parts:
         result['sweep'] = bench_sweep(args.scenario, quick=args.quick, log_dir=log_dir / 'sweep')
+    if 'main_job' in parts:
+        result['main_job'] = bench_main_job(log_dir / 'main_job',
+                                            duration=10.0 if args.quick else None)
     return result
 
 
@@ -738,6 +782,15 @@ def table(result: dict[str, Any]) -> str:
                     f' ({run["integrator"].replace("_", " ")}) | '
                     f'{_f(fig["fast_steps_per_s"], ".0f")} | general '
                     f'{_f(fig["general_steps_per_s"], ".0f")} | {_f(fig["speedup"], ".2f")}x |')
+    job = result.get('main_job')
+    if job:
+        lines.append(f'| main job (`run {MAIN_JOB_SCENARIO} --out ...`, '
+                     f'{job["duration_s"]:g} s), command start to exit | '
+                     f'{_f(job["run_wall_s"])} s wall, {_f(job["run_realtime_factor"], ".2f")}x '
+                     f'faster than real time | simulate {_f(job["simulate_wall_s"])} s | '
+                     f'{_f(job["run_over_simulate"], ".2f")}x; metrics '
+                     + ('equal to those of simulate |' if job['equal_to_simulate'] else
+                        f'differ: {", ".join(job["differing_metrics"])} |'))
     ls = result.get('lockstep')
     if ls:
         c = ls['ceiling']
