@@ -102,3 +102,21 @@ def test_the_users_own_fast_dds_configuration_wins() -> None:
                    {'RMW_FASTRTPS_USE_QOS_FROM_XML': '0'}):
         env = dict(theirs)
         assert not use_package_middleware_profiles(env) and env == theirs
+
+
+def test_the_package_profiles_change_only_the_memory_policy() -> None:
+    """The profiles the nodes point Fast DDS at: DYNAMIC history memory (the flood bound
+    above), and rmw_fastrtps's own defaults for what RMW_FASTRTPS_USE_QOS_FROM_XML also hands
+    to the XML: SYNCHRONOUS publication (ASYNCHRONOUS halved the lockstep rate) and no data
+    sharing."""
+    import xml.etree.ElementTree as ET
+    from friction_control.nodes.qos import FASTDDS_PROFILES
+    ns = {'p': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
+    root = ET.parse(FASTDDS_PROFILES).getroot()
+    for kind in ('data_writer', 'data_reader'):
+        (profile,) = root.findall(f'p:{kind}', ns)
+        assert profile.get('is_default_profile') == 'true'
+        assert profile.findtext('p:historyMemoryPolicy', namespaces=ns) == 'DYNAMIC'
+        assert profile.findtext('p:qos/p:data_sharing/p:kind', namespaces=ns) == 'OFF'
+    writer = root.find('p:data_writer', ns)
+    assert writer.findtext('p:qos/p:publishMode/p:kind', namespaces=ns) == 'SYNCHRONOUS'

@@ -7,15 +7,17 @@
   policy: each history slot grows to the largest sample it ever held and keeps it. With the
   package's KEEP_LAST 1000 a flood of 8 MB messages on one subscription grew a node by 184 MB
   in 12 s and would have gone on to 8 GB. DYNAMIC allocates each sample's payload as it comes
-  and frees it once taken. The publication mode stays rmw_fastrtps's (ASYNCHRONOUS), and data
-  sharing stays off, as rmw_fastrtps sets it: only the memory policy changes. ROS QoS
-  (reliability, history, depth, durability) still come from the code.
+  and frees it once taken. With RMW_FASTRTPS_USE_QOS_FROM_XML the publication mode comes
+  from here too: SYNCHRONOUS, rmw_fastrtps's own default since Humble (ros2/rmw_fastrtps#571;
+  ASYNCHRONOUS here cut the lockstep rate to about half, measured), and data sharing stays
+  off, as rmw_fastrtps sets it. ROS QoS (reliability, history, depth, durability) still come
+  from the code.
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <data_writer profile_name="friction_control_writer" is_default_profile="true">
     <qos>
       <publishMode>
-        <kind>ASYNCHRONOUS</kind>
+        <kind>SYNCHRONOUS</kind>
       </publishMode>
       <data_sharing>
         <kind>OFF</kind>
