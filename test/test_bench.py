@@ -29,21 +29,23 @@ from conftest import scenario_path
 
 
 def test_pingpong_pinned_completes_and_reports_its_cpu(domain_id: int) -> None:
-    """The figures agree with the test's own clock: 100 round trips within the call, at least
-    half of them as long as the median, and no more CPU than the machine had meanwhile."""
+    """The figures agree with the test's own clock: 500 round trips within the call, at least
+    half of them as long as the median, and no more CPU than the machine had meanwhile.
+    (CPU time comes in 10 ms ticks: one member of a short ring may show 0, never both.)"""
     cpus = sorted(os.sched_getaffinity(0))[:1] if hasattr(os, 'sched_getaffinity') else []
+    count = 500
     began = time.monotonic()
-    result = run_ring(hops=2, count=100, warmup=20, domain_id=domain_id, executor='events',
+    result = run_ring(hops=2, count=count, warmup=20, domain_id=domain_id, executor='events',
                       cpus=cpus, timeout_s=60.0)
     elapsed = time.monotonic() - began
     assert result.ok, result.figures
     figures = result.figures
-    assert figures['round_trips'] == 100
-    assert figures['round_trips_per_s'] >= 100 / elapsed, (figures, elapsed)
+    assert figures['round_trips'] == count
+    assert figures['round_trips_per_s'] >= count / elapsed, (figures, elapsed)
     assert 0 < figures['rtt_p50_us'] <= figures['rtt_p99_us']
-    assert 50 * figures['rtt_p50_us'] * 1e-6 <= elapsed, (figures, elapsed)
+    assert count / 2 * figures['rtt_p50_us'] * 1e-6 <= elapsed, (figures, elapsed)
     cpu = figures['cpu_s_per_member']
-    assert len(cpu) == 2 and all(c > 0 for c in cpu), figures
+    assert len(cpu) == 2 and all(c >= 0 for c in cpu) and sum(cpu) > 0, figures
     assert sum(cpu) <= (os.cpu_count() or 1) * elapsed, (figures, elapsed)
     assert figures['cpu_us_per_round_trip'] > 0
 

@@ -225,6 +225,8 @@ def _exited_by_themselves(rig: Rig) -> dict[str, int]:
     return codes
 
 
+STALL_S = 0.25
+"""The longest stall of this machine seen (240 ms): a command's delivery may take that long."""
 RECOVERY_S = 6.0
 """Time the tracking error is given to decay after the restarted controller takes over (the
 error dynamics have a double pole at -1 for g1 = 2, g2 = 1: (1 + t) e^-t is 0.017 at 6 s)."""
@@ -274,7 +276,11 @@ def test_controller_killed_and_restarted(tmp_path: Path, domain_id: int) -> None
     assert zeros.size, 'the force never dropped to zero'
     k_zero = k_last + int(zeros[0])
     held_s = (stamps[k_zero] - last_before) / 1e9
-    assert held_s <= COMMAND_TIMEOUT_S + 2 * PERIOD_NS / 1e9, f'zeroed only after {held_s} s'
+    # The timeout counts from when the plant took the last command, which a loaded machine
+    # delivers up to a stall (240 ms seen) after its sample: zeroed within that of the
+    # timeout, not held until the restart (seconds).
+    assert held_s <= COMMAND_TIMEOUT_S + 2 * PERIOD_NS / 1e9 + STALL_S, (
+        f'zeroed only after {held_s} s')
     k_back = k_zero + int(np.argmax(applied[k_zero:] != 0.0))
     assert (stamps[k_back] - stamps[k_zero]) / 1e9 > 0.5, 'zero-force phase too short'
     # (It stays zero until the restarted controller has matched the reference and the plant,
