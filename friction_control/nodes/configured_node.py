@@ -10,15 +10,19 @@ types (:mod:`~friction_control.nodes.messages`).
 from __future__ import annotations
 
 import time
+import traceback
 from typing import Any, Callable, Mapping, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockType
 from rclpy.context import Context
 from rclpy.duration import Duration
+from rclpy.lifecycle import LifecycleNodeMixin, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.publisher import Publisher
 from rclpy.serialization import deserialize_message
+from rclpy.subscription import Subscription
 
 from friction_control.interface import DIAGNOSTICS_TOPIC
 from friction_control.nodes.messages import diagnostics_msg
@@ -85,6 +89,9 @@ class ConfiguredNode(QuietStopNode):
     """
 
     default_name = ''
+    managed = False
+    """Whether :meth:`_configure` waits for the lifecycle's ``configure`` transition
+    (:class:`ManagedNode`) instead of running at construction."""
 
     def __init__(self, *, context: Context | None = None, cli_args: list[str] | None = None,
                  parameter_overrides: list[Parameter] | None = None,
@@ -110,7 +117,8 @@ class ConfiguredNode(QuietStopNode):
                 if refusal is not None:
                     raise ConfigurationError(refusal)
             self.cpus = apply_cpu_affinity(self, self.params.values['cpu_affinity'])
-            self._configure()
+            if not self.managed:
+                self._configure()
         except ConfigurationError:
             self.destroy_node()
             raise
@@ -260,6 +268,164 @@ class ConfiguredNode(QuietStopNode):
         self._final_report = report
         self.create_timer(DIAGNOSTICS_PERIOD_S, periodic,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
+class ManagedNode(LifecycleNodeMixin, ConfiguredNode):
+    """A :class:`ConfiguredNode` that is a managed (lifecycle) node, as ros2_control's
+    controllers and Nav2's servers are.
+
+    Its parameters are declared at construction; ``configure`` runs :meth:`_configure` (a
+    :class:`ConfigurationError` is a FAILURE, its reason logged and kept in
+    :attr:`refusal`; the node stays unconfigured), ``activate`` and ``deactivate`` set
+    :attr:`active` around the hooks :meth:`_on_activate` and :meth:`_on_deactivate`,
+    ``cleanup`` destroys every publisher, subscription and timer ``configure`` created and
+    calls :meth:`_on_cleanup`, and ``shutdown`` does what deactivate and cleanup do from the
+    state it leaves (the node is then finalized: it does nothing more until the process is
+    stopped). A transition whose work raises is logged with the traceback and ends
+    unconfigured (error processing). The table's ``autostart`` (default true) configures and
+    activates at construction, so the node works unmanaged as before; a refusal then raises
+    :class:`ConfigurationError`, as an unmanaged node does.
+    """
+
+    managed = True
+
+    def __init__(self, **kwargs: Any) -> None:
+        self.active = False
+        """Whether the node is in the lifecycle's active state."""
+        self.refusal: str | None = None
+        """Why the last ``configure`` failed (None: it did not)."""
+        self._created: list[Any] | None = None
+        self._failure: BaseException | None = None
+        ConfiguredNode.__init__(self, **kwargs)
+        LifecycleNodeMixin.__init__(self)
+        if not self.params.values['autostart']:
+            self.get_logger().info(
+                f'autostart is false: unconfigured, waiting for a lifecycle manager (ros2 '
+                f'lifecycle set {self.get_fully_qualified_name()} configure, then activate)')
+            return
+        if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+            failure = self._failure
+            self.destroy_node()
+            if isinstance(failure, ConfigurationError) or failure is None:
+                raise ConfigurationError(self.refusal or 'configure failed')
+            raise failure
+        self.trigger_activate()
+
+    @property
+    def configured(self) -> bool:
+        """Whether the node is configured (inactive or active)."""
+        return self._created is not None
+
+    def _entities(self) -> list[Any]:
+        return [*self.publishers, *self.subscriptions, *self.timers]
+
+    def _destroy_since(self, before: list[Any]) -> None:
+        """Destroy the publishers, subscriptions and timers created since ``before``."""
+        kept = {id(e) for e in before}
+        for entity in self._entities():
+            if id(entity) not in kept:
+                self._destroy(entity)
+
+    def _destroy(self, entity: Any) -> None:
+        if isinstance(entity, Publisher):
+            self.destroy_publisher(entity)
+        elif isinstance(entity, Subscription):
+            self.destroy_subscription(entity)
+        else:
+            self.destroy_timer(entity)
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """``configure``: build the core objects and topics from the parameters."""
+        before = self._entities()
+        self.refusal, self._failure = None, None
+        try:
+            self._configure()
+        except Exception as exc:  # rclpy would turn it into ERROR without a word
+            self._destroy_since(before)
+            self.refusal, self._failure = str(exc), exc
+            if isinstance(exc, ConfigurationError):
+                self.get_logger().error(f'configure refused: {exc}; still unconfigured')
+                return TransitionCallbackReturn.FAILURE
+            self.get_logger().error(f'configure failed: {traceback.format_exc()}')
+            return TransitionCallbackReturn.ERROR
+        self._created = [e for e in self._entities() if all(e is not b for b in before)]
+        self.get_logger().info('configured: inactive, not answering')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """``activate``: start answering."""
+        if not self._hook('activate', self._on_activate):
+            return TransitionCallbackReturn.ERROR
+        self.active = True
+        self.get_logger().info('active')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """``deactivate``: stop answering."""
+        self.active = False
+        if not self._hook('deactivate', self._on_deactivate):
+            return TransitionCallbackReturn.ERROR
+        self.get_logger().info('deactivated: inactive, not answering')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """``cleanup``: drop what ``configure`` built."""
+        if not self._hook('cleanup', self._clean_up):
+            return TransitionCallbackReturn.ERROR
+        self.get_logger().info('cleaned up: unconfigured')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """``shutdown`` from any primary state: deactivate and clean up as needed."""
+        if self.active:
+            self.active = False
+            self._hook('shutdown', self._on_deactivate)
+        if self.configured and not self._hook('shutdown', self._clean_up):
+            return TransitionCallbackReturn.ERROR
+        self.get_logger().info('shut down: finalized')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Error processing (a transition's hook raised): back to unconfigured, nothing
+        built kept."""
+        self.active = False
+        if self.configured:
+            self._created = [e for e in self._created or [] if e in self._entities()]
+            if not self._hook('error processing', self._clean_up):
+                return TransitionCallbackReturn.ERROR  # finalized: nothing more to try
+        self.get_logger().warning(f'a transition from {state.label} failed: unconfigured')
+        return TransitionCallbackReturn.SUCCESS
+
+    def _hook(self, transition: str, hook: Callable[[], None]) -> bool:
+        """Run a transition's work; whether it succeeded. An exception is logged with its
+        traceback: rclpy turns it into ERROR without a word."""
+        try:
+            hook()
+        except Exception:
+            self.get_logger().error(f'{transition} failed: {traceback.format_exc()}')
+            return False
+        return True
+
+    def _clean_up(self) -> None:
+        for entity in self._created or []:
+            self._destroy(entity)
+        self._created = None
+        self._final_report = None
+        self.source_conflicts.clear()
+        self._on_cleanup()
+
+    def _on_end_poll(self) -> None:
+        if self.configured or self.end_reason is not None:
+            super()._on_end_poll()
+
+    def _on_activate(self) -> None:
+        """What the node does as it becomes active."""
+
+    def _on_deactivate(self) -> None:
+        """What the node does as it stops being active (also on shutdown from active)."""
+
+    def _on_cleanup(self) -> None:
+        """Drop the core objects :meth:`_configure` built."""
 
 
 def brief_names(names: Sequence[str]) -> str:

@@ -47,8 +47,7 @@ from friction_control.sim.simulation import last_sample_index, ns_to_s, s_to_ns
 from friction_control.interface import (COMMAND_TOPIC, CONTROLLER_STATE_NAMES,
                                         CONTROLLER_STATE_TOPIC, ENCODER_TOPIC,
                                         GROUND_TRUTH_TOPIC, REFERENCE_TOPIC)
-from friction_control.nodes.configured_node import (SOURCE_GONE_S, ConfiguredNode,
-                                                    grown_counts)
+from friction_control.nodes.configured_node import SOURCE_GONE_S, ManagedNode, grown_counts
 from friction_control.nodes.messages import (command_array_msg, command_layout, command_msg,
                                              named_values_msg, parse_encoder,
                                              parse_named_values, parse_reference)
@@ -62,14 +61,20 @@ CONFLICT_HOLD_S = 1.0
 """How long after the last conflicting sample none is answered (steady, s)."""
 
 
-class ControllerNode(ConfiguredNode):
-    """The estimator and tracking law as a ROS 2 node.
+class ControllerNode(ManagedNode):
+    """The estimator and tracking law as a managed ROS 2 node.
 
     Constructor arguments as :class:`~friction_control.nodes.configured_node.ConfiguredNode`; the
-    scenario file's section for it is ``controller``.
+    scenario file's section for it is ``controller``. The lifecycle
+    (:class:`~friction_control.nodes.configured_node.ManagedNode`): ``configure`` builds the
+    estimator and topics, ``activate`` starts answering samples, ``deactivate`` sends one zero
+    command and answers none after it, ``cleanup`` drops the estimator; ``autostart`` (the
+    default) does configure and activate at construction.
     """
 
     default_name = 'controller'
+    controller: Any = None
+    """The core's controller (None: ``law: none``, or not configured)."""
 
     def _configure(self) -> None:
         values = self.params.values
@@ -209,6 +214,9 @@ class ControllerNode(ConfiguredNode):
         self.get_logger().warning(f'dropped reference: {reason}', throttle_duration_sec=1.0)
 
     def _on_encoder(self, msg: JointState) -> None:
+        if not self.active:
+            self.unanswered += 1  # configured, inactive: the lifecycle says no answers
+            return
         try:
             stamp, x, v, applied = parse_encoder(msg, self.joint)
         except ValueError as exc:
@@ -321,7 +329,8 @@ class ControllerNode(ConfiguredNode):
         holding = bool(conflicts) or time.monotonic() < self._conflict_until
         if holding:
             problems[:0] = ['conflicting samples (two plants?): none answered'] + conflicts
-        state = 'answering' if self.answered else 'waiting for samples'
+        state = ('inactive: not answering' if not self.active else
+                 'answering' if self.answered else 'waiting for samples')
         level = (DiagnosticStatus.ERROR if holding else
                  DiagnosticStatus.WARN if problems else DiagnosticStatus.OK)
         return level, '; '.join([state] + problems), values
@@ -394,6 +403,21 @@ class ControllerNode(ConfiguredNode):
         if (self.plant_start_ns is not None
                 and stamp >= self.plant_start_ns + self.end_offset_ns):
             self.answered_last = True
+
+    # -- the lifecycle ---------------------------------------------------------------------
+    def _on_deactivate(self) -> None:
+        """One zero command, answering the newest sample, so that the plant does not keep
+        the last force until its command timeout; then silence (buffered samples dropped)."""
+        self._command_pub.publish(command_array_msg(0.0, *self._command_layout)
+                                  if self._command_array else
+                                  command_msg(self._newest_ns or 0, 0.0, self.joint))
+        self.unanswered += len(self._samples)
+        self._samples.clear()
+        self.get_logger().info(f'deactivating: zero command sent on '
+                               f'{self._command_pub.topic_name}')
+
+    def _on_cleanup(self) -> None:
+        self.controller = None
 
     # -- the end ---------------------------------------------------------------------------
     def _run_over(self) -> str | None:

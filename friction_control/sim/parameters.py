@@ -243,6 +243,9 @@ SPECS: dict[str, tuple[ParameterSpec, ...]] = {
         _cpu_affinity(),
         *_realtime_setup('the executor thread, which runs every callback (the thread that '
                          'builds the node: under ros2 run the main thread)'),
+        _p('autostart', True, "Configure and activate at start, as Nav2's servers do; false: "
+           'a managed node that waits unconfigured for a lifecycle manager (ros2 lifecycle '
+           'set /controller configure, then activate)'),
         _p('law', 'force_balance', 'force_balance: eqs. 9-10; ideal: eq. 6 (oracle baseline, '
            'reads ground truth); pd: no friction compensation; none: open loop, tau2 = 0',
            choices=('force_balance', 'ideal', 'pd', 'none')),
