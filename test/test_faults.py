@@ -36,6 +36,7 @@ from friction_control.commands.rigs.pipeline import Rig, log_lines, named, recor
 from friction_control.interface import COMMAND_TOPIC, DIAGNOSTICS_TOPIC, ENCODER_TOPIC
 from friction_control.nodes.configured_node import DIAGNOSTICS_PERIOD_S
 from friction_control.nodes.messages import command_msg, ns_to_stamp, stamp_to_ns
+from friction_control.nodes.process import WATCHDOG_MARKER
 from friction_control.nodes.qos import QOS
 from friction_control.recording.reader import TOPICS, read_messages
 from friction_control.sim.scenario import Scenario
@@ -64,11 +65,24 @@ def _truth_finite(rec: dict[str, dict[int, Any]]) -> bool:
     return bool(truth) and all(math.isfinite(v) for row in truth for v in row.values())
 
 
-def _clean(codes: dict[str, int]) -> bool:
+def _clean(codes: dict[str, int], rig: Rig | None = None) -> bool:
     """Whether every process exited 0: a node's main returns 0 on Ctrl-C and SIGTERM
     (``main_for``, docs/nodes.md), and so does the relay. -2 (or a shell's 130) would be
-    Python's own SIGINT death: a ``KeyboardInterrupt`` that escaped the node."""
-    return all(code == 0 for code in codes.values())
+    Python's own SIGINT death: a ``KeyboardInterrupt`` that escaped the node.
+
+    Given the ``rig``, a node whose teardown hung in rcl's node destruction and was ended by
+    the shutdown watchdog (exit 1, its stacks in the log: docs/limitations.md) after its run
+    was done is taken too: a known, bounded defect of the teardown that tests of other
+    behaviour must not fail on. The SIGINT test, which is about exactly this, passes no rig.
+    """
+    for name, code in codes.items():
+        if code == 0:
+            continue
+        if (code == 1 and rig is not None and WATCHDOG_MARKER in rig.log(name)
+                and 'destroy_node' in rig.log(name)):
+            continue
+        return False
+    return True
 
 
 def _unclean(rig: Rig, codes: dict[str, int]) -> str:
@@ -253,7 +267,7 @@ def test_controller_killed_and_restarted(tmp_path: Path, domain_id: int) -> None
         assert rig.wait_done(STARTUP_S + 3 * duration), rig.log('plant')[-2000:]
         codes = _exited_by_themselves(rig)
         codes.update(rig.stop())
-    assert _clean(codes), _unclean(rig, codes)
+    assert _clean(codes, rig), _unclean(rig, codes)
     assert log_lines(rig.log('controller'), r'run over: no node has published /encoder')
     rec = recorded(out)
     stamps, truth = _series(rec, '/plant/ground_truth')
@@ -386,7 +400,7 @@ def test_lossy_encoder_link_tracks_within_twice_lossless(
     run."""
     duration = 14.0
     lossless, codes0, rig0, _ = _run_realtime(tmp_path, domain_id, duration, 'lossless')
-    assert _clean(codes0), _unclean(rig0, codes0)
+    assert _clean(codes0, rig0), _unclean(rig0, codes0)
     relay = {'module': 'friction_control.testing.faults', 'params_file': False,
              'args': ['relay', '--input', '/encoder_raw', '--output', '/encoder', '--drop',
                       '0.1', '--duplicate', '0.03', '--reorder', '0.03', '--seed', '3'],
@@ -398,7 +412,7 @@ def test_lossy_encoder_link_tracks_within_twice_lossless(
             plant={'ros_args': ['-r', '/encoder:=/encoder_raw']}, relay=relay)
     finally:
         probe.close()
-    assert _clean(codes1), _unclean(rig, codes1)
+    assert _clean(codes1, rig), _unclean(rig, codes1)
     relayed = _relay_counts(rig.log('relay'))
     # Every sample the relay sent, in the order it sent them (one reliable publisher: the
     # controller and the recorder receive the same sequence).
@@ -452,7 +466,7 @@ def test_reference_stall_holds_then_resumes_without_jump(
         rig.signal('reference', signal.SIGCONT)
         assert rig.wait_done(STARTUP_S + 3 * duration), rig.log('plant')[-2000:]
         codes = rig.stop()
-    assert _clean(codes), _unclean(rig, codes)
+    assert _clean(codes, rig), _unclean(rig, codes)
     rec = recorded(out)
     refs = np.array(sorted(rec['/reference']), dtype=np.int64)
     gap = int(np.argmax(np.diff(refs)))
@@ -541,7 +555,7 @@ def test_malformed_commands_and_samples_are_dropped(tmp_path: Path, domain_id: i
                 rig.spin(0.02)
 
     rig, codes, rec, final = _inject(tmp_path, domain_id, inject)
-    assert _clean(codes), _unclean(rig, codes)
+    assert _clean(codes, rig), _unclean(rig, codes)
     plant_log, controller_log = rig.log('plant'), rig.log('controller')
     n_commands, n_samples = ROUNDS * len(commands), ROUNDS * len(samples)
     done = log_lines(plant_log, r' done: ')
@@ -599,7 +613,7 @@ def test_huge_command_is_not_integrated(tmp_path: Path, domain_id: int) -> None:
             publisher.publish(command_msg(0, value))
 
     rig, codes, rec, final = _inject(tmp_path, domain_id, inject)
-    assert _clean(codes), _unclean(rig, codes)
+    assert _clean(codes, rig), _unclean(rig, codes)
     plant_log = rig.log('plant')
     assert counted_before == [2], counted_before  # 25 N was taken under the default limit
     assert len(log_lines(plant_log, rf'max_command_n set to {LIVE_LIMIT_N}$')) == 1

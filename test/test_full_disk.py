@@ -45,9 +45,16 @@ def test_a_full_disk_stops_the_recording_cleanly_and_run_reports_it(
         tiny_disk: Path, tmp_path: Path, node_env: dict[str, str]) -> None:
     out = tiny_disk / 'bag'
     duration = 20.0
+    # Flushed every 50 ms: the fast lockstep loop writes about 0.5 MB a second, so with the
+    # default 1 s the first flush after the start would already overflow the disk and the bag
+    # keep nothing of the run; this way it fills over many flushes.
+    values = yaml.safe_load(scenario_path('paper_fig3_full_state').read_text())
+    values['recorder'] = {'ros__parameters': {'flush_period_s': 0.05}}
+    scenario = tmp_path / 'often_flushed.yaml'
+    scenario.write_text(yaml.safe_dump(values))
     proc = subprocess.run(
         [sys.executable, '-m', 'friction_control', 'run',
-         str(scenario_path('paper_fig3_full_state')), '--duration', str(duration), '--json',
+         str(scenario), '--duration', str(duration), '--json',
          '--out', str(out), '--log-dir', str(tmp_path / 'logs')],
         env=node_env, cwd=REPO, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
     # The run itself went on: all its metrics, then the failure, exit 1.
