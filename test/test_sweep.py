@@ -289,6 +289,21 @@ def test_progress_shows_done_rate_and_eta() -> None:
     assert line.endswith('1 failed, 1 lost')
 
 
+def test_batches_hold_half_a_second_of_points_and_shrink_to_an_even_share() -> None:
+    batcher = sweep.Batcher()
+    assert batcher.size(1000, 4) == 1  # nothing measured yet: a point's cost is unknown
+    batcher.measured([{'wall_time_s': 0.02}, {'wall_time_s': 0.03}, {'wall_time_s': None},
+                      {'status': 'failed'}, {'wall_time_s': math.nan}])
+    assert batcher.size(1000, 4) == int(sweep.TARGET_BATCH_S / 0.025) == 20
+    assert batcher.size(41, 4) == 11  # the last 41 over 4 slots: ceil(41 / 4)
+    assert batcher.size(3, 4) == 1
+    batcher.measured([{'wall_time_s': 1e-6}] * 1000)  # tiny points: capped
+    assert batcher.size(10 ** 6, 4) == sweep.MAX_BATCH
+    slow = sweep.Batcher()
+    slow.measured([{'wall_time_s': 5.0}])  # a point longer than a batch: one at a time
+    assert slow.size(1000, 4) == 1
+
+
 # -- a whole sweep, serially -------------------------------------------------------------------
 @pytest.fixture(scope='module')
 def serial(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, Any]]:

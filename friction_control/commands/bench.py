@@ -631,9 +631,11 @@ def bench_sweep(scenario_path: str, *, quick: bool, log_dir: Path) -> dict[str, 
     """Points/s of one small study on a local Dask cluster of 1 and of 2 workers against a
     plain serial loop of :func:`~friction_control.sim.study.run_point` in the same run
     (:func:`sweep_round`, :data:`SWEEP_ROUNDS` times). The points are alike (the friction
-    level varies a little): 32 of 30 s (quick: 8 of 10 s, one round)."""
+    level varies a little): 256 of 30 s, about 9 s of simulate, so that the cluster's fixed
+    latency (the first batch out and the last one back) weighs little against the per-point
+    cost the goal is about (quick: 8 of 10 s, one round)."""
     from friction_control.sim.study import Study
-    count, duration = (8, 10.0) if quick else (32, 30.0)
+    count, duration = (8, 10.0) if quick else (256, 30.0)
     study = Study.from_dict({
         'name': 'bench_sweep', 'scenario': str(Path(scenario_path).resolve()),
         'set': {'shared.duration_s': duration},

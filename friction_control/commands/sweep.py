@@ -7,8 +7,10 @@ with ``--scheduler tcp://host:8786`` on a cluster the user started (``dask sched
 ``dask worker``); the same code drives both. ``--serial`` runs the points one after the other
 in this process, without Dask: the reference the parallel runs are checked against.
 
+Points travel in batches of about half a second of simulate each (:class:`Batcher`: Dask's
+per-task cost, a few milliseconds, would otherwise be a tenth of a short point).
 Long studies behave: a progress line (points done, rate, ETA); every finished point appended
-to ``DIR/points.jsonl`` the moment it arrives (flushed at once, fsynced every second), so
+to ``DIR/points.jsonl`` the moment its batch arrives (flushed at once, fsynced every second), so
 Ctrl-C, a killed worker or a killed driver loses no finished point; running the same command
 again computes only the points the journal lacks; a point that fails is recorded with its
 reason and the study goes on. At the end (or on Ctrl-C) the table of the study's points is
@@ -290,37 +292,104 @@ def cluster_cpu(client: Any) -> dict[str, float]:
     return {'driver': time.process_time(), **client.run(time.process_time)}
 
 
-def dask_results(client: Any, tasks: Sequence[PointTask]) -> Results:
-    """The points on the cluster, yielded as they finish; unfinished ones cancelled on exit.
+TARGET_BATCH_S = 0.5
+"""Points go to the workers in batches of about this much simulate time each: Dask costs a few
+milliseconds per task on this machine (a scheduler round trip, the result's transfer), more
+than 10 % of a 30 s point; a batch of 0.5 s makes that well under 1 %, and a killed worker or
+Ctrl-C still loses at most one batch per worker."""
+MAX_BATCH = 64
+BATCHES_PER_SLOT = 2
+"""Batches in flight per worker thread: one running, one waiting on the worker."""
+SLOTS_REFRESH_S = 1.0
 
-    A point whose execution fails (its worker died too often: ``KilledWorker``) yields a
-    ``lost`` row; one cancelled under us (the scheduler went away) yields nothing and is
+
+def run_batch(tasks: Sequence[PointTask]) -> list[dict[str, Any]]:
+    """A batch of points on one worker, one :func:`run_point` row per point."""
+    return [run_point(task) for task in tasks]
+
+
+class Batcher:
+    """Sizes the next batch from the points measured so far.
+
+    The first batches hold one point each (the points' cost is unknown); then a batch holds
+    about :data:`TARGET_BATCH_S` of the mean point's own time, at most :data:`MAX_BATCH`
+    points, and never more than an even share of what remains over the in-flight slots (so
+    that the last batches end together instead of leaving workers idle).
+    """
+
+    def __init__(self) -> None:
+        self.points = 0
+        self.seconds = 0.0
+
+    def measured(self, rows: Sequence[Mapping[str, Any]]) -> None:
+        for row in rows:
+            took = row.get('wall_time_s')
+            if isinstance(took, float) and math.isfinite(took) and took > 0:
+                self.points += 1
+                self.seconds += took
+
+    def size(self, remaining: int, in_flight_slots: int) -> int:
+        if not self.points:
+            return 1
+        wanted = int(TARGET_BATCH_S / (self.seconds / self.points))
+        share = math.ceil(remaining / max(1, in_flight_slots))
+        return max(1, min(wanted, MAX_BATCH, share))
+
+
+def dask_results(client: Any, tasks: Sequence[PointTask]) -> Results:
+    """The points on the cluster in batches (:class:`Batcher`), yielded as each batch finishes;
+    unfinished batches cancelled on exit.
+
+    Batches are handed out as results come back, :data:`BATCHES_PER_SLOT` per worker thread
+    (counted again every second: workers may join or leave). A batch whose execution fails
+    (its worker died too often: ``KilledWorker``) yields a ``lost`` row for each of its
+    points; one cancelled under us (the scheduler went away) yields nothing: its points are
     simply missing.
     """
     from dask.distributed import as_completed
     if not tasks:
         return
-    keys = [f'friction-control-point-{t.point_id}' for t in tasks]
-    futures = client.map(run_point, tasks, key=keys, pure=False)
-    by_key = dict(zip(keys, tasks))
-    pending = set(futures)
-    try:
-        for future in as_completed(futures, loop=client.loop):
-            pending.discard(future)
-            task = by_key[future.key]
-            if future.cancelled():
-                continue
-            try:
-                row = future.result()
-            except Exception as exc:
-                row = {'point_id': task.point_id, 'status': 'lost',
-                       'error': f'{type(exc).__name__}: {exc}', 'code': None}
-            future.release()
-            yield task, row
-    finally:
-        if pending:
+    queue = list(reversed(tasks))
+    batcher = Batcher()
+    batches: dict[str, tuple[Any, list[PointTask]]] = {}
+    running = as_completed(loop=client.loop)
+    slots, counted = 1, -math.inf
+
+    def fill() -> None:
+        nonlocal slots, counted
+        if time.monotonic() - counted >= SLOTS_REFRESH_S:
             with contextlib.suppress(Exception):
-                client.cancel(list(pending))
+                slots = max(1, sum(client.nthreads().values()))
+            counted = time.monotonic()
+        in_flight = BATCHES_PER_SLOT * slots
+        while queue and len(batches) < in_flight:
+            size = batcher.size(len(queue), in_flight)
+            batch = [queue.pop() for _ in range(min(size, len(queue)))]
+            key = f'friction-control-points-{batch[0].point_id}-{len(batch)}'
+            future = client.submit(run_batch, batch, key=key, pure=False)
+            batches[key] = future, batch
+            running.add(future)
+
+    try:
+        fill()
+        for future in running:
+            _, batch = batches.pop(future.key)
+            if not future.cancelled():
+                try:
+                    rows = future.result()
+                except Exception as exc:
+                    error = f'{type(exc).__name__}: {exc}'
+                    rows = [{'point_id': t.point_id, 'status': 'lost', 'error': error,
+                             'code': None} for t in batch]
+                future.release()
+                batcher.measured(rows)
+                for task, row in zip(batch, rows):
+                    yield task, row
+            fill()
+    finally:
+        if batches:
+            with contextlib.suppress(Exception):
+                client.cancel([future for future, _ in batches.values()])
 
 
 @contextlib.contextmanager
