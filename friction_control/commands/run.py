@@ -350,11 +350,11 @@ _stepping_seen: dict[int, float] = {}
 def check_sources(collector: Any, domain_id: int, allowed: int) -> None:
     """RunError if a topic of the run has more than ``allowed`` publishers (0 before the
     nodes start, then 1): a stranger or another pipeline on the domain, named from the graph."""
-    from friction_control.nodes.configured_node import brief_names
+    from friction_control.nodes.configured_node import brief_names, publisher_names
     for topic in SOURCE_TOPICS:
         infos = collector.get_publishers_info_by_topic(topic)
         if len(infos) > allowed:
-            names = sorted(f'{i.node_namespace.rstrip("/")}/{i.node_name}' for i in infos)
+            names = publisher_names(infos)
             raise RunError(
                 f'ROS domain {domain_id}: {len(infos)} publishers on {topic} '
                 f'({brief_names(names)}), {"none" if allowed == 0 else "one"} expected: '

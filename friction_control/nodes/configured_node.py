@@ -177,8 +177,7 @@ class ConfiguredNode(QuietStopNode):
             for topic in topics:
                 infos = self.get_publishers_info_by_topic(topic)
                 if len(infos) > 1:
-                    names = sorted(f'{i.node_namespace.rstrip("/")}/{i.node_name}'
-                                   for i in infos)
+                    names = publisher_names(infos)
                     if self.source_conflicts.get(topic) != names:
                         self.get_logger().error(
                             f'{len(names)} publishers on {topic}, expected one: '
@@ -426,6 +425,19 @@ class ManagedNode(LifecycleNodeMixin, ConfiguredNode):
 
     def _on_cleanup(self) -> None:
         """Drop the core objects :meth:`_configure` built."""
+
+
+UNKNOWN_NODE = 'a node not yet named in the graph'
+"""How :func:`publisher_names` shows an endpoint whose node's name has not arrived yet (the
+graph learns endpoints and node names by separate messages; rcl says
+``_NODE_NAMESPACE_UNKNOWN_/_NODE_NAME_UNKNOWN_``)."""
+
+
+def publisher_names(infos: Sequence[Any]) -> list[str]:
+    """The fully qualified node names of ``infos`` (``get_publishers_info_by_topic``), sorted;
+    :data:`UNKNOWN_NODE` for one whose name the graph does not know yet."""
+    return sorted(UNKNOWN_NODE if i.node_name == '_NODE_NAME_UNKNOWN_'
+                  else f'{i.node_namespace.rstrip("/")}/{i.node_name}' for i in infos)
 
 
 def brief_names(names: Sequence[str]) -> str:
