@@ -11,16 +11,28 @@ sessions and ``run`` commands on this machine never share a domain.
 """
 from __future__ import annotations
 
+import contextlib
 import os
+import re
 import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
-from typing import Iterator
+from typing import Callable, Iterator, Sequence, TYPE_CHECKING
 
+from hypothesis import strategies as st
+import numpy as np
 import pytest
 
 from friction_control.commands.domains import claim_domain, DomainClaim, TEST_DOMAINS
+from friction_control.physics.forces import (BandLimitedNoise, ExternalForce,
+                                             PiecewiseLinearForce, SineForce, SumForce,
+                                             ZeroForce)
+
+if TYPE_CHECKING:
+    from rclpy.executors import Executor
 
 _VENV_SHARE = Path(sys.prefix, 'share', 'ament_index')
 if 'AMENT_PREFIX_PATH' not in os.environ and _VENV_SHARE.is_dir():
@@ -121,6 +133,82 @@ def scenario_path(name: str) -> Path:
         pytest.fail(f'scenario {name!r}: {path} does not exist (renamed or removed?)',
                     pytrace=False)
     return path
+
+
+# -- waits, node processes and logs shared by the tests of the nodes ---------------------------
+WAIT_S = 30.0
+"""Bound on discovery and delivery in the nodes' tests, never a timing assertion."""
+
+
+def spin_until(executor: Executor, predicate: Callable[[], bool],
+               timeout: float = WAIT_S) -> bool:
+    """Spin ``executor`` until ``predicate()`` holds (True) or ``timeout`` s have passed
+    (False): the bounded wait of the in-process DDS tests."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        executor.spin_once(timeout_sec=0.01)
+    return True
+
+
+@contextlib.contextmanager
+def node_process(module: str, args: Sequence[str], env: dict[str, str], log: Path,
+                 timeout: float = WAIT_S) -> Iterator[subprocess.Popen]:
+    """``python -m friction_control.nodes.<module> --ros-args <args>`` from the repository,
+    its output in ``log``; on leaving, Ctrl-C (SIGINT) if it still runs, and it must then
+    exit 0 within ``timeout`` s."""
+    with open(log, 'wb') as out:
+        proc = subprocess.Popen(
+            [sys.executable, '-m', f'friction_control.nodes.{module}', '--ros-args', *args],
+            env=env, cwd=REPO, stdout=out, stderr=subprocess.STDOUT)
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=timeout) == 0, log.read_text()
+
+
+def wait_for_log(proc: subprocess.Popen, log: Path, text: str, timeout: float = WAIT_S) -> None:
+    """Poll ``log`` until it holds ``text`` or ``timeout`` s have passed; fail at once should
+    ``proc`` exit first (the test then asserts what the log says)."""
+    deadline = time.monotonic() + timeout
+    while text not in log.read_text() and time.monotonic() < deadline:
+        assert proc.poll() is None, log.read_text()
+        time.sleep(0.1)
+
+
+def log_line_time(log: str, message: str) -> float:
+    """The time (s since the epoch) rcutils stamped on the plant's first log line starting
+    with ``message``."""
+    match = re.search(r'^\[\w+\] \[(\d+\.\d+)\] \[plant\]: ' + re.escape(message), log,
+                      re.MULTILINE)
+    assert match, f'no plant log line {message!r}'
+    return float(match.group(1))
+
+
+# -- hypothesis strategies shared by the plant's property tests --------------------------------
+@st.composite
+def external_forces(draw: st.DrawFn, max_gap: float) -> ExternalForce:
+    """A random tau1(t): any of a sine, band-limited noise and a load profile whose times are
+    at most ``max_gap`` s apart, summed (zero for none)."""
+    terms = []
+    if draw(st.booleans()):
+        terms.append(SineForce(draw(st.floats(-3.0, 3.0)), draw(st.floats(0.0, 10.0)),
+                               draw(st.floats(-3.0, 3.0))))
+    if draw(st.booleans()):
+        terms.append(BandLimitedNoise(draw(st.floats(0.0, 2.0)), draw(st.floats(0.1, 20.0)),
+                                      seed=draw(st.integers(0, 1000)),
+                                      components=draw(st.integers(1, 8))))
+    if draw(st.booleans()):
+        n = draw(st.integers(1, 4))
+        gaps = draw(st.lists(st.floats(0.01, max_gap), min_size=n, max_size=n))
+        values = draw(st.lists(st.floats(-3.0, 3.0), min_size=n, max_size=n))
+        terms.append(PiecewiseLinearForce(np.cumsum(gaps), values, hold=draw(st.booleans())))
+    if not terms:
+        return ZeroForce()
+    return terms[0] if len(terms) == 1 else SumForce(tuple(terms))
 
 
 def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:

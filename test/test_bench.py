@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import math
 import os
-import re
 import sys
 import time
 from collections import Counter
@@ -25,7 +24,7 @@ from friction_control.commands.rigs.pingpong import run_processes, run_ring
 from friction_control.nodes.plant_node import DONE_MESSAGE, STEPPING_MESSAGE
 from friction_control.nodes.timing import loop_placement
 
-from conftest import scenario_path
+from conftest import log_line_time, scenario_path
 
 
 def test_pingpong_pinned_completes_and_reports_its_cpu(domain_id: int) -> None:
@@ -89,15 +88,6 @@ def test_the_bare_loop_carries_the_pipelines_traffic(domain_id: int, pinned: boo
     for topic in (ENCODER_TOPIC, CLOCK_TOPIC, GROUND_TRUTH_TOPIC, REFERENCE_TOPIC,
                   COMMAND_TOPIC, CONTROLLER_STATE_TOPIC):
         assert taken[topic] >= samples, (topic, taken)
-
-
-def log_line_time(log: str, message: str) -> float:
-    """The time (s since the epoch) rcutils stamped on the plant's first log line starting
-    with ``message``."""
-    match = re.search(r'^\[\w+\] \[(\d+\.\d+)\] \[plant\]: ' + re.escape(message), log,
-                      re.MULTILINE)
-    assert match, f'no plant log line {message!r}'
-    return float(match.group(1))
 
 
 def recorded_stamps(bag: Path) -> dict[str, Counter]:

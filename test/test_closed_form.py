@@ -24,6 +24,8 @@ from friction_control.physics.plant import METHODS, PlantParameters, StickSlipPl
 from friction_control.sim.scenario import Scenario
 from friction_control.sim.simulation import SampledPlant, simulate
 
+from conftest import external_forces
+
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 SCENARIOS = sorted(p.name for p in CONFIG.glob('*.yaml'))
 REFERENCE = {'method': 'general', 'rtol': 1e-13, 'atol': 1e-15}
@@ -197,29 +199,9 @@ def linear_frictions(draw):
     return FrictionModel(CoulombFriction(beta1), stribeck, load=PiecewiseLinearLoad(xs, ys))
 
 
-@st.composite
-def forces(draw):
-    terms = []
-    if draw(st.booleans()):
-        terms.append(SineForce(draw(st.floats(-3.0, 3.0)), draw(st.floats(0.0, 10.0)),
-                               draw(st.floats(-3.0, 3.0))))
-    if draw(st.booleans()):
-        terms.append(BandLimitedNoise(draw(st.floats(0.0, 2.0)), draw(st.floats(0.1, 20.0)),
-                                      seed=draw(st.integers(0, 1000)),
-                                      components=draw(st.integers(1, 8))))
-    if draw(st.booleans()):
-        n = draw(st.integers(1, 4))
-        times = np.cumsum(draw(st.lists(st.floats(0.01, 0.5), min_size=n, max_size=n)))
-        values = draw(st.lists(st.floats(-3.0, 3.0), min_size=n, max_size=n))
-        terms.append(PiecewiseLinearForce(times, values, hold=draw(st.booleans())))
-    if not terms:
-        return ZeroForce()
-    return terms[0] if len(terms) == 1 else SumForce(tuple(terms))
-
-
 @settings(max_examples=80, deadline=None)
 @given(m=st.floats(0.2, 5.0), alpha=st.floats(0.0, 5.0), friction=linear_frictions(),
-       force=forces(), x0=st.floats(-1.0, 1.0),
+       force=external_forces(max_gap=0.5), x0=st.floats(-1.0, 1.0),
        v0=st.one_of(st.just(0.0), st.floats(-1.0, 1.0)),
        commands=st.lists(st.tuples(st.floats(1e-3, 0.05), st.floats(-3.0, 3.0)),
                          min_size=1, max_size=30))

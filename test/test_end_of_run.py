@@ -12,9 +12,8 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import pytest
 from rclpy.duration import Duration
@@ -31,13 +30,12 @@ from friction_control.nodes.recorder_node import (END_QUIET_S, PUBLISHERS_LEFT_M
                                                   RecorderNode)
 from friction_control.physics.encoder import Measurement
 
-from conftest import scenario_path
+from conftest import scenario_path, spin_until, WAIT_S
 
 STARTUP_S = 90.0  # wall time for processes to start and match (2 loaded cores)
 EXIT_S = 60.0
 """Bound on the nodes exiting by themselves after the plant is done (never a timing claim)."""
 LOOP = ('reference', 'controller', 'plant')
-WAIT_S = 30.0
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -112,16 +110,6 @@ def test_with_exit_at_end_false_every_node_keeps_running(tmp_path: Path,
 
 
 # -- the recorder, in one process --------------------------------------------------------------
-def _spin_until(executor: SingleThreadedExecutor, predicate: Callable[[], bool],
-                timeout: float = WAIT_S) -> bool:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        executor.spin_once(timeout_sec=0.01)
-    return True
-
-
 @pytest.mark.parametrize('exit_when_publishers_leave', [True, False])
 def test_recorder_finishes_once_every_publisher_left(tmp_path: Path, ros_context: Any,
                                                      exit_when_publishers_leave: bool) -> None:
@@ -138,15 +126,15 @@ def test_recorder_finishes_once_every_publisher_left(tmp_path: Path, ros_context
     executor.add_node(talker)
     try:
         pub = talker.create_publisher(JointState, '/encoder', QOS)
-        assert _spin_until(executor, lambda: pub.get_subscription_count() > 0)
+        assert spin_until(executor, lambda: pub.get_subscription_count() > 0)
         for k in range(5):
             pub.publish(encoder_msg(k * 10_000_000, Measurement(0.0, 0.1 * k, 0.0)))
-        assert _spin_until(executor, lambda: recorder.writer.message_count == 5)
-        _spin_until(executor, lambda: False, END_QUIET_S + 1.0)
+        assert spin_until(executor, lambda: recorder.writer.message_count == 5)
+        spin_until(executor, lambda: False, END_QUIET_S + 1.0)
         assert not recorder.finished, 'finished while the publisher is still there'
         talker.destroy_publisher(pub)
-        finished = _spin_until(executor, lambda: recorder.finished,
-                               WAIT_S if exit_when_publishers_leave else END_QUIET_S + 2.0)
+        finished = spin_until(executor, lambda: recorder.finished,
+                              WAIT_S if exit_when_publishers_leave else END_QUIET_S + 2.0)
         assert finished == exit_when_publishers_leave
     finally:
         executor.shutdown()
@@ -169,7 +157,7 @@ def test_recorder_process_exits_0_with_the_bag_finished(tmp_path: Path, ros_cont
     executor.add_node(talker)
     try:
         pub = talker.create_publisher(JointState, '/encoder', QOS)
-        assert _spin_until(executor, lambda: pub.get_subscription_count() > 0, STARTUP_S)
+        assert spin_until(executor, lambda: pub.get_subscription_count() > 0, STARTUP_S)
         for k in range(7):
             pub.publish(encoder_msg(k * 10_000_000, Measurement(0.0, 0.1 * k, 0.0)))
         assert pub.wait_for_all_acked(Duration(seconds=WAIT_S))

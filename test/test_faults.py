@@ -47,6 +47,7 @@ SCENARIO = REPO / 'config' / 'paper_fig3_full_state.yaml'
 PERIOD_NS = 10_000_000
 COMMAND_TIMEOUT_S = 0.5  # the plant's default command_timeout_s
 STARTUP_S = 90.0  # wall time for processes to start and match (2 loaded cores)
+NODES = ('plant', 'controller', 'reference', 'recorder')  # what _recorded_rig starts
 
 pytestmark = pytest.mark.timeout(400)
 
@@ -239,6 +240,22 @@ def _exited_by_themselves(rig: Rig) -> dict[str, int]:
     return codes
 
 
+def _killed_and_restarted(rig: Rig, name: str, run_s: float, outage_s: float) -> dict[str, int]:
+    """Start ``rig``; ``run_s`` after the plant steps, kill -9 node ``name``, check that the
+    others live through ``outage_s`` without it, start it again and wait (bounded) for the
+    plant's end; the codes of every node, each exited by itself, asserted 0."""
+    rig.start()
+    assert rig.wait_stepping(STARTUP_S)
+    rig.spin(run_s)
+    assert rig.kill(name) == -signal.SIGKILL
+    rig.spin(outage_s)
+    assert all(rig.alive(other) for other in NODES if other != name)
+    rig.start(name)
+    # (spin_until fails should a node exit before the (restarted) plant is done.)
+    assert rig.wait_done(STARTUP_S + 3 * rig.duration), rig.log('plant')[-2000:]
+    return _exited_by_themselves(rig)
+
+
 STALL_S = 0.25
 """The longest stall of this machine seen (240 ms): a command's delivery may take that long."""
 RECOVERY_S = 6.0
@@ -256,16 +273,8 @@ def test_controller_killed_and_restarted(tmp_path: Path, domain_id: int) -> None
     duration = 30.0
     rig, out = _recorded_rig(tmp_path, domain_id, duration, exit_at_end=None)
     with rig:
-        rig.start()
-        assert rig.wait_stepping(STARTUP_S)
-        rig.spin(3.0)
-        assert rig.kill('controller') == -signal.SIGKILL
-        rig.spin(2.0)  # > command_timeout_s: the plant must have zeroed the force
-        assert all(rig.alive(name) for name in ('plant', 'reference', 'recorder'))
-        rig.start('controller')
-        # (spin_until fails should a node exit before the plant is done.)
-        assert rig.wait_done(STARTUP_S + 3 * duration), rig.log('plant')[-2000:]
-        codes = _exited_by_themselves(rig)
+        # 2 s without the controller > command_timeout_s: the plant must have zeroed the force
+        codes = _killed_and_restarted(rig, 'controller', run_s=3.0, outage_s=2.0)
         codes.update(rig.stop())
     assert _clean(codes, rig), _unclean(rig, codes)
     assert log_lines(rig.log('controller'), r'run over: no node has published /encoder')
@@ -341,17 +350,8 @@ def test_plant_killed_and_restarted_the_others_wait_for_its_end(tmp_path: Path,
     duration = 6.0
     rig, out = _recorded_rig(tmp_path, domain_id, duration, exit_at_end=None)
     with rig:
-        rig.start()
-        assert rig.wait_stepping(STARTUP_S)
-        rig.spin(2.0)
-        assert rig.kill('plant') == -signal.SIGKILL
-        rig.spin(1.0)
-        assert all(rig.alive(name) for name in ('controller', 'reference', 'recorder'))
-        rig.start('plant')
-        # (spin_until fails should a node exit before the restarted plant is done.)
-        assert rig.wait_done(STARTUP_S + 3 * duration), rig.log('plant')[-2000:]
-        codes = _exited_by_themselves(rig)
-    assert set(codes) == {'plant', 'controller', 'reference', 'recorder'}, codes
+        codes = _killed_and_restarted(rig, 'plant', run_s=2.0, outage_s=1.0)
+    assert set(codes) == set(NODES), codes
     # Each ends once, at the restarted plant's end (a second line would be a second end).
     assert len(log_lines(rig.log('controller'), r'run over: ')) == 1
     assert len(log_lines(rig.log('controller'), r'run over: answered the last sample')) == 1

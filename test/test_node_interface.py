@@ -36,7 +36,7 @@ from friction_control.nodes.recorder_node import RecorderNode
 from friction_control.nodes.reference_node import ReferenceNode
 from friction_control.sim.parameters import DOCS_PAGE, SPECS
 
-from conftest import REPO, scenario_path
+from conftest import node_process, REPO, scenario_path, wait_for_log
 
 WAIT_S = 30.0
 """Bound on discovery and service answers, never a timing assertion."""
@@ -192,20 +192,10 @@ def test_integers_for_doubles_from_the_command_line_and_a_file(
     params = tmp_path / 'gains.yaml'
     params.write_text('controller:\n  ros__parameters:\n    g2: 3\n')
     log = tmp_path / 'controller.log'
-    with open(log, 'wb') as out:
-        proc = subprocess.Popen(
-            [sys.executable, '-m', 'friction_control.nodes.controller_node', '--ros-args',
-             '--params-file', str(params), '-p', 'g1:=2'],
-            env=node_env, cwd=REPO, stdout=out, stderr=subprocess.STDOUT)
-    try:
-        deadline = time.monotonic() + WAIT_S
-        while 'g1 = ' not in log.read_text() and time.monotonic() < deadline:
-            assert proc.poll() is None, log.read_text()
-            time.sleep(0.1)
+    with node_process('controller_node', ['--params-file', str(params), '-p', 'g1:=2'],
+                      node_env, log, WAIT_S) as proc:
+        wait_for_log(proc, log, 'g1 = ', WAIT_S)
         assert 'g1 = 2.0, g2 = 3.0' in log.read_text(), log.read_text()
-    finally:
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=WAIT_S) == 0, log.read_text()
 
 
 # -- item 5: --help ----------------------------------------------------------------------------

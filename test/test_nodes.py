@@ -4,19 +4,21 @@ Each test has its own Context and domain id; a test node plays the missing peer.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import re
 import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 import pytest
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -45,21 +47,9 @@ from friction_control.sim.scenario import Scenario
 from friction_control.sim.simulation import SampledPlant, s_to_ns, simulate
 from friction_control.testing.harness import Harness, scenario_overrides
 
-from conftest import REPO, scenario_path
+from conftest import node_process, REPO, scenario_path, spin_until, wait_for_log, WAIT_S
 
-WAIT_S = 30.0  # bound on discovery and delivery, never a timing assertion
 FIG3 = 'paper_fig3_full_state'
-
-
-def spin_until(executor: SingleThreadedExecutor, predicate: Callable[[], bool],
-               timeout: float = WAIT_S) -> bool:
-    import time
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        executor.spin_once(timeout_sec=0.01)
-    return True
 
 
 class FakeController(Node):
@@ -256,27 +246,16 @@ def test_cpu_affinity_pins_every_thread_of_the_node(tmp_path: Path, node_env: di
                                                     module: str) -> None:
     """A node process started with cpu_affinity runs all its threads (DDS ones too) there."""
     import os
-    import signal
     cpu = sorted(os.sched_getaffinity(0))[-1]
     args = ['--params-file', str(scenario_path(FIG3))] if module == 'controller_node' else [
         '-p', f'output:={tmp_path / "pinned.mcap"}']
     log = tmp_path / 'node.log'
-    with open(log, 'wb') as out:
-        proc = subprocess.Popen([sys.executable, '-m', f'friction_control.nodes.{module}',
-                                 '--ros-args', *args, '-p', f'cpu_affinity:=[{cpu}]'],
-                                env=node_env, cwd=REPO, stdout=out, stderr=subprocess.STDOUT)
-    try:
-        deadline = time.monotonic() + WAIT_S
-        while 'process pinned to CPU' not in log.read_text() and time.monotonic() < deadline:
-            assert proc.poll() is None, log.read_text()
-            time.sleep(0.1)
+    with node_process(module, [*args, '-p', f'cpu_affinity:=[{cpu}]'], node_env, log) as proc:
+        wait_for_log(proc, log, 'process pinned to CPU')
         assert f'process pinned to CPU [{cpu}]' in log.read_text()
         masks = {tid: os.sched_getaffinity(int(tid))
                  for tid in os.listdir(f'/proc/{proc.pid}/task')}
         assert len(masks) > 3 and all(m == {cpu} for m in masks.values()), masks
-    finally:
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=WAIT_S) == 0, log.read_text()
 
 
 @pytest.mark.parametrize('args, words', [
@@ -803,23 +782,37 @@ def test_a_gap_in_the_samples_re_initialises_the_estimator(ros_context: Any) -> 
 
 
 # -- reference ---------------------------------------------------------------------------------
-def test_reference_frequency_change_keeps_the_sine_continuous(ros_context: Any) -> None:
-    node = ReferenceNode(context=ros_context, parameter_overrides=[
-        Parameter('timing_mode', value='lockstep'), Parameter('amplitude_m', value=2.0)])
-    ticker = Node('ticker', context=ros_context)
+@contextlib.contextmanager
+def ticked_reference(context: Any, *parameters: Parameter) -> Iterator[
+        tuple[ReferenceNode, Publisher, dict[int, ReferenceSample], SingleThreadedExecutor]]:
+    """A lockstep reference node with ``parameters`` and a ticker node playing the plant,
+    matched: the node, the ticker's /clock publisher, the samples it got by stamp, and the
+    executor of both; the nodes are destroyed on leaving."""
+    node = ReferenceNode(context=context, parameter_overrides=[
+        Parameter('timing_mode', value='lockstep'), *parameters])
+    ticker = Node('ticker', context=context)
     clock = ticker.create_publisher(ClockMsg, CLOCK_TOPIC, QOS)
     got: dict[int, ReferenceSample] = {}
     ticker.create_subscription(JointTrajectory, REFERENCE_TOPIC,
-                               lambda m: got.__setitem__(*parse_reference(m)),
-                               QOS)
-    executor = SingleThreadedExecutor(context=ros_context)
+                               lambda m: got.__setitem__(*parse_reference(m)), QOS)
+    executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     executor.add_node(ticker)
-    ms = 1_000_000
     try:
         assert spin_until(executor, lambda: clock.get_subscription_count() > 0 and len(
             ticker.get_publishers_info_by_topic(REFERENCE_TOPIC)) > 0)
         spin_until(executor, lambda: False, 0.3)
+        yield node, clock, got, executor
+    finally:
+        executor.shutdown()
+        ticker.destroy_node()
+        node.destroy_node()
+
+
+def test_reference_frequency_change_keeps_the_sine_continuous(ros_context: Any) -> None:
+    ms = 1_000_000
+    with ticked_reference(ros_context, Parameter('amplitude_m', value=2.0)) as (
+            node, clock, got, executor):
         clock.publish(ClockMsg(clock=ns_to_stamp(500 * ms)))
         # First tick: y(t_k) and, one sample ahead, y(t_k + Delta).
         assert spin_until(executor, lambda: 510 * ms in got)
@@ -841,31 +834,15 @@ def test_reference_frequency_change_keeps_the_sine_continuous(ros_context: Any) 
         assert node.published == 5
         bad = node.set_parameters([Parameter('frequency_rad_s', value=-1.0)])[0]
         assert not bad.successful and 'frequency_rad_s' in bad.reason
-    finally:
-        executor.shutdown()
-        ticker.destroy_node()
-        node.destroy_node()
 
 
 def test_a_clock_tick_after_the_runs_end_is_ignored(ros_context: Any) -> None:
     """Lockstep: one /clock tick at 1e5 s (a stranger, another run's plant) is beyond the
     run's last sample; it is ignored and counted, and the reference goes on answering the
     real ticks (taken, it ended the reference for good)."""
-    node = ReferenceNode(context=ros_context, parameter_overrides=[
-        Parameter('timing_mode', value='lockstep'), Parameter('duration_s', value=10.0)])
-    ticker = Node('ticker', context=ros_context)
-    clock = ticker.create_publisher(ClockMsg, CLOCK_TOPIC, QOS)
-    got: dict[int, ReferenceSample] = {}
-    ticker.create_subscription(JointTrajectory, REFERENCE_TOPIC,
-                               lambda m: got.__setitem__(*parse_reference(m)), QOS)
-    executor = SingleThreadedExecutor(context=ros_context)
-    executor.add_node(node)
-    executor.add_node(ticker)
     ms = 1_000_000
-    try:
-        assert spin_until(executor, lambda: clock.get_subscription_count() > 0 and len(
-            ticker.get_publishers_info_by_topic(REFERENCE_TOPIC)) > 0)
-        spin_until(executor, lambda: False, 0.3)
+    with ticked_reference(ros_context, Parameter('duration_s', value=10.0)) as (
+            node, clock, got, executor):
         clock.publish(ClockMsg(clock=ns_to_stamp(0)))
         assert spin_until(executor, lambda: 10 * ms in got)
         clock.publish(ClockMsg(clock=ns_to_stamp(100_000_000 * ms)))
@@ -873,10 +850,6 @@ def test_a_clock_tick_after_the_runs_end_is_ignored(ros_context: Any) -> None:
         assert not node.last_needed and max(got) == 10 * ms
         clock.publish(ClockMsg(clock=ns_to_stamp(10 * ms)))
         assert spin_until(executor, lambda: 20 * ms in got)
-    finally:
-        executor.shutdown()
-        ticker.destroy_node()
-        node.destroy_node()
 
 
 def test_a_reference_started_mid_run_continues_the_plants_time(ros_context: Any) -> None:
@@ -1167,24 +1140,16 @@ def test_realtime_priority_puts_only_the_loop_threads_under_fifo(
         loop_thread: str) -> None:
     from test_timing import require_root
     require_root('SCHED_FIFO and mlockall')
-    import signal
     from friction_control.nodes.plant_node import SAMPLER_THREAD
     from friction_control.nodes.timing import SETUP_MESSAGE, memory_locked_kb
     realtime_plant = module == 'plant_node' and mode == 'realtime'
     extra = (['-p', 'startup_timeout_s:=0.0', '-p', 'duration_s:=1.0', '-p',
               'lockstep_timeout_s:=0.5', '-p', 'lock_memory:=true'] if realtime_plant else [])
     log = tmp_path / 'node.log'
-    with open(log, 'wb') as out:
-        proc = subprocess.Popen(
-            [sys.executable, '-m', f'friction_control.nodes.{module}', '--ros-args',
-             '--params-file', str(scenario_path(FIG3)), '-p', f'timing_mode:={mode}',
-             '-p', 'realtime_priority:=10', *extra], env=node_env, cwd=REPO, stdout=out,
-            stderr=subprocess.STDOUT)
-    try:
-        deadline = time.monotonic() + WAIT_S
-        while SETUP_MESSAGE not in log.read_text() and time.monotonic() < deadline:
-            assert proc.poll() is None, log.read_text()
-            time.sleep(0.1)
+    with node_process(module, ['--params-file', str(scenario_path(FIG3)),
+                               '-p', f'timing_mode:={mode}', '-p', 'realtime_priority:=10',
+                               *extra], node_env, log) as proc:
+        wait_for_log(proc, log, SETUP_MESSAGE)
         assert 'SCHED_FIFO priority 10 for ' in log.read_text(), log.read_text()
         threads = threads_of(proc.pid)
         fifo = {tid: s for tid, (_, s) in threads.items() if s != 'SCHED_OTHER'}
@@ -1200,10 +1165,6 @@ def test_realtime_priority_puts_only_the_loop_threads_under_fifo(
             assert proc.wait(timeout=WAIT_S) == 0, log.read_text()
             text = log.read_text()
             assert 'done: 101 samples' in text and ' misses in ' in text, text
-    finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=WAIT_S) == 0, log.read_text()
 
 
 @pytest.mark.parametrize('module, option, words', [

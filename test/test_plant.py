@@ -10,14 +10,15 @@ from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest
 
-from friction_control.physics.forces import (BandLimitedNoise, PiecewiseLinearForce, SineForce,
-                                             StepForce, SumForce, ZeroForce)
+from friction_control.physics.forces import PiecewiseLinearForce, SineForce, StepForce
 from friction_control.physics.friction import (ConstantLoad, CoulombFriction, FrictionModel,
                                                LinearLoad, PiecewiseLinearLoad, StribeckFriction,
                                                ViscousFriction)
 from friction_control.physics.plant import (METHODS, IntervalReport, PlantParameters,
                                             StickSlipPlant, merge_reports)
 from friction_control.sim.scenario import Scenario
+
+from conftest import external_forces
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
@@ -437,30 +438,10 @@ def loads(draw):
     return PiecewiseLinearLoad(xs, ys)
 
 
-@st.composite
-def external_forces(draw):
-    terms = []
-    if draw(st.booleans()):
-        terms.append(SineForce(draw(st.floats(-3.0, 3.0)), draw(st.floats(0.0, 10.0)),
-                               draw(st.floats(-3.0, 3.0))))
-    if draw(st.booleans()):
-        terms.append(BandLimitedNoise(draw(st.floats(0.0, 2.0)), draw(st.floats(0.1, 20.0)),
-                                      seed=draw(st.integers(0, 1000)),
-                                      components=draw(st.integers(1, 8))))
-    if draw(st.booleans()):
-        n = draw(st.integers(1, 4))
-        gaps = draw(st.lists(st.floats(0.01, 2.0), min_size=n, max_size=n))
-        values = draw(st.lists(st.floats(-3.0, 3.0), min_size=n, max_size=n))
-        terms.append(PiecewiseLinearForce(list(np.cumsum(gaps)), values, hold=draw(st.booleans())))
-    if not terms:
-        return ZeroForce()
-    return terms[0] if len(terms) == 1 else SumForce(tuple(terms))
-
-
 @settings(max_examples=60, deadline=None)
 @given(m=st.floats(0.05, 10.0), alpha=st.floats(0.0, 10.0), beta1=st.floats(0.0, 2.0),
        beta2=st.floats(0.0, 2.0), mu=st.floats(0.0, 20.0), beta3=st.floats(0.0, 3.0),
-       load=loads(), force=external_forces(), x0=st.floats(-2.0, 2.0),
+       load=loads(), force=external_forces(max_gap=2.0), x0=st.floats(-2.0, 2.0),
        v0=st.one_of(st.just(0.0), st.floats(-2.0, 2.0)),
        limit=st.one_of(st.just(math.inf), st.floats(0.1, 5.0)),
        commands=st.lists(st.tuples(st.floats(1e-4, 0.3), st.floats(-5.0, 5.0)),

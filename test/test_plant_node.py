@@ -9,6 +9,7 @@ catches up.
 """
 from __future__ import annotations
 
+import functools
 import re
 import signal
 import subprocess
@@ -33,7 +34,7 @@ from friction_control.nodes.qos import QOS, SUBSCRIPTION_QOS
 from friction_control.nodes.timing import parse_summary
 from friction_control.testing.harness import scenario_overrides
 
-from conftest import REPO, scenario_path
+from conftest import REPO, scenario_path, spin_until
 
 WAIT_S = 60.0  # bound on start-up, discovery and the run, never a timing assertion
 PERIOD_NS = 10_000_000  # the scenario's Delta
@@ -70,16 +71,10 @@ def plant_process(log: Path, env: dict[str, str], *parameters: str) -> subproces
 
 def spinner(context: Any, probe: Probe) -> tuple[Callable[[Callable[[], bool]], bool],
                                                  SingleThreadedExecutor]:
+    """The probe on an executor of its own, and a spin_until on it bounded by WAIT_S."""
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(probe)
-
-    def spin_until(done: Callable[[], bool]) -> bool:
-        deadline = time.monotonic() + WAIT_S
-        while not done() and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.01)
-        return done()
-
-    return spin_until, executor
+    return functools.partial(spin_until, executor, timeout=WAIT_S), executor
 
 
 def test_lockstep_plant_steps_anyway_after_startup_timeout(

@@ -313,6 +313,35 @@ class FrozenClock:
         return self._now
 
 
+@contextlib.contextmanager
+def recorder_and_talker(recorder: RecorderNode, topics: dict[str, type]
+                        ) -> Iterator[tuple[SingleThreadedExecutor, Talker]]:
+    """The in-process ``recorder`` and a :class:`Talker` of ``topics`` on one executor.
+
+    Leaving the block normally destroys the recorder, which finishes its bag (read it after
+    the block); the talker and the executor are closed in any case.
+    """
+    executor = SingleThreadedExecutor(context=recorder.context)
+    executor.add_node(recorder)
+    talker = Talker(recorder.context, topics, executor)
+    try:
+        yield executor, talker
+        recorder.destroy_node()
+    finally:
+        talker.close()
+        executor.shutdown()
+
+
+def publish_encoder_samples(talker: Talker, executor: SingleThreadedExecutor,
+                            recorder: RecorderNode, count: int) -> bool:
+    """Publish samples 0 .. ``count`` - 1 on /encoder and spin (bounded) until the recorder
+    has counted them all; whether it has."""
+    for index in range(count):
+        talker.publish('/encoder', joint_state(index))
+    return spin_until(executor, lambda: '/encoder' in recorder.stats()
+                      and recorder.stats()['/encoder'].message_count == count)
+
+
 def rosbags_qos(info: Any) -> Qos:
     """One publisher's discovered QoS (a ``TopicEndpointInfo``) as rosbags' writer takes it."""
     profile = info.qos_profile
@@ -734,19 +763,9 @@ def test_recorder_without_output_writes_a_dated_bag_directory_in_the_working_dir
         recorder = RecorderNode(context=context,
                                 parameter_overrides=[Parameter('topics', value=['/encoder'])])
         after = time.time()
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(recorder)
-        talker = Talker(context, {'/encoder': JointState}, executor)
-        try:
+        with recorder_and_talker(recorder, {'/encoder': JointState}) as (executor, talker):
             talker.wait_for_subscribers('/encoder')
-            for index in range(3):
-                talker.publish('/encoder', joint_state(index))
-            assert spin_until(executor, lambda: '/encoder' in recorder.stats()
-                              and recorder.stats()['/encoder'].message_count == 3)
-            recorder.destroy_node()
-        finally:
-            talker.close()
-            executor.shutdown()
+            assert publish_encoder_samples(talker, executor, recorder, 3)
     (bag,) = tmp_path.iterdir()
     assert re.fullmatch(r'friction_control_\d{4}_\d\d_\d\d-\d\d_\d\d_\d\d', bag.name), bag.name
     named = time.mktime(time.strptime(bag.name, 'friction_control_%Y_%m_%d-%H_%M_%S'))
@@ -822,21 +841,11 @@ def test_recorder_holds_first_messages_until_publishers_show_or_timeout(tmp_path
     with ros_domain(domain_id) as context:
         recorder = RecorderNode(context=context, parameter_overrides=[
             Parameter('output', value=str(path)), Parameter('topics', value=['/encoder'])])
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(recorder)
-        talker = Talker(context, {'/encoder': JointState}, executor)
-        try:
+        with recorder_and_talker(recorder, {'/encoder': JointState}) as (executor, talker):
             talker.wait_for_subscribers('/encoder')
             # As if ROS discovery information lagged behind DDS matching for good.
             recorder.get_publishers_info_by_topic = lambda topic: []
-            for index in range(8):
-                talker.publish('/encoder', joint_state(index))
-            assert spin_until(executor, lambda: '/encoder' in recorder.stats()
-                              and recorder.stats()['/encoder'].message_count == 8)
-            recorder.destroy_node()
-        finally:
-            talker.close()
-            executor.shutdown()
+            assert publish_encoder_samples(talker, executor, recorder, 8)
     messages = read_with_mcap(path)['/encoder']
     assert [joint_state_index(m[3]) for m in messages] == list(range(8))
     assert messages[0][1].metadata == {
@@ -854,23 +863,14 @@ def test_recorder_log_time_is_sim_time_under_use_sim_time(tmp_path, domain_id):
             Parameter('topics', value=['/clock', '/encoder']),
             Parameter('use_sim_time', value=True),
         ])
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(recorder)
-        talker = Talker(context, {'/clock': Clock, '/encoder': JointState}, executor)
-        try:
+        with recorder_and_talker(recorder, {'/clock': Clock, '/encoder': JointState}) as (
+                executor, talker):
             talker.wait_for_subscribers('/clock', '/encoder')
             clock = Clock(clock=Time(sec=42, nanosec=5))
             assert spin_until(executor, lambda: (
                 talker.publish('/clock', clock)
                 or recorder.get_clock().now().nanoseconds == sim_ns))
-            for index in range(5):
-                talker.publish('/encoder', joint_state(index))
-            assert spin_until(executor, lambda: '/encoder' in recorder.stats()
-                              and recorder.stats()['/encoder'].message_count == 5)
-            recorder.destroy_node()
-        finally:
-            talker.close()
-            executor.shutdown()
+            assert publish_encoder_samples(talker, executor, recorder, 5)
     encoder = read_with_mcap(path)['/encoder']
     assert [m[2].log_time for m in encoder] == [sim_ns] * 5
     assert all(m[2].publish_time > sim_ns * 10 for m in encoder)  # wall-clock source stamps
@@ -885,22 +885,12 @@ def test_recorder_log_time_is_the_dds_reception_time(tmp_path, domain_id):
     with ros_domain(domain_id) as context:
         recorder = RecorderNode(context=context, parameter_overrides=[
             Parameter('output', value=str(path)), Parameter('topics', value=['/encoder'])])
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(recorder)
-        talker = Talker(context, {'/encoder': JointState}, executor)
-        try:
+        with recorder_and_talker(recorder, {'/encoder': JointState}) as (executor, talker):
             talker.wait_for_subscribers('/encoder')
             recorder.get_clock = lambda: FrozenClock(frozen_ns)
             before_ns = time.time_ns()
-            for index in range(5):
-                talker.publish('/encoder', joint_state(index))
-            assert spin_until(executor, lambda: '/encoder' in recorder.stats()
-                              and recorder.stats()['/encoder'].message_count == 5)
+            assert publish_encoder_samples(talker, executor, recorder, 5)
             after_ns = time.time_ns()
-            recorder.destroy_node()
-        finally:
-            talker.close()
-            executor.shutdown()
     encoder = read_with_mcap(path)['/encoder']
     assert [joint_state_index(m[3]) for m in encoder] == list(range(5))
     for _, _, message, _ in encoder:  # DDS stamps both on the system clock, time.time_ns()'s
@@ -928,13 +918,11 @@ def test_recorder_bag_matches_the_bag_rosbags_writes_of_the_same_topics(tmp_path
     with ros_domain(domain_id) as context:
         recorder = RecorderNode(context=context, parameter_overrides=[
             Parameter('output', value=str(ours)), Parameter('topics', value=list(topics))])
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(recorder)
-        talker = Talker(context, topics, executor)
-        for topic, msg_type in topics.items():  # the second recorder's subscriptions
-            talker.node.create_subscription(msg_type, topic, functools.partial(on_raw, topic),
-                                            QoSProfile(depth=1000), raw=True)
-        try:
+        with recorder_and_talker(recorder, topics) as (executor, talker):
+            for topic, msg_type in topics.items():  # the second recorder's subscriptions
+                talker.node.create_subscription(msg_type, topic,
+                                                functools.partial(on_raw, topic),
+                                                QoSProfile(depth=1000), raw=True)
             talker.wait_for_subscribers(*topics, count=2)
             for index in range(12):
                 talker.publish('/encoder', joint_state(index))
@@ -950,10 +938,6 @@ def test_recorder_bag_matches_the_bag_rosbags_writes_of_the_same_topics(tmp_path
             offered = {topic: [rosbags_qos(info)
                                for info in recorder.get_publishers_info_by_topic(topic)]
                        for topic in topics}
-            recorder.destroy_node()
-        finally:
-            talker.close()
-            executor.shutdown()
     with RosbagsWriter(theirs, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
         for topic in topics:
             connection = writer.add_connection(topic, type_names[topic], typestore=JAZZY_TYPES,

@@ -6,8 +6,8 @@ themselves, never against the test's clock.
 """
 from __future__ import annotations
 
+import functools
 import math
-import time
 from typing import Any, Callable
 
 import pytest
@@ -22,6 +22,8 @@ from friction_control.nodes.messages import ns_to_stamp, parse_reference
 from friction_control.nodes.qos import QOS, SUBSCRIPTION_QOS
 from friction_control.nodes.reference_node import ReferenceNode
 from friction_control.physics.reference import ReferenceSample
+
+from conftest import spin_until
 
 WAIT_S = 30.0  # bound on discovery and delivery, never a timing assertion
 RATE_HZ = 40.0
@@ -49,15 +51,9 @@ def started(context: Any, **parameters: Any
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     executor.add_node(probe)
-
-    def spin_until(done: Callable[[], bool]) -> bool:
-        deadline = time.monotonic() + WAIT_S
-        while not done() and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.01)
-        return done()
-
-    assert spin_until(lambda: len(probe.get_publishers_info_by_topic(REFERENCE_TOPIC)) > 0)
-    return node, probe, spin_until, executor
+    bounded = functools.partial(spin_until, executor, timeout=WAIT_S)
+    assert bounded(lambda: len(probe.get_publishers_info_by_topic(REFERENCE_TOPIC)) > 0)
+    return node, probe, bounded, executor
 
 
 def test_realtime_reference_publishes_at_publish_rate_hz(ros_context: Any) -> None:

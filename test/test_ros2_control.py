@@ -8,7 +8,7 @@ realtime (config/ros2_control_stage.yaml).
 from __future__ import annotations
 
 import math
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import pytest
@@ -30,22 +30,10 @@ from friction_control.sim.scenario import Scenario
 from friction_control.sim.simulation import simulate
 from friction_control.testing.harness import Harness
 
-from conftest import CONFIG
+from conftest import CONFIG, spin_until
 
-WAIT_S = 30.0  # bound on discovery and delivery, never a timing assertion
 STAGE = CONFIG / 'ros2_control_stage.yaml'
 MS = 1_000_000
-
-
-def spin_until(executor: SingleThreadedExecutor, predicate: Callable[[], bool],
-               timeout: float = WAIT_S) -> bool:
-    import time
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        executor.spin_once(timeout_sec=0.01)
-    return True
 
 
 class Machine(Node):

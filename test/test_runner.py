@@ -18,23 +18,15 @@ from friction_control.commands.bench import plant_rate
 from friction_control.commands.cli import main
 from friction_control.commands.domains import (claim_domain, DomainError, RUN_DOMAINS,
                                                TEST_DOMAINS)
+from friction_control.nodes.configured_node import UNKNOWN_NODE
 from friction_control.nodes.plant_node import DONE_MESSAGE, STEPPING_MESSAGE
 from friction_control.sim.metrics import COLUMNS, compute_metrics
 from friction_control.sim.scenario import Scenario
 from friction_control.sim.simulation import simulate
 
-from conftest import REPO, scenario_path
+from conftest import log_line_time, REPO, scenario_path
 
 RUN_TIMEOUT_S = 300  # bound on a hung run, never a timing assertion
-
-
-def log_line_time(log: str, message: str) -> float:
-    """The time (s since the epoch) rcutils stamped on the plant's first log line starting
-    with ``message``."""
-    match = re.search(r'^\[\w+\] \[(\d+\.\d+)\] \[plant\]: ' + re.escape(message), log,
-                      re.MULTILINE)
-    assert match, f'no plant log line {message!r}'
-    return float(match.group(1))
 
 
 def run(args: list[str], env: dict[str, str]) -> subprocess.CompletedProcess:
@@ -364,6 +356,48 @@ def test_a_second_pipeline_on_the_same_domain_is_refused(tmp_path: Path,
     assert first.returncode == 0, err
     metrics = json.loads(out)
     assert metrics['unanswered_samples'] == 0 and metrics['samples_received'] == 801
+
+
+@pytest.mark.parametrize('mode', ['realtime', 'lockstep'])
+def test_a_second_controller_joining_mid_run_fails_the_run(tmp_path: Path, mode: str,
+                                                           node_env: dict[str, str]) -> None:
+    """A second controller process (same node name, same scenario file) started on the run's
+    domain while the run steps: ``run`` names both publishers of /force_command and exits 1
+    instead of reporting metrics mixed from two controllers' commands."""
+    path = str(scenario_path('paper_fig3_full_state'))
+    first = subprocess.Popen(
+        [sys.executable, '-m', 'friction_control', 'run', path, '--mode', mode,
+         '--duration', '600' if mode == 'lockstep' else '60', '--json', '--log-dir',
+         str(tmp_path / 'run')],
+        env=node_env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    second = None
+    try:
+        plant_log = tmp_path / 'run' / 'plant.log'
+        deadline = time.monotonic() + 60.0
+        while not (plant_log.exists() and 'stepping' in plant_log.read_text(errors='replace')):
+            assert first.poll() is None and time.monotonic() < deadline, 'run never stepped'
+            time.sleep(0.1)
+        with open(tmp_path / 'second.log', 'w') as log:
+            second = subprocess.Popen(
+                [sys.executable, '-m', 'friction_control.nodes.controller_node', '--ros-args',
+                 '--params-file', path, '-p', f'timing_mode:={mode}',
+                 '-p', f'use_sim_time:={"true" if mode == "lockstep" else "false"}'],
+                env=node_env, cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
+        out, err = first.communicate(timeout=RUN_TIMEOUT_S)
+    finally:
+        for proc in (first, second):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    assert first.returncode == 1, err
+    found = re.search(f'ROS domain {node_env["ROS_DOMAIN_ID"]}: 2 publishers on '
+                      r'/force_command \((.*?)\), one expected', err)
+    assert found, err
+    # the second's node name may not have reached the graph yet when run counts its publisher
+    assert sorted(found.group(1).split(', ')) in (['/controller', '/controller'],
+                                                  ['/controller', UNKNOWN_NODE]), err
+    assert 'another pipeline or a stranger shares this domain' in err
+    assert not out.strip(), 'metrics reported for a run with two controllers'
 
 
 def test_lockstep_timeouts_fail_the_run_unless_allowed(tmp_path: Path,

@@ -440,13 +440,23 @@ def test_the_local_cluster_listens_on_loopback_only() -> None:
     assert all(addr.port != 8787 for _, addr in listening), listening
 
 
-def test_scheduler_and_two_workers_give_the_serial_table(
-        tmp_path: Path, serial: dict[str, dict[str, Any]]) -> None:
+@contextlib.contextmanager
+def swept_on_a_cluster(tmp_path: Path) -> Iterator[
+        tuple[Path, str, list[subprocess.Popen[bytes]], subprocess.Popen[bytes]]]:
+    """The small study swept on a Dask scheduler with two workers, each its own process: the
+    output directory, the scheduler's address, the workers and the running sweep; every
+    process is killed on leaving."""
     path = write_study(tmp_path / 'small.yaml')
     out = tmp_path / 'out'
     with processes(tmp_path) as start:
-        address, _ = dask_cluster(start, tmp_path)
+        address, workers = dask_cluster(start, tmp_path)
         proc = start('sweep', *sweep_argv(path, out, '--scheduler', address))
+        yield out, address, workers, proc
+
+
+def test_scheduler_and_two_workers_give_the_serial_table(
+        tmp_path: Path, serial: dict[str, dict[str, Any]]) -> None:
+    with swept_on_a_cluster(tmp_path) as (out, address, _, proc):
         assert proc.wait(timeout=WAIT_S) == 0, (tmp_path / 'sweep.log').read_text()
     log = (tmp_path / 'sweep.log').read_text()
     assert f'to compute on the Dask scheduler {address}' in log
@@ -458,11 +468,7 @@ def test_scheduler_and_two_workers_give_the_serial_table(
 
 def test_a_worker_killed_mid_study_loses_no_point(
         tmp_path: Path, serial: dict[str, dict[str, Any]]) -> None:
-    path = write_study(tmp_path / 'small.yaml')
-    out = tmp_path / 'out'
-    with processes(tmp_path) as start:
-        address, workers = dask_cluster(start, tmp_path)
-        proc = start('sweep', *sweep_argv(path, out, '--scheduler', address))
+    with swept_on_a_cluster(tmp_path) as (out, _, workers, proc):
         wait_until('three finished points', lambda: len(journal_rows(out)) >= 3
                    or proc.poll() is not None)
         assert proc.poll() is None and len(journal_rows(out)) < 24, 'study ended too soon'

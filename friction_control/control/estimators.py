@@ -174,8 +174,37 @@ def _sign(v: float) -> float:
     return 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
 
 
+class _SampledStageModel:
+    """Base of the estimators that run the stage's state-space model (the ESO, the Kalman
+    filter): ``m`` and ``alpha`` checked, ``(A, B)`` of :func:`stage_with_disturbance`, and the
+    model sampled for each interval by the subclass's ``_matrices(dt)``, computed once per
+    interval (:class:`_PerInterval`)."""
+
+    def __init__(self, mass: float, stiffness: float) -> None:
+        self.mass = _check_positive('mass', mass)
+        if not (math.isfinite(stiffness) and stiffness >= 0.0):
+            raise ValueError(f'stiffness alpha must be finite and >= 0 N/m, got {stiffness}')
+        self.stiffness = float(stiffness)
+
+    def _set_model(self, order: int) -> None:
+        """Build ``(A, B)`` with ``psi`` a chain of ``order`` integrators (once the subclass
+        has checked its settings); each interval is sampled when first asked for."""
+        self._a, self._b = stage_with_disturbance(self.mass, self.stiffness, order)
+        self._per_interval = _PerInterval(self._matrices)
+
+    def matrices(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(Phi, Gamma, L)`` of the ESO (L its observer gain) or ``(Phi, Gamma, Q)`` of the
+        Kalman filter (Q its process noise covariance) for a sample interval of ``dt`` seconds
+        (cached per ns)."""
+        return self._per_interval(dt)  # type: ignore[return-value]
+
+    def _matrices(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What :meth:`matrices` returns, computed afresh."""
+        raise NotImplementedError
+
+
 # -- extended state observer ---------------------------------------------------------------
-class ExtendedStateObserver:
+class ExtendedStateObserver(_SampledStageModel):
     """Linear ESO on position (Gao's bandwidth tuning), discretised exactly.
 
     The extended model ``x' = v``, ``m v' = -alpha x + psi + u`` with ``psi' = 0``
@@ -196,24 +225,15 @@ class ExtendedStateObserver:
 
     def __init__(self, mass: float, stiffness: float, bandwidth: float, *,
                  disturbance_order: int = 1) -> None:
-        self.mass = _check_positive('mass', mass)
-        if not (math.isfinite(stiffness) and stiffness >= 0.0):
-            raise ValueError(f'stiffness alpha must be finite and >= 0 N/m, got {stiffness}')
-        self.stiffness = float(stiffness)
+        super().__init__(mass, stiffness)
         self.bandwidth = _check_positive('ESO bandwidth omega_o (rad/s)', bandwidth)
         if disturbance_order not in (1, 2):
             raise ValueError(f'disturbance_order must be 1 or 2, got {disturbance_order}')
         self.disturbance_order = disturbance_order
-        self._a, self._b = stage_with_disturbance(self.mass, self.stiffness,
-                                                  disturbance_order)
+        self._set_model(disturbance_order)
         self._c = np.zeros((1, 2 + disturbance_order))
         self._c[0, 0] = 1.0
-        self._per_interval = _PerInterval(self._matrices)
         self.reset()
-
-    def matrices(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(Phi, Gamma, L)`` for a sample interval of ``dt`` seconds (cached per ns)."""
-        return self._per_interval(dt)  # type: ignore[return-value]
 
     def _matrices(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         phi, gamma = zoh_discretize(self._a, self._b, dt)
@@ -609,7 +629,7 @@ def process_noise_covariance(a: np.ndarray, g: np.ndarray, spectral_density: flo
     return 0.5 * (q + q.T)
 
 
-class KalmanEstimator:
+class KalmanEstimator(_SampledStageModel):
     """Kalman filter on position, disturbance smooth between reversals, friction jumps at them.
 
     State ``[x, v, psi, psi', psi'']`` of ``m x'' = -alpha x + psi + u`` with the third
@@ -646,10 +666,7 @@ class KalmanEstimator:
     def __init__(self, mass: float, stiffness: float, *, process_noise: float,
                  position_noise: float, counts_per_metre: float = 0.0,
                  friction: FrictionModel | None = None) -> None:
-        self.mass = _check_positive('mass', mass)
-        if not (math.isfinite(stiffness) and stiffness >= 0.0):
-            raise ValueError(f'stiffness alpha must be finite and >= 0 N/m, got {stiffness}')
-        self.stiffness = float(stiffness)
+        super().__init__(mass, stiffness)
         self.process_noise = _check_positive('Kalman process noise q (N^2 s^-5)', process_noise)
         self.position_noise = _check_positive('Kalman position noise (m)', position_noise)
         if not (math.isfinite(counts_per_metre) and counts_per_metre >= 0.0):
@@ -659,14 +676,9 @@ class KalmanEstimator:
         quantum = 1.0 / counts_per_metre if counts_per_metre > 0.0 else 0.0
         self.measurement_variance = position_noise ** 2 + quantum ** 2 / 12.0
         self.friction = friction
-        self._a, self._b = stage_with_disturbance(self.mass, self.stiffness, 3)
+        self._set_model(3)
         self._g = np.eye(5)[:, 4:]
-        self._per_interval = _PerInterval(self._matrices)
         self.reset()
-
-    def matrices(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(Phi, Gamma, Q)`` for a sample interval of ``dt`` seconds (cached per ns)."""
-        return self._per_interval(dt)  # type: ignore[return-value]
 
     def _matrices(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         phi, gamma = zoh_discretize(self._a, self._b, dt)
