@@ -327,22 +327,33 @@ def test_a_retry_removes_only_what_the_recorder_wrote(tmp_path: Path) -> None:
     assert not bare.exists() and sorted(tmp_path.iterdir()) == [bag]
 
 
+def stepping_run(path: str, mode: str, duration: float, log_dir: Path,
+                 env: dict[str, str]) -> subprocess.Popen:
+    """``run --json`` of ``path`` started in the background, returned once its plant logs that
+    it steps (bounded: 60 s)."""
+    proc = subprocess.Popen(
+        [sys.executable, '-m', 'friction_control', 'run', path, '--mode', mode, '--duration',
+         str(duration), '--json', '--log-dir', str(log_dir)],
+        env=env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    plant_log = log_dir / 'plant.log'
+    deadline = time.monotonic() + 60.0
+    while not (plant_log.exists() and 'stepping' in plant_log.read_text(errors='replace')):
+        if proc.poll() is not None or time.monotonic() >= deadline:
+            proc.kill()
+            out, err = proc.communicate()
+            raise AssertionError(f'run never stepped: {err}')
+        time.sleep(0.1)
+    return proc
+
+
 def test_a_second_pipeline_on_the_same_domain_is_refused(tmp_path: Path,
                                                          node_env: dict[str, str]) -> None:
     """Two ``run`` commands with one exported ROS_DOMAIN_ID: the second hears the first's
     publishers before it starts a node and exits 1 naming them; the first is not disturbed
     and reports its own results."""
     path = str(scenario_path('paper_fig3_full_state'))
-    first = subprocess.Popen(
-        [sys.executable, '-m', 'friction_control', 'run', path, '--mode', 'realtime',
-         '--duration', '8', '--json', '--log-dir', str(tmp_path / 'first')],
-        env=node_env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    first = stepping_run(path, 'realtime', 8.0, tmp_path / 'first', node_env)
     try:
-        plant_log = tmp_path / 'first' / 'plant.log'
-        deadline = time.monotonic() + 60.0
-        while not (plant_log.exists() and 'stepping' in plant_log.read_text(errors='replace')):
-            assert first.poll() is None and time.monotonic() < deadline, 'first never stepped'
-            time.sleep(0.1)
         second = run([path, '--mode', 'realtime', '--duration', '8', '--log-dir',
                       str(tmp_path / 'second')], node_env)
         assert second.returncode == 1, second.stderr
@@ -365,18 +376,10 @@ def test_a_second_controller_joining_mid_run_fails_the_run(tmp_path: Path, mode:
     domain while the run steps: ``run`` names both publishers of /force_command and exits 1
     instead of reporting metrics mixed from two controllers' commands."""
     path = str(scenario_path('paper_fig3_full_state'))
-    first = subprocess.Popen(
-        [sys.executable, '-m', 'friction_control', 'run', path, '--mode', mode,
-         '--duration', '600' if mode == 'lockstep' else '60', '--json', '--log-dir',
-         str(tmp_path / 'run')],
-        env=node_env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    first = stepping_run(path, mode, 600.0 if mode == 'lockstep' else 60.0, tmp_path / 'run',
+                         node_env)
     second = None
     try:
-        plant_log = tmp_path / 'run' / 'plant.log'
-        deadline = time.monotonic() + 60.0
-        while not (plant_log.exists() and 'stepping' in plant_log.read_text(errors='replace')):
-            assert first.poll() is None and time.monotonic() < deadline, 'run never stepped'
-            time.sleep(0.1)
         with open(tmp_path / 'second.log', 'w') as log:
             second = subprocess.Popen(
                 [sys.executable, '-m', 'friction_control.nodes.controller_node', '--ros-args',
