@@ -23,9 +23,12 @@ from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
 from rclpy.serialization import deserialize_message
 from rclpy.subscription import Subscription
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
 
 from friction_control.interface import DIAGNOSTICS_TOPIC
 from friction_control.nodes.messages import diagnostics_msg
+from friction_control.nodes.wire import read_joint_state, read_joint_trajectory
 from friction_control.nodes.node_parameters import (ConfigurationError, NodeParameters,
                                                     sim_time_refusal, warn_unknown_overrides)
 from friction_control.nodes.process import QuietStopNode
@@ -62,6 +65,9 @@ MAX_MESSAGE_BYTES = 16 * 1024
 64 joints with 64-byte names is about 7 KB; anything larger is a flood or a stranger's and is
 dropped before it is deserialized: 1e6 joint names cost 1.1 s of CPU, and, as Python objects,
 memory the allocator keeps (measured: +184 MB per node after 36 such messages)."""
+CDR_READERS: dict[Any, Callable[[bytes], Any]] = {
+    JointState: read_joint_state, JointTrajectory: read_joint_trajectory}
+"""The message types whose bounded subscriptions read CDR without rclpy message objects."""
 
 
 class ConfiguredNode(QuietStopNode):
@@ -151,15 +157,21 @@ class ConfiguredNode(QuietStopNode):
                                     rejected: Callable[[str], None]) -> Any:
         """A subscription that takes the serialized message, drops it unread when larger than
         :data:`MAX_MESSAGE_BYTES` or not decodable (``rejected`` gets the reason, to count and
-        log), and otherwise gives ``callback`` the message."""
+        log), and otherwise gives ``callback`` the message: for the loop's JointState and
+        JointTrajectory a :mod:`~friction_control.nodes.wire` view read straight from the
+        bytes (rclpy's message object for big-endian data and other types)."""
+        read = CDR_READERS.get(msg_type)
+
         def take(data: bytes) -> None:
             if len(data) > MAX_MESSAGE_BYTES:
                 rejected(f'{len(data)} bytes, more than the {MAX_MESSAGE_BYTES} a {topic} '
                          f'message can need: dropped unread')
                 return
             try:
-                msg = deserialize_message(data, msg_type)
-            except Exception as exc:  # rclpy raises several types for bad CDR
+                msg = None if read is None else read(data)
+                if msg is None:
+                    msg = deserialize_message(data, msg_type)
+            except Exception as exc:  # bad CDR: ValueError here, several types from rclpy
                 rejected(f'not a {msg_type.__name__}: {type(exc).__name__}')
                 return
             callback(msg)

@@ -48,12 +48,13 @@ from friction_control.interface import (COMMAND_TOPIC, CONTROLLER_STATE_NAMES,
                                         CONTROLLER_STATE_TOPIC, ENCODER_TOPIC,
                                         GROUND_TRUTH_TOPIC, REFERENCE_TOPIC)
 from friction_control.nodes.configured_node import SOURCE_GONE_S, ManagedNode, grown_counts
-from friction_control.nodes.messages import (command_array_msg, command_layout, command_msg,
-                                             named_values_msg, parse_encoder,
+from friction_control.nodes.messages import (command_array_msg, command_cdr, command_layout,
+                                             command_msg, named_values_cdr, parse_encoder,
                                              parse_named_values, parse_reference)
 from friction_control.nodes.node_parameters import ConfigurationError, build_or_raise
 from friction_control.nodes.process import main_for
 from friction_control.nodes.qos import QOS, SUBSCRIPTION_QOS
+from friction_control.nodes.wire import JointStateCdr
 
 MAX_BUFFERED = 10_000
 """Most samples, references or ground truths held while waiting for their partners."""
@@ -122,6 +123,8 @@ class ControllerNode(ManagedNode):
         self._command_pub = self.create_publisher(
             Float64MultiArray if self._command_array else JointState, COMMAND_TOPIC, QOS)
         self._state_pub = self.create_publisher(JointState, CONTROLLER_STATE_TOPIC, QOS)
+        self._command_cdr = JointStateCdr([self.joint])
+        self._state_cdr = JointStateCdr(CONTROLLER_STATE_NAMES)
         self.report_health('friction compensation')
         self._encoder_topic = self.resolve_topic_name(ENCODER_TOPIC)
         """/encoder as remapped (``-r /encoder:=/joint_states`` on a ros2_control machine),
@@ -396,9 +399,9 @@ class ControllerNode(ManagedNode):
             return
         self._command_pub.publish(command_array_msg(tau2, *self._command_layout)
                                   if self._command_array else
-                                  command_msg(stamp, tau2, self.joint))
-        self._state_pub.publish(named_values_msg(
-            stamp, CONTROLLER_STATE_NAMES, (psi_hat, error, tau2, velocity, accel, ref.y)))
+                                  command_cdr(self._command_cdr, stamp, tau2))
+        self._state_pub.publish(named_values_cdr(
+            self._state_cdr, stamp, (psi_hat, error, tau2, velocity, accel, ref.y)))
         self.answered += 1
         if (self.plant_start_ns is not None
                 and stamp >= self.plant_start_ns + self.end_offset_ns):

@@ -2,7 +2,10 @@
 
 Stamps as integer nanoseconds, and for each topic of :mod:`friction_control.interface` the
 function that builds its message and the one that parses it (``ValueError`` for a malformed
-one), so publisher and subscriber agree on the layout in one place.
+one), so publisher and subscriber agree on the layout in one place. The topics of the
+lockstep loop also have a ``*_cdr`` builder: the same message, from the same arrays, written
+as CDR bytes by :mod:`friction_control.nodes.wire` (what the nodes publish: no message
+object per sample). The parsers take rclpy messages and that module's views alike.
 """
 from __future__ import annotations
 
@@ -16,6 +19,7 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from friction_control.interface import GROUND_TRUTH_NAMES, JOINT
+from friction_control.nodes.wire import JointStateCdr, JointTrajectoryCdr
 from friction_control.physics.encoder import Measurement
 from friction_control.physics.reference import ReferenceSample
 from friction_control.sim.simulation import GroundTruth
@@ -76,29 +80,35 @@ def command_layout(joint: str, command_joints: Sequence[str]) -> tuple[int, int]
 
 
 # -- messages ----------------------------------------------------------------------------------
+def encoder_arrays(meas: Measurement, extra_joints: int = 0
+                   ) -> tuple[list[float], list[float], list[float]]:
+    """``/encoder``'s position, velocity (empty without a velocity sensor) and effort (the
+    mean force applied over the interval ending at the stamp; empty while unknown, on the
+    first sample); ``extra_joints`` zeros follow the stage's entry in each non-empty one."""
+    zeros = [0.0] * extra_joints
+    position = [float(meas.x), *zeros]
+    velocity = [] if meas.v is None else [float(meas.v), *zeros]
+    effort = [float(meas.applied_force), *zeros] if math.isfinite(meas.applied_force) else []
+    return position, velocity, effort
+
+
 def encoder_msg(stamp_ns: int, meas: Measurement, joint: str = JOINT,
                 extra_joints: Sequence[str] = ()) -> JointState:
-    """``/encoder``: position, velocity (empty without a velocity sensor), effort = mean force
-    applied over the interval ending at the stamp (empty while unknown, on the first sample).
+    """``/encoder`` (:func:`encoder_arrays`) for ``joint``.
 
     ``extra_joints`` follow ``joint`` with zero position, velocity and effort, as a
     joint_state_broadcaster publishes every joint of a machine in one message.
     """
     msg = JointState()
     msg.header.stamp = ns_to_stamp(stamp_ns)
-    if extra_joints:
-        zeros = [0.0] * len(extra_joints)
-        msg.name = [joint, *extra_joints]
-        msg.position = [float(meas.x), *zeros]
-        msg.velocity = [] if meas.v is None else [float(meas.v), *zeros]
-        msg.effort = ([float(meas.applied_force), *zeros] if math.isfinite(meas.applied_force)
-                      else [])
-        return msg
-    msg.name = [joint]
-    msg.position = [float(meas.x)]
-    msg.velocity = [] if meas.v is None else [float(meas.v)]
-    msg.effort = [float(meas.applied_force)] if math.isfinite(meas.applied_force) else []
+    msg.name = [joint, *extra_joints]
+    msg.position, msg.velocity, msg.effort = encoder_arrays(meas, len(extra_joints))
     return msg
+
+
+def encoder_cdr(cdr: JointStateCdr, stamp_ns: int, meas: Measurement) -> bytes:
+    """:func:`encoder_msg` as CDR bytes, for ``cdr`` naming the joint and its extra joints."""
+    return cdr.encode(stamp_ns, *encoder_arrays(meas, len(cdr.names) - 1))
 
 
 def parse_encoder(msg: JointState, joint: str = JOINT
@@ -138,6 +148,11 @@ def command_msg(stamp_ns: int, tau2: float, joint: str = JOINT) -> JointState:
     msg.name = [joint]
     msg.effort = [float(tau2)]
     return msg
+
+
+def command_cdr(cdr: JointStateCdr, stamp_ns: int, tau2: float) -> bytes:
+    """:func:`command_msg` as CDR bytes, for ``cdr`` naming the one joint."""
+    return cdr.encode(stamp_ns, (), (), (float(tau2),))
 
 
 def _checked_force(tau2: float, limit: float) -> float:
@@ -196,6 +211,11 @@ def named_values_msg(stamp_ns: int, names: Sequence[str],
     return msg
 
 
+def named_values_cdr(cdr: JointStateCdr, stamp_ns: int, values: Sequence[float]) -> bytes:
+    """:func:`named_values_msg` as CDR bytes, for ``cdr`` holding the quantity names."""
+    return cdr.encode(stamp_ns, [float(v) for v in values])
+
+
 def parse_named_values(msg: JointState) -> tuple[int, dict[str, float]]:
     """Inverse of :func:`named_values_msg`."""
     if len(msg.name) != len(msg.position):
@@ -205,9 +225,17 @@ def parse_named_values(msg: JointState) -> tuple[int, dict[str, float]]:
 
 def ground_truth_msg(stamp_ns: int, truth: GroundTruth) -> JointState:
     """``/plant/ground_truth`` in the order of :data:`GROUND_TRUTH_NAMES`."""
-    return named_values_msg(stamp_ns, GROUND_TRUTH_NAMES,
-                            (truth.x, truth.v, truth.friction, truth.tau1, truth.psi,
-                             truth.applied_force, truth.psi_mean, truth.stuck_time))
+    return named_values_msg(stamp_ns, GROUND_TRUTH_NAMES, _truth_values(truth))
+
+
+def _truth_values(truth: GroundTruth) -> tuple[float, ...]:
+    return (truth.x, truth.v, truth.friction, truth.tau1, truth.psi, truth.applied_force,
+            truth.psi_mean, truth.stuck_time)
+
+
+def ground_truth_cdr(cdr: JointStateCdr, stamp_ns: int, truth: GroundTruth) -> bytes:
+    """:func:`ground_truth_msg` as CDR bytes, for ``cdr`` of :data:`GROUND_TRUTH_NAMES`."""
+    return named_values_cdr(cdr, stamp_ns, _truth_values(truth))
 
 
 def reference_msg(stamp_ns: int, ref: ReferenceSample, joint: str = JOINT) -> JointTrajectory:
@@ -218,6 +246,11 @@ def reference_msg(stamp_ns: int, ref: ReferenceSample, joint: str = JOINT) -> Jo
     msg.points = [JointTrajectoryPoint(positions=[float(ref.y)], velocities=[float(ref.yd)],
                                        accelerations=[float(ref.ydd)])]
     return msg
+
+
+def reference_cdr(cdr: JointTrajectoryCdr, stamp_ns: int, ref: ReferenceSample) -> bytes:
+    """:func:`reference_msg` as CDR bytes, for ``cdr`` naming the one joint."""
+    return cdr.encode(stamp_ns, (float(ref.y),), (float(ref.yd),), (float(ref.ydd),))
 
 
 def parse_reference(msg: JointTrajectory, joint: str = JOINT) -> tuple[int, ReferenceSample]:

@@ -74,14 +74,16 @@ from friction_control.nodes.timing import (SETUP_MESSAGE, LatenessStats, Schedul
                                            tighten_timer_slack)
 from friction_control.interface import (CLOCK_TOPIC, COMMAND_TOPIC, CONTROLLER_STATE_TOPIC,
                                         DIAGNOSTICS_TOPIC, ENCODER_TOPIC, FIRST_SAMPLE_KEY,
-                                        GROUND_TRUTH_TOPIC, REFERENCE_TOPIC)
+                                        GROUND_TRUTH_NAMES, GROUND_TRUTH_TOPIC,
+                                        REFERENCE_TOPIC)
 from friction_control.nodes.configured_node import ConfiguredNode, grown_counts
-from friction_control.nodes.messages import (checked_joint, command_layout, encoder_msg,
-                                             ground_truth_msg, ns_to_stamp, parse_command,
+from friction_control.nodes.messages import (checked_joint, command_layout, encoder_cdr,
+                                             ground_truth_cdr, parse_command,
                                              parse_command_array)
 from friction_control.nodes.node_parameters import ConfigurationError, build_or_raise
 from friction_control.nodes.process import main_for
 from friction_control.nodes.qos import QOS, SUBSCRIPTION_QOS
+from friction_control.nodes.wire import JointStateCdr, clock_cdr
 
 STARTUP_POLL_S = 0.05
 """How often the graph is checked for peers before the start (steady time, s)."""
@@ -170,6 +172,8 @@ class PlantNode(ConfiguredNode):
         """Whether commands are unstamped Float64MultiArrays (ros2_control's effort input)."""
         self._command_layout = build_or_raise(
             lambda: command_layout(self.joint, values['command_joints']))
+        self._encoder_cdr = JointStateCdr([self.joint, *self.extra_joints])
+        self._truth_cdr = JointStateCdr(GROUND_TRUTH_NAMES)
         self._encoder_pub = self.create_publisher(JointState, ENCODER_TOPIC, QOS)
         self._truth_pub = self.create_publisher(JointState, GROUND_TRUTH_TOPIC, QOS)
         self._clock_pub = (self.create_publisher(ClockMsg, CLOCK_TOPIC, QOS)
@@ -385,10 +389,10 @@ class PlantNode(ConfiguredNode):
         """Sample k: encoder (critical), then clock (lockstep), then ground truth, stamped t_k."""
         meas, truth = self.sim.sample()
         stamp = self._stamp(self.sim.t_ns)
-        self._encoder_pub.publish(encoder_msg(stamp, meas, self.joint, self.extra_joints))
+        self._encoder_pub.publish(encoder_cdr(self._encoder_cdr, stamp, meas))
         if self._clock_pub is not None:
-            self._clock_pub.publish(ClockMsg(clock=ns_to_stamp(stamp)))
-        self._truth_pub.publish(ground_truth_msg(stamp, truth))
+            self._clock_pub.publish(clock_cdr(stamp))
+        self._truth_pub.publish(ground_truth_cdr(self._truth_cdr, stamp, truth))
         self._published_at_ns = time.monotonic_ns()
         self._last_stamp = stamp
 

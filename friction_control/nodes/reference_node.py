@@ -45,12 +45,13 @@ from friction_control.sim.simulation import last_sample_index, ns_to_s, s_to_ns
 from friction_control.interface import (CLOCK_TOPIC, DIAGNOSTICS_TOPIC, ENCODER_TOPIC,
                                         FIRST_SAMPLE_KEY, REFERENCE_TOPIC)
 from friction_control.nodes.configured_node import SOURCE_GONE_S, ConfiguredNode
-from friction_control.nodes.messages import (checked_joint, parse_encoder, reference_msg,
+from friction_control.nodes.messages import (checked_joint, parse_encoder, reference_cdr,
                                              stamp_to_ns)
 from friction_control.nodes.node_parameters import (ConfigurationError, build_or_raise,
                                                     check_combination)
 from friction_control.nodes.process import main_for
 from friction_control.nodes.qos import QOS, SUBSCRIPTION_QOS
+from friction_control.nodes.wire import JointTrajectoryCdr
 
 ORIGIN_WAIT_S = 5.0
 """Realtime, started while samples flow: how long to wait for the plant's diagnostics to give
@@ -91,6 +92,7 @@ class ReferenceNode(ConfiguredNode):
         self.joint = build_or_raise(lambda: checked_joint(values['joint_name']))
         """The joint named in every reference and picked out of the encoder samples."""
         self._pub = self.create_publisher(JointTrajectory, REFERENCE_TOPIC, QOS)
+        self._reference_cdr = JointTrajectoryCdr([self.joint])
         if self.lockstep:
             self.create_subscription(ClockMsg, CLOCK_TOPIC, self._on_clock,
                                      SUBSCRIPTION_QOS)
@@ -139,7 +141,8 @@ class ReferenceNode(ConfiguredNode):
 
     # -- publishing ------------------------------------------------------------------------
     def _publish(self, stamp_ns: int, t: float) -> None:
-        self._pub.publish(reference_msg(stamp_ns, self.reference.evaluate(t), self.joint))
+        self._pub.publish(reference_cdr(self._reference_cdr, stamp_ns,
+                                        self.reference.evaluate(t)))
         self._last_t = t
         self.last_ns = stamp_ns
         self.published += 1
