@@ -14,12 +14,12 @@ import numpy as np
 import pytest
 
 from friction_control.commands import domains, run as runner
-from friction_control.commands.bench import plant_rate
+from friction_control.commands.bench import plant_rate, plant_warmed_up_rate
 from friction_control.commands.cli import main
 from friction_control.commands.domains import (claim_domain, DomainError, RUN_DOMAINS,
                                                TEST_DOMAINS)
 from friction_control.nodes.configured_node import UNKNOWN_NODE
-from friction_control.nodes.plant_node import DONE_MESSAGE, STEPPING_MESSAGE
+from friction_control.nodes.plant_node import DONE_MESSAGE, STEPPING_MESSAGE, WARMED_UP_AFTER
 from friction_control.sim.metrics import COLUMNS, compute_metrics
 from friction_control.sim.scenario import Scenario
 from friction_control.sim.simulation import simulate
@@ -82,6 +82,10 @@ def test_run_as_processes_equals_simulate(tmp_path: Path, node_env: dict[str, st
     assert rate >= (n - 1) / elapsed, (rate, n, elapsed)
     logged = log_line_time(log, DONE_MESSAGE) - log_line_time(log, STEPPING_MESSAGE)
     assert abs((n - 1) / rate - logged) <= 0.05 * logged + 0.05, (rate, n, logged)
+    # and the rate after the warm-up, what bench sets against its baselines: its span is a
+    # part of the whole one
+    warm = plant_warmed_up_rate(log)
+    assert warm is not None and 0 < (n - 1 - WARMED_UP_AFTER) / warm <= wall, (warm, wall)
     assert {'plant.log', 'controller.log', 'reference.log'} <= {p.name for p in logs.iterdir()}
     assert 'Traceback' not in proc.stderr
 

@@ -213,11 +213,22 @@ def plant_rate(log: str) -> tuple[int, float, float]:
     """(samples, steady wall s, samples/s) from the plant's ``done`` line."""
     from friction_control.nodes.plant_node import DONE_MESSAGE, RATE_UNIT
     pattern = (re.escape(DONE_MESSAGE) + r'(\d+) samples .* in ([\d.]+) s wall \(([\d.]+) '
-               + re.escape(RATE_UNIT) + r'\)')
+               + re.escape(RATE_UNIT) + r'[,)]')
     match = re.search(pattern, log)
     if match is None:
         raise RuntimeError('the plant logged no stepping rate')
     return int(match.group(1)), float(match.group(2)), float(match.group(3))
+
+
+def plant_warmed_up_rate(log: str) -> float | None:
+    """Samples/s after the plant's first :data:`~friction_control.nodes.plant_node.
+    WARMED_UP_AFTER` samples, from its ``done`` line (None for a run too short to have it):
+    what the ping-pong and the bare loop measure, after their warm-up."""
+    from friction_control.nodes.plant_node import DONE_MESSAGE, RATE_UNIT
+    pattern = (re.escape(DONE_MESSAGE) + r'.* wall \([\d.]+ ' + re.escape(RATE_UNIT)
+               + r', ([\d.]+) ' + re.escape(RATE_UNIT) + r' after sample \d+\)')
+    match = re.search(pattern, log)
+    return None if match is None else float(match.group(1))
 
 
 def plant_wakeups(log: str) -> dict[str, float]:
@@ -231,8 +242,10 @@ def plant_wakeups(log: str) -> dict[str, float]:
 def bench_lockstep(scenario_path: str, *, duration: float, domain_id: int, log_dir: Path,
                    profile_dir: Path | None = None,
                    placement: dict[str, list[int]] | None = None) -> dict[str, Any]:
-    """Samples/s of the full lockstep pipeline (the plant's steady-clock rate from sample 0 to
-    the last) and every process's CPU time per sample while stepping.
+    """Samples/s of the full lockstep pipeline (the plant's steady-clock rate after its first
+    :data:`~friction_control.nodes.plant_node.WARMED_UP_AFTER` samples, as the baselines leave
+    out their warm-up; from sample 0 as well) and every process's CPU time per sample while
+    stepping.
 
     :param placement: ``cpu_affinity`` per node (``run --pin``'s); default none."""
     from friction_control.commands.rigs.pipeline import Rig, proc_stats, recorded
@@ -258,11 +271,14 @@ def bench_lockstep(scenario_path: str, *, duration: float, domain_id: int, log_d
         after = {n: proc_stats(rig.pid(n)) for n in NODES if rig.alive(n)}
         codes = rig.stop()
     samples, wall, rate = plant_rate(rig.log('plant'))
+    warmed_up = plant_warmed_up_rate(rig.log('plant'))
     steps = max(1, samples - 1)
     cpu_us = {n: 1e6 * (after[n]['cpu_s'] - before[n]['cpu_s']) / steps for n in after}
     counts = recorded(bag)['#count']
     return {'duration_s': duration, 'samples': samples, 'stepping_wall_s': wall,
-            'samples_per_s': rate, 'exit_codes': codes,
+            # after the warm-up, as the ping-pong and the bare loop count theirs
+            'samples_per_s': rate if warmed_up is None else warmed_up,
+            'samples_per_s_from_sample_0': rate, 'exit_codes': codes,
             'recorded_per_topic': dict(sorted(counts.items())),
             'cpu_us_per_sample': cpu_us, 'cpu_us_per_sample_total': sum(cpu_us.values()),
             'rss_mb': {n: c['rss_mb'] for n, c in after.items()}}
@@ -795,9 +811,12 @@ def table(result: dict[str, Any]) -> str:
                         f'differ: {", ".join(job["differing_metrics"])} |'))
     ls = result.get('lockstep')
     if ls:
+        from friction_control.nodes.plant_node import WARMED_UP_AFTER
         c = ls['ceiling']
         pl = ls['pipeline']
-        lines.append(f'| lockstep samples/s (4 processes incl. recorder) | '
+        lines.append(f'| lockstep samples/s (4 processes incl. recorder; after sample '
+                     f'{WARMED_UP_AFTER}, as the baselines; from sample 0: '
+                     f'{_f(pl.get("samples_per_s_from_sample_0"), ".0f")}) | '
                      f'{_f(pl["samples_per_s"], ".0f")} | ping-pong '
                      f'{_f(c["pingpong"]["round_trips_per_s"], ".0f")} RT/s | '
                      f'{_f(ls["ratio_to_pingpong"], ".2f")} |')

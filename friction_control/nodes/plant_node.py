@@ -116,6 +116,9 @@ DONE_MESSAGE = 'done: '
 RATE_UNIT = 'samples/s'
 """Unit of the stepping rate in the ``done`` line (steps after sample 0 over the steady time
 from sample 0 to the last): the lockstep throughput, read by ``bench``."""
+WARMED_UP_AFTER = 200
+"""The ``done`` line's second rate counts from this sample on: the warm-up that the bench's
+baselines (ping-pong, bare loop) leave out of theirs, so that bench compares like with like."""
 WAKEUP_MESSAGE = 'wake-up lateness against t0 + k Delta (fraction of Delta): '
 """Precedes the realtime sampler's :meth:`~friction_control.nodes.timing.LatenessStats.format`."""
 
@@ -164,6 +167,7 @@ class PlantNode(ConfiguredNode):
         self._command_timed_out = False
         self._start_ns = 0
         self._stepping_began: Any = None
+        self._warmed_up_at: Any = None
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.joint = values['joint_name']
         self.extra_joints = tuple(build_or_raise(lambda: self._extra_joints(values)))
@@ -414,6 +418,8 @@ class PlantNode(ConfiguredNode):
         """Integrate to t_{k+1} and publish it; finish after the last."""
         self._advance((self.k + 1) * self.period_ns)
         self.k += 1
+        if self.k == WARMED_UP_AFTER:
+            self._warmed_up_at = self._steady.now()
         self._publish_sample()
         if self.k >= self.samples:
             self._finish()
@@ -423,12 +429,18 @@ class PlantNode(ConfiguredNode):
         self._done_at = time.monotonic()
         if self._lockstep_timer is not None:
             self._lockstep_timer.cancel()
-        wall = (self._steady.now() - self._stepping_began).nanoseconds / 1e9
+        now = self._steady.now()
+        wall = (now - self._stepping_began).nanoseconds / 1e9
         rate = self.k / wall if wall > 0.0 else math.inf
+        warm = ''
+        if self._warmed_up_at is not None and self.k > WARMED_UP_AFTER:
+            warm_wall = (now - self._warmed_up_at).nanoseconds / 1e9
+            warm = (f', {(self.k - WARMED_UP_AFTER) / warm_wall:.1f} {RATE_UNIT} after sample '
+                    f'{WARMED_UP_AFTER}' if warm_wall > 0.0 else '')
         self.get_logger().info(
             f'{DONE_MESSAGE}{self.k + 1} samples to t = {self.sim.t_ns / 1e9:g} s in '
-            f'{wall:.3f} s wall ({rate:.1f} {RATE_UNIT}); {self.dropped_commands} malformed '
-            f'commands dropped, {self.lockstep_timeouts} lockstep timeouts'
+            f'{wall:.3f} s wall ({rate:.1f} {RATE_UNIT}{warm}); {self.dropped_commands} '
+            f'malformed commands dropped, {self.lockstep_timeouts} lockstep timeouts'
             + ('' if self.lockstep else f'; {WAKEUP_MESSAGE}{self.wakeups.format()}'))
 
     def _conflicting(self, stamp: int, tau2: float) -> bool:
