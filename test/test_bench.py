@@ -187,15 +187,16 @@ def test_realtime_setups_run_side_by_side_or_say_the_os_refused(
     assert {'p50', 'p99'} <= set(default['command_latency_ms'])
     text = bench.table({'machine': bench.machine(), 'scenario': 'x', 'quick': True,
                         'realtime_setups': rows})
-    assert text.count('| realtime setup: ') == 3
+    assert text.count('| realtime setup: ') == 4
     if not privileged:
-        assert rows[1]['refused'].startswith('realtime_priority ') and 'CAP_SYS_NICE' in \
-            rows[1]['refused'], rows[1]
+        for row in (rows[1], rows[3]):
+            assert row['refused'].startswith('realtime_priority ') and 'CAP_SYS_NICE' in \
+                row['refused'], row
         assert rows[2]['refused'].startswith('lock_memory: mlockall refused'), rows[2]
-        assert text.count('refused by the OS: ') == 2, text
+        assert text.count('refused by the OS: ') == 3, text
         return
-    fifo, locked = rows[1], rows[2]
-    for row in (fifo, locked):
+    fifo, locked, spinning = rows[1], rows[2], rows[3]
+    for row in (fifo, locked, spinning):
         assert 0 < row['wakeups'] <= 100 and row['samples_lost'] == 0, row
         plant, controller = row['applied']['plant'], row['applied']['controller']
         assert f'SCHED_FIFO priority {bench.PLANT_PRIORITY} for the sampler' in plant[0]
@@ -205,6 +206,12 @@ def test_realtime_setups_run_side_by_side_or_say_the_os_refused(
     assert (f'plant sampler FIFO {bench.PLANT_PRIORITY}, executor FIFO '
             f'{bench.PLANT_PRIORITY - 1}, mlock') in text
     assert f'controller executor FIFO {bench.CONTROLLER_PRIORITY}, mlock' in text
+    # the spin row polls the last 5 % of the 10 ms period: 0.5 ms, said by the plant
+    assert 'spin' not in ' '.join(fifo['applied']['plant'] + locked['applied']['plant'])
+    assert 'the sampler polls the clock from 0.5 ms before each sample' in ' '.join(
+        spinning['applied']['plant'])
+    assert (f'plant sampler FIFO {bench.PLANT_PRIORITY}, executor FIFO '
+            f'{bench.PLANT_PRIORITY - 1}, spin 0.5 ms') in text
 
 
 def test_a_run_that_fails_for_another_reason_is_an_error_not_a_refusal(tmp_path: Path) -> None:

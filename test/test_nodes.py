@@ -155,6 +155,20 @@ def test_invalid_parameter_changes_are_rejected_with_a_reason(ros_context: Any) 
         node.destroy_node()
 
 
+def test_a_wakeup_spin_over_half_the_period_is_refused(ros_context: Any) -> None:
+    """``wakeup_spin_s`` polls the clock for the end of each period: more than half of it is
+    refused, naming the bound; half is taken."""
+    period = [Parameter('timing_mode', value='realtime'),
+              Parameter('sample_period_s', value=0.01)]
+    with pytest.raises(ConfigurationError, match=r'wakeup_spin_s = 0.0051 s is more than half '
+                       r'of sample_period_s = 0.01 s.*at most 0.005 s'):
+        PlantNode(context=ros_context,
+                  parameter_overrides=period + [Parameter('wakeup_spin_s', value=0.0051)])
+    PlantNode(context=ros_context,
+              parameter_overrides=period + [Parameter('wakeup_spin_s', value=0.005)]
+              ).destroy_node()
+
+
 @pytest.mark.parametrize('node_class', [PlantNode, ControllerNode, ReferenceNode])
 def test_use_sim_time_is_refused_where_it_would_stop_a_realtime_node(
         ros_context: Any, node_class: type) -> None:

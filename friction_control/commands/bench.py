@@ -453,17 +453,26 @@ PLANT_PRIORITY = 80
 CONTROLLER_PRIORITY = 70
 """SCHED_FIFO priority of the controller's executor thread in the real-time rows: below the
 sampler's, so that on a shared CPU the sample goes out first."""
+SPIN_FRACTION = 0.05
+"""``wakeup_spin_s`` of the FIFO + spin row, as a fraction of the sample period (0.5 ms at
+100 Hz): the sampler polls for the last 5 % of each period, 5 % of a core."""
+SPIN_OF_PERIOD = 'wakeup_spin_s as a fraction of sample_period_s'
+"""Key of :data:`REALTIME_SETUPS` that :func:`setup_overrides` turns into ``wakeup_spin_s``."""
 REALTIME_SETUPS: tuple[tuple[str, dict[str, dict[str, Any]]], ...] = (
     ('default', {}),
     ('FIFO', {'plant': {'realtime_priority': PLANT_PRIORITY},
               'controller': {'realtime_priority': CONTROLLER_PRIORITY}}),
     ('FIFO + mlock', {'plant': {'realtime_priority': PLANT_PRIORITY, 'lock_memory': True},
                       'controller': {'realtime_priority': CONTROLLER_PRIORITY,
-                                     'lock_memory': True}}))
+                                     'lock_memory': True}}),
+    ('FIFO + spin', {'plant': {'realtime_priority': PLANT_PRIORITY,
+                               SPIN_OF_PERIOD: SPIN_FRACTION},
+                     'controller': {'realtime_priority': CONTROLLER_PRIORITY}}))
 """The realtime runs ``bench`` puts side by side: normal scheduling; the plant's sampler (and
 its executor thread one below) and the controller's executor thread under SCHED_FIFO; the same
 with both processes' memory locked (``realtime_priority``, ``lock_memory``:
-:mod:`friction_control.nodes.timing`)."""
+:mod:`friction_control.nodes.timing`); SCHED_FIFO with the sampler polling the last
+:data:`SPIN_FRACTION` of each period (``wakeup_spin_s``, scaled to the scenario's period)."""
 REFUSAL = re.compile(r'^error: ((?:realtime_priority|lock_memory)\b.*)$', re.MULTILINE)
 """A node's reason for refusing its real-time setup, in the error the rig reports."""
 
@@ -483,7 +492,8 @@ def bench_realtime_setups(scenario_path: str, *, duration: float, domain_id: int
     for index, (name, overrides) in enumerate(REALTIME_SETUPS):
         try:
             figures = run(scenario_path, duration=duration, domain_id=domain_id,
-                          log_dir=log_dir / f'setup_{index}', overrides=overrides)
+                          log_dir=log_dir / f'setup_{index}',
+                          overrides=setup_overrides(overrides, scenario_path))
         except RuntimeError as exc:
             refusal = REFUSAL.search(str(exc))
             if not overrides or refusal is None:
@@ -492,6 +502,19 @@ def bench_realtime_setups(scenario_path: str, *, duration: float, domain_id: int
             continue
         rows.append({'setup': name, **figures})
     return rows
+
+
+def setup_overrides(overrides: dict[str, dict[str, Any]], scenario_path: str
+                    ) -> dict[str, dict[str, Any]]:
+    """A setup's node parameters, with :data:`SPIN_OF_PERIOD` made ``wakeup_spin_s`` at the
+    scenario's sample period."""
+    out = {node: dict(values) for node, values in overrides.items()}
+    for values in out.values():
+        if SPIN_OF_PERIOD in values:
+            from friction_control.sim.scenario import Scenario
+            period = Scenario.from_file(scenario_path).sample_period
+            values['wakeup_spin_s'] = values.pop(SPIN_OF_PERIOD) * period
+    return out
 
 
 REALTIME_GOAL = {'p99': 0.03, 'misses': 0}
@@ -757,6 +780,8 @@ def applied_short(lines: list[str]) -> str:
     parts = [f'{m.group(2) or m.group(3) or "thread"} FIFO {m.group(1)}'
              for m in FIFO_APPLIED.finditer(text)]
     parts += [f'mlock {m.group(1)} MB' for m in re.finditer(r'VmLck (\d+) MB', text)]
+    parts += [f'spin {m.group(1)} ms'
+              for m in re.finditer(r'polls the clock from ([\d.e-]+) ms', text)]
     return ', '.join(parts)
 
 

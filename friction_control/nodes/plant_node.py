@@ -111,6 +111,8 @@ recorder do, may still lack some when it already reads ground truth)."""
 
 STEPPING_MESSAGE = 'peers matched: stepping'
 """Logged once at the first sample (the run command watches for it)."""
+SPIN_APPLIED = 'the sampler polls the clock from '
+"""Starts the part of the set-up line that says ``wakeup_spin_s`` is applied."""
 DONE_MESSAGE = 'done: '
 """Starts the line logged once after the last sample."""
 RATE_UNIT = 'samples/s'
@@ -136,6 +138,13 @@ class PlantNode(ConfiguredNode):
         values = self.params.values
         self.sim = build_or_raise(self._build)
         self.period_ns = s_to_ns(values['sample_period_s'])
+        self._spin_ns = s_to_ns(values['wakeup_spin_s'])
+        """Realtime: how long before each sample time the sampler stops sleeping and polls."""
+        if 2 * self._spin_ns > self.period_ns:
+            raise ConfigurationError(
+                f'wakeup_spin_s = {values["wakeup_spin_s"]} s is more than half of '
+                f'sample_period_s = {values["sample_period_s"]} s: the sampler would poll '
+                f'most of each period; use at most {values["sample_period_s"] / 2:g} s')
         self.samples = last_sample_index(values['duration_s'], self.period_ns)
         """Index n of the last sample: samples 0..n are published, as in ``simulate``."""
         self.lockstep = values['timing_mode'] == 'lockstep'
@@ -249,6 +258,8 @@ class PlantNode(ConfiguredNode):
             if priority:
                 parts.append(f'{self.sampler_scheduling} for the sampler thread '
                              f'{self.sampler_tid}')
+            if self._spin_ns:
+                parts.append(f'{SPIN_APPLIED}{self._spin_ns / 1e6:g} ms before each sample')
         if priority:
             executor = priority if self.lockstep else max(1, priority - 1)
             parts.append(build_or_raise(lambda: realtime_setup(executor, False))
@@ -635,19 +646,24 @@ class PlantNode(ConfiguredNode):
 
         A plain sleep with 1 ns timer slack wakes closest to the deadline on Linux (an
         ``Event.wait`` adds a lock hand-over); sleeps last at most ``SAMPLER_POLL_S``, so a
-        stop request is seen within that.
+        stop request is seen within that. With ``wakeup_spin_s`` the sleep ends that long
+        before the sample time and the clock is polled until it: the OS timer's lateness and
+        the wait for the GIL (the executor thread may hold it, publishing) then fall inside
+        the margin instead of after the sample time (the hybrid sleep of real-time loops).
         """
         while not self._stop.is_set():
             with self._lock:
                 if self.done:
                     return
                 due = (self.k + 1) * self.period_ns
-            remaining = due - self._now()
+            remaining = due - self._spin_ns - self._now()
             if remaining > 0:
                 time.sleep(min(remaining / 1e9, SAMPLER_POLL_S))
-                if self._now() < due:
+                if self._now() < due - self._spin_ns:
                     continue
             now = self._now()
+            while now < due:  # wakeup_spin_s: poll the last stretch (never entered without)
+                now = self._now()
             with self._lock:
                 if self.done:
                     return

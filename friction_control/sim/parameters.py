@@ -230,8 +230,14 @@ SPECS: dict[str, tuple[ParameterSpec, ...]] = {
            'long (s, sim time); 0 disables', 0.0, 1e3, read_only=False),
         _p('lockstep_timeout_s', 2.0, 'Lockstep: wall-clock wait for the command answering a '
            'sample before continuing with the last one (s)', 1e-3, 1e3, read_only=False),
-        _p('startup_timeout_s', 30.0, 'Lockstep: wall-clock wait for the controller and '
-           'reference to be discovered before stepping anyway (s)', 0.0, 1e4),
+        _p('startup_timeout_s', 30.0, 'Wall-clock wait, in both timing modes, for the '
+           'controller, the reference and wait_for_recorders readers to be discovered before '
+           'stepping anyway (s)', 0.0, 1e4),
+        _p('wakeup_spin_s', 0.0, 'Realtime: the sampler sleeps until this long before each '
+           'sample time, then polls the clock until it comes (holding the GIL), so that its '
+           'wake-up waits neither for the OS timer nor for the executor thread; costs this '
+           'much of one core per period. At most half of sample_period_s; 0: sleep the whole '
+           'way (s)', 0.0, 0.05),
         _p('wait_for_recorders', 0, 'Before sample 0, also wait (up to startup_timeout_s) '
            'for this many recording readers (subscribers of /plant/ground_truth other than '
            "the controller: the recorder, ros2 bag record, run's collector) to be subscribed "
