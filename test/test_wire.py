@@ -209,6 +209,24 @@ def test_garbage_is_a_value_error_or_a_message_never_another_error(data: bytes) 
             pass
 
 
+@pytest.mark.parametrize('name, read_as', [(b'stage\x00xy', 'stage'),
+                                           (b'st\xffage', 'st\ufffdage')])
+def test_odd_strings_read_as_rclpy_reads_them(name: bytes, read_as: str) -> None:
+    """A NUL inside a CDR string ends it and bytes that are not UTF-8 become U+FFFD, in rclpy
+    and here alike: the parsers then see the same joint names."""
+    data = (wire.ENCAPSULATION + struct.pack('<iII', 1, 2, 1) + bytes(4)
+            + struct.pack('<II', 1, len(name) + 1) + name + b'\x00')
+    data += bytes(-(len(data) - 4) % 4) + struct.pack('<III', 0, 0, 1)
+    data += bytes(-(len(data) - 4) % 8) + struct.pack('<d', 1.0)
+    view, msg = wire.read_joint_state(data), deserialize_message(data, JointState)
+    assert list(msg.name) == [read_as] and same_joint_state(view, msg)
+
+
+def test_a_trajectory_point_needs_one_value_per_joint() -> None:
+    with pytest.raises(ValueError, match='a point of 1 joints needs 1 positions'):
+        wire.JointTrajectoryCdr(['stage']).encode(0, [1.0, 2.0], [0.0], [0.0])
+
+
 def test_a_huge_count_is_refused_before_any_work() -> None:
     data = wire.ENCAPSULATION + struct.pack('<iII', 0, 0, 1) + b'\x00\x00\x00\x00' + struct.pack(
         '<I', 2 ** 32 - 1)

@@ -177,6 +177,13 @@ class JointTrajectoryCdr:
 
     def encode(self, stamp_ns: int, positions: Sequence[float], velocities: Sequence[float],
                accelerations: Sequence[float]) -> bytes:
+        """The trajectory stamped ``stamp_ns``; ValueError unless each array has one value
+        per joint."""
+        n = len(self.joint_names)
+        if not len(positions) == len(velocities) == len(accelerations) == n:
+            raise ValueError(f'a point of {n} joints needs {n} positions, velocities and '
+                             f'accelerations, got {len(positions)}, {len(velocities)} and '
+                             f'{len(accelerations)}')
         data = bytearray(self._template)
         _STAMP.pack_into(data, 4, *split_stamp(stamp_ns))
         for offset, values in zip(self._offsets, (positions, velocities, accelerations)):
@@ -228,10 +235,9 @@ class _Reader:
             return ''  # some writers send an empty string without its NUL
         if self.data[end - 1] != 0:
             raise ValueError('CDR string without its closing NUL')
-        try:
-            return self.data[start:end - 1].decode('utf-8')
-        except UnicodeDecodeError:
-            raise ValueError('CDR string is not UTF-8') from None
+        # As rclpy reads it: the C string ends at its first NUL, bytes that are not UTF-8
+        # become U+FFFD (a stranger's odd joint name must not cost the message).
+        return self.data[start:self.data.find(0, start, end)].decode('utf-8', 'replace')
 
     def strings(self) -> list[str]:
         count = self.u32()
