@@ -6,7 +6,8 @@ Runs plant, controller, reference and recorder (the runner's command lines, via
 10), samples each node's RSS and CPU from /proc every few seconds, then checks the MCAP file:
 finished (has a summary), every encoder sample from the first recorded one on present once,
 every sample answered. Pass: RSS growth after warm-up (the first 20 %) < 5 MB per node, no
-sample lost, the file complete.
+sample lost, the file complete. Each node's RSS slope after warm-up (least squares, MB per
+hour) is reported beside the growth: what the growth would reach over a longer run.
 Not part of CI.
 
 Usage (from the package root)::
@@ -31,6 +32,18 @@ from friction_control.commands.rigs.pipeline import Rig, proc_stats  # noqa: E40
 
 NODES = ('plant', 'controller', 'reference', 'recorder')
 RSS_GROWTH_LIMIT_MB = 5.0
+
+
+def slope_per_hour(rows: list[tuple[float, float, float]]) -> float:
+    """Least-squares slope of RSS (MB) over time, in MB per hour; 0 for fewer than 2 rows."""
+    if len(rows) < 2:
+        return 0.0
+    mean_t = sum(r[0] for r in rows) / len(rows)
+    mean_rss = sum(r[1] for r in rows) / len(rows)
+    spread = sum((r[0] - mean_t) ** 2 for r in rows)
+    if spread <= 0.0:
+        return 0.0
+    return 3600.0 * sum((r[0] - mean_t) * (r[1] - mean_rss) for r in rows) / spread
 
 
 def mcap_complete(path: Path) -> bool:
@@ -108,6 +121,7 @@ def main(argv: list[str] | None = None) -> int:
         cpu = (rows[-1][2] - rows[0][2]) / max(rows[-1][0] - rows[0][0], 1e-9)
         figures['nodes'][n] = {'rss_start_mb': rows[0][1], 'rss_after_warmup_mb': warm[0][1],
                                'rss_end_mb': rows[-1][1], 'rss_growth_after_warmup_mb': growth,
+                               'rss_slope_after_warmup_mb_per_h': slope_per_hour(warm),
                                'cpu_percent_of_one_core': 100.0 * cpu}
         ok = ok and growth < RSS_GROWTH_LIMIT_MB
     figures['pass'] = ok
@@ -117,11 +131,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f'soak {args.minutes:g} min: {len(stamps)} of {rig.samples + 1} samples recorded, '
               f'{gaps} gaps, {unanswered} unanswered, MCAP complete: '
               f'{figures["mcap_complete"]}')
-        print('| node | RSS start (MB) | after warm-up | end | growth | CPU % |')
-        print('|---|---|---|---|---|---|')
+        print('| node | RSS start (MB) | after warm-up | end | growth | slope (MB/h) | CPU % |')
+        print('|---|---|---|---|---|---|---|')
         for n, f in figures['nodes'].items():  # type: ignore[union-attr]
             print(f'| {n} | {f["rss_start_mb"]:.1f} | {f["rss_after_warmup_mb"]:.1f} | '
                   f'{f["rss_end_mb"]:.1f} | {f["rss_growth_after_warmup_mb"]:.2f} | '
+                  f'{f["rss_slope_after_warmup_mb_per_h"]:.2f} | '
                   f'{f["cpu_percent_of_one_core"]:.0f} |')
         t = figures['timing']
         w, d, lat = (t['wakeup_lateness_frac'], t['departure_lateness_frac'],  # type: ignore

@@ -23,17 +23,19 @@ what rosbag2's MCAP storage plugin writes (see ``ROSBAG2_MCAP.md``):
 from __future__ import annotations
 
 import dataclasses
+import mmap
 import os
 import struct
 import threading
 import time
 from pathlib import Path
-from typing import Any, BinaryIO, Callable, Mapping, Sequence
+from typing import Any, BinaryIO, Callable, Iterator, Mapping, Sequence
 
 import mcap
 import yaml
+from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
-from mcap.records import Attachment
+from mcap.records import Attachment, ChunkIndex
 from mcap.writer import MCAP0_MAGIC, CompressionType, IndexType, Writer
 
 from friction_control.recording.offered_qos import dump_yaml, OfferedQos, qos_profiles_to_yaml
@@ -46,6 +48,7 @@ __all__ = [
     'DEFAULT_CHUNK_SIZE',
     'METADATA_YAML_KEY',
     'NO_START_NS',
+    'PackedChunkIndexes',
     'SequenceTracker',
     'TopicStats',
 ]
@@ -177,6 +180,100 @@ def starts_with_stamp(definition_text: str) -> bool:
             continue
         return field[0] in ('std_msgs/Header', 'Header', 'builtin_interfaces/Time')
     return False
+
+
+class _RawRecords:
+    """Records already serialized, written as they are into mcap's summary builder."""
+
+    __slots__ = ('_data',)
+
+    def __init__(self, data: memoryview) -> None:
+        self._data = data
+
+    def write(self, stream: RecordBuilder) -> None:
+        """Append the records to ``stream`` (what ``ChunkIndex.write`` does for one)."""
+        stream.write(self._data)
+
+
+#: Size of one block of :class:`PackedChunkIndexes`: 7 332 chunk indexes of 143 bytes, two hours
+#: at one chunk a second. Anonymous memory costs RSS only in the pages written.
+CHUNK_INDEX_BLOCK_BYTES = 1 << 20
+
+
+class PackedChunkIndexes:
+    """The summary's chunk indexes, each kept as its serialized record, outside the heap.
+
+    mcap's ``Writer`` keeps one ``ChunkIndex`` per chunk until ``Writer.finish`` writes them
+    into the summary: about 900 bytes of Python objects each (a dataclass, a dict of
+    message-index offsets per channel, their ints). The recorder closes a chunk at every flush
+    (once a second), so its RSS grew by 3.4 MB an hour (issue #14, item 8; measured, the heap
+    and a bare subscriber flat). Serialized, a chunk index is 73 bytes plus 10 per channel
+    (143 with the package's 7 topics): 0.5 MB an hour at one chunk a second. The records go
+    into fixed blocks of anonymous memory (``mmap``), never resized, so the store neither
+    leaves holes in the malloc heap as a growing buffer does nor takes RSS beyond the pages it
+    wrote. The bytes are those ``ChunkIndex.write`` writes, so the summary is the same.
+
+    It stands in for the writer's list (:func:`pack_chunk_indexes`): ``Writer`` only appends
+    to it and, in ``finish``, iterates it to write each entry.
+    """
+
+    def __init__(self, block_bytes: int = CHUNK_INDEX_BLOCK_BYTES) -> None:
+        """Start empty; blocks of ``block_bytes`` are mapped as needed."""
+        self._block_bytes = block_bytes
+        self._blocks: list[mmap.mmap] = []
+        self._filled: list[int] = []
+        self._count = 0
+
+    def __len__(self) -> int:
+        """Chunk indexes held."""
+        return self._count
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes the serialized chunk indexes take."""
+        return sum(self._filled)
+
+    def append(self, index: ChunkIndex) -> None:
+        """Serialize one chunk's index and keep only its bytes."""
+        builder = RecordBuilder()
+        index.write(builder)
+        record = builder.end()
+        if not self._blocks or self._filled[-1] + len(record) > len(self._blocks[-1]):
+            self._blocks.append(mmap.mmap(-1, max(self._block_bytes, len(record))))
+            self._filled.append(0)
+        start = self._filled[-1]
+        self._blocks[-1][start:start + len(record)] = record
+        self._filled[-1] = start + len(record)
+        self._count += 1
+
+    def __iter__(self) -> Iterator[_RawRecords]:
+        """Yield each block's records as one entry whose ``write`` appends their bytes."""
+        for block, filled in zip(self._blocks, self._filled):
+            yield _RawRecords(memoryview(block)[:filled])
+
+    def clear(self) -> None:
+        """Drop every record (the summary is written); the blocks are unmapped once no view
+        of them is left."""
+        self._blocks, self._filled, self._count = [], [], 0
+
+
+#: Where mcap 1.6's ``Writer`` keeps its chunk indexes (a private, name-mangled list).
+_WRITER_CHUNK_INDEXES = '_Writer__chunk_indices'
+
+
+def pack_chunk_indexes(writer: Writer) -> PackedChunkIndexes | None:
+    """Have a fresh ``Writer`` keep its chunk indexes packed (:class:`PackedChunkIndexes`).
+
+    Returns the store, or None when this mcap version keeps them some other way: the
+    writer then stays as it is (correct, only larger in memory); a test checks that the
+    mcap version of requirements.txt takes the packed store.
+    """
+    current = getattr(writer, _WRITER_CHUNK_INDEXES, None)
+    if not isinstance(current, list) or current:
+        return None
+    packed = PackedChunkIndexes()
+    setattr(writer, _WRITER_CHUNK_INDEXES, packed)
+    return packed
 
 
 @dataclasses.dataclass
@@ -314,6 +411,8 @@ class BagWriter:
             use_statistics=True,
             use_summary_offsets=True,
         )
+        # One chunk a flush: its index kept as 143 bytes, not ~900 of Python objects.
+        self._chunk_indexes = pack_chunk_indexes(self._writer)
         self._writer.start(profile='ros2', library=LIBRARY)
         self._add_bag_metadata_record()
         self._flush_locked()  # also writes metadata.yaml: a bag of no messages, for now
@@ -336,6 +435,11 @@ class BagWriter:
     def compression(self) -> str:
         """Chunk compression, ``'none'`` or ``'zstd'``."""
         return self._compression
+
+    @property
+    def chunk_indexes(self) -> PackedChunkIndexes | None:
+        """The summary's chunk indexes as kept until :meth:`close` (None: mcap's own list)."""
+        return self._chunk_indexes
 
     @property
     def closed(self) -> bool:
@@ -504,6 +608,8 @@ class BagWriter:
             try:
                 self._add_bag_metadata_record()
                 self._writer.finish()
+                if self._chunk_indexes is not None:
+                    self._chunk_indexes.clear()
                 self._stream.flush()
                 os.fsync(self._stream.fileno())
             finally:
