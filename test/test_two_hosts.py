@@ -135,11 +135,16 @@ def test_lockstep_run_across_lossy_link(net: faults.TwoHosts, tmp_path: Path,
         kwargs = {'prefix': host.prefix, 'env': _env(host, domain_id, tmp_path, profile)}
         if name == 'recorder':
             kwargs['overrides'] = {'output': str(out)}
+        if name == 'plant':
+            # As under ``run``: sample 0 waits until the recorder reads every topic of the
+            # run. Over the lossy link the recorder learnt of the reference's publisher
+            # seconds after the controller's, once after the 1 s lockstep run had ended.
+            kwargs['recorders'] = 1
         rig.node(name, **kwargs)
     with rig:
-        # Recorder and plant first, the loop only once the recorder holds the plant's topics:
-        # the plant then waits for it to match before sample 0 (a recorder that discovered the
-        # plant late over the lossy link could otherwise miss a short run entirely).
+        # Recorder and plant first, the loop only once the recorder holds the plant's topics
+        # (a recorder that discovered the plant late over the lossy link could otherwise miss
+        # a short run entirely); the plant then waits for it to read the loop's topics too.
         rig.start('recorder', 'plant')
         plant_topics = ('/encoder', '/plant/ground_truth', '/clock')
         assert rig.spin_until(lambda: all(f'{SUBSCRIBED_MESSAGE}{t} ' in rig.log('recorder')
