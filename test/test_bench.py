@@ -21,6 +21,7 @@ from friction_control.commands.rigs.bare_loop import run_bare_loop
 from friction_control.interface import (CLOCK_TOPIC, COMMAND_TOPIC, CONTROLLER_STATE_TOPIC,
                                         ENCODER_TOPIC, GROUND_TRUTH_TOPIC, REFERENCE_TOPIC)
 from friction_control.commands.rigs.pingpong import run_processes, run_ring
+from friction_control.nodes.process import WATCHDOG_MARKER
 from friction_control.nodes.plant_node import DONE_MESSAGE, STEPPING_MESSAGE
 from friction_control.nodes.timing import loop_placement
 
@@ -118,7 +119,12 @@ def test_a_lockstep_round_records_every_sample_both_ways(tmp_path: Path,
                      ('pinned', tmp_path / 'pinned' / 'lockstep.mcap')):
         run = r[key]
         assert run['samples'] == samples, key
-        assert all(c == 0 for c in run['exit_codes'].values()), (key, run['exit_codes'])
+        for name, code in run['exit_codes'].items():
+            # 0, or the known teardown hang in rcl's node destruction after the run, ended by
+            # the shutdown watchdog with 1 and its stacks in the log (docs/limitations.md)
+            log_text = (bag.parent / f'{name}.log').read_text(errors='replace')
+            assert code == 0 or (code == 1 and WATCHDOG_MARKER in log_text
+                                 and 'destroy_node' in log_text), (key, run['exit_codes'])
         stamps = recorded_stamps(bag)
         for topic in (ENCODER_TOPIC, CLOCK_TOPIC, GROUND_TRUTH_TOPIC, REFERENCE_TOPIC,
                       COMMAND_TOPIC, CONTROLLER_STATE_TOPIC):
