@@ -188,6 +188,14 @@ def log_line_time(log: str, message: str) -> float:
     return float(match.group(1))
 
 
+def teardown_hang(code: int, log: str) -> bool:
+    """Whether a node's exit ``code`` and ``log`` are the known teardown hang: rcl's node
+    destruction hung after the run and the shutdown watchdog ended it with 1, its stacks in
+    the log (docs/limitations.md). Tests of other behaviour take it; the SIGINT test does not."""
+    from friction_control.nodes.process import WATCHDOG_MARKER
+    return code == 1 and WATCHDOG_MARKER in log and 'destroy_node' in log
+
+
 # -- hypothesis strategies shared by the plant's property tests --------------------------------
 @st.composite
 def external_forces(draw: st.DrawFn, max_gap: float) -> ExternalForce:

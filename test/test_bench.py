@@ -21,11 +21,10 @@ from friction_control.commands.rigs.bare_loop import run_bare_loop
 from friction_control.interface import (CLOCK_TOPIC, COMMAND_TOPIC, CONTROLLER_STATE_TOPIC,
                                         ENCODER_TOPIC, GROUND_TRUTH_TOPIC, REFERENCE_TOPIC)
 from friction_control.commands.rigs.pingpong import run_processes, run_ring
-from friction_control.nodes.process import WATCHDOG_MARKER
 from friction_control.nodes.plant_node import DONE_MESSAGE, STEPPING_MESSAGE
 from friction_control.nodes.timing import loop_placement
 
-from conftest import log_line_time, scenario_path
+from conftest import log_line_time, scenario_path, teardown_hang
 
 
 def test_pingpong_pinned_completes_and_reports_its_cpu(domain_id: int) -> None:
@@ -123,8 +122,7 @@ def test_a_lockstep_round_records_every_sample_both_ways(tmp_path: Path,
             # 0, or the known teardown hang in rcl's node destruction after the run, ended by
             # the shutdown watchdog with 1 and its stacks in the log (docs/limitations.md)
             log_text = (bag.parent / f'{name}.log').read_text(errors='replace')
-            assert code == 0 or (code == 1 and WATCHDOG_MARKER in log_text
-                                 and 'destroy_node' in log_text), (key, run['exit_codes'])
+            assert code == 0 or teardown_hang(code, log_text), (key, run['exit_codes'])
         stamps = recorded_stamps(bag)
         for topic in (ENCODER_TOPIC, CLOCK_TOPIC, GROUND_TRUTH_TOPIC, REFERENCE_TOPIC,
                       COMMAND_TOPIC, CONTROLLER_STATE_TOPIC):

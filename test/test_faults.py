@@ -36,11 +36,12 @@ from friction_control.commands.rigs.pipeline import Rig, log_lines, named, recor
 from friction_control.interface import COMMAND_TOPIC, DIAGNOSTICS_TOPIC, ENCODER_TOPIC
 from friction_control.nodes.configured_node import DIAGNOSTICS_PERIOD_S
 from friction_control.nodes.messages import command_msg, ns_to_stamp, stamp_to_ns
-from friction_control.nodes.process import WATCHDOG_MARKER
 from friction_control.nodes.qos import QOS
 from friction_control.recording.reader import TOPICS, read_messages
 from friction_control.sim.scenario import Scenario
 from friction_control.testing.faults import Mangler, bad_commands, bad_encoder_samples
+
+from conftest import teardown_hang
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / 'config' / 'paper_fig3_full_state.yaml'
@@ -79,8 +80,7 @@ def _clean(codes: dict[str, int], rig: Rig | None = None) -> bool:
     for name, code in codes.items():
         if code == 0:
             continue
-        if (code == 1 and rig is not None and WATCHDOG_MARKER in rig.log(name)
-                and 'destroy_node' in rig.log(name)):
+        if rig is not None and teardown_hang(code, rig.log(name)):
             continue
         return False
     return True

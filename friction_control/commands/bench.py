@@ -209,12 +209,19 @@ def bench_ceiling(*, quick: bool, domain_id: int,
     return out
 
 
+def _done_rates(log: str) -> re.Match[str] | None:
+    """The plant's ``done`` line: samples, steady wall s, samples/s from sample 0, and (None
+    for a run too short to have it) samples/s after the warm-up."""
+    from friction_control.nodes.plant_node import DONE_MESSAGE, RATE_UNIT
+    unit = re.escape(RATE_UNIT)
+    return re.search(re.escape(DONE_MESSAGE) + r'(\d+) samples .* in ([\d.]+) s wall '
+                     r'\(([\d.]+) ' + unit + r'(?:, ([\d.]+) ' + unit + r' after sample \d+)?\)',
+                     log)
+
+
 def plant_rate(log: str) -> tuple[int, float, float]:
     """(samples, steady wall s, samples/s) from the plant's ``done`` line."""
-    from friction_control.nodes.plant_node import DONE_MESSAGE, RATE_UNIT
-    pattern = (re.escape(DONE_MESSAGE) + r'(\d+) samples .* in ([\d.]+) s wall \(([\d.]+) '
-               + re.escape(RATE_UNIT) + r'[,)]')
-    match = re.search(pattern, log)
+    match = _done_rates(log)
     if match is None:
         raise RuntimeError('the plant logged no stepping rate')
     return int(match.group(1)), float(match.group(2)), float(match.group(3))
@@ -224,11 +231,8 @@ def plant_warmed_up_rate(log: str) -> float | None:
     """Samples/s after the plant's first :data:`~friction_control.nodes.plant_node.
     WARMED_UP_AFTER` samples, from its ``done`` line (None for a run too short to have it):
     what the ping-pong and the bare loop measure, after their warm-up."""
-    from friction_control.nodes.plant_node import DONE_MESSAGE, RATE_UNIT
-    pattern = (re.escape(DONE_MESSAGE) + r'.* wall \([\d.]+ ' + re.escape(RATE_UNIT)
-               + r', ([\d.]+) ' + re.escape(RATE_UNIT) + r' after sample \d+\)')
-    match = re.search(pattern, log)
-    return None if match is None else float(match.group(1))
+    match = _done_rates(log)
+    return None if match is None or match.group(4) is None else float(match.group(4))
 
 
 def plant_wakeups(log: str) -> dict[str, float]:
@@ -509,10 +513,11 @@ def setup_overrides(overrides: dict[str, dict[str, Any]], scenario_path: str
     """A setup's node parameters, with :data:`SPIN_OF_PERIOD` made ``wakeup_spin_s`` at the
     scenario's sample period."""
     out = {node: dict(values) for node, values in overrides.items()}
-    for values in out.values():
-        if SPIN_OF_PERIOD in values:
-            from friction_control.sim.scenario import Scenario
-            period = Scenario.from_file(scenario_path).sample_period
+    spinning = [values for values in out.values() if SPIN_OF_PERIOD in values]
+    if spinning:
+        from friction_control.sim.scenario import Scenario
+        period = Scenario.from_file(scenario_path).sample_period
+        for values in spinning:
             values['wakeup_spin_s'] = values.pop(SPIN_OF_PERIOD) * period
     return out
 
@@ -780,8 +785,9 @@ def applied_short(lines: list[str]) -> str:
     parts = [f'{m.group(2) or m.group(3) or "thread"} FIFO {m.group(1)}'
              for m in FIFO_APPLIED.finditer(text)]
     parts += [f'mlock {m.group(1)} MB' for m in re.finditer(r'VmLck (\d+) MB', text)]
+    from friction_control.nodes.plant_node import SPIN_APPLIED
     parts += [f'spin {m.group(1)} ms'
-              for m in re.finditer(r'polls the clock from ([\d.e-]+) ms', text)]
+              for m in re.finditer(re.escape(SPIN_APPLIED) + r'([\d.e-]+) ms', text)]
     return ', '.join(parts)
 
 

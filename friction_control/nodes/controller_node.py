@@ -49,7 +49,7 @@ from friction_control.interface import (COMMAND_TOPIC, CONTROLLER_STATE_NAMES,
                                         GROUND_TRUTH_TOPIC, REFERENCE_TOPIC)
 from friction_control.nodes.configured_node import SOURCE_GONE_S, ManagedNode, grown_counts
 from friction_control.nodes.messages import (command_array_msg, command_cdr, command_layout,
-                                             command_msg, named_values_cdr, parse_encoder,
+                                             named_values_cdr, parse_encoder,
                                              parse_named_values, parse_reference)
 from friction_control.nodes.node_parameters import ConfigurationError, build_or_raise
 from friction_control.nodes.process import main_for
@@ -397,9 +397,7 @@ class ControllerNode(ManagedNode):
             self.get_logger().error(f'non-finite command {tau2} at {stamp / 1e9:.3f} s not '
                                     f'sent', throttle_duration_sec=1.0)
             return
-        self._command_pub.publish(command_array_msg(tau2, *self._command_layout)
-                                  if self._command_array else
-                                  command_cdr(self._command_cdr, stamp, tau2))
+        self._command_pub.publish(self._command_message(stamp, tau2))
         self._state_pub.publish(named_values_cdr(
             self._state_cdr, stamp, (psi_hat, error, tau2, velocity, accel, ref.y)))
         self.answered += 1
@@ -407,13 +405,18 @@ class ControllerNode(ManagedNode):
                 and stamp >= self.plant_start_ns + self.end_offset_ns):
             self.answered_last = True
 
+    def _command_message(self, stamp: int, tau2: float) -> Float64MultiArray | bytes:
+        """``/force_command`` answering the sample at ``stamp``, in the configured interface:
+        a ros2_control Float64MultiArray, or the stamped JointState as CDR bytes."""
+        if self._command_array:
+            return command_array_msg(tau2, *self._command_layout)
+        return command_cdr(self._command_cdr, stamp, tau2)
+
     # -- the lifecycle ---------------------------------------------------------------------
     def _on_deactivate(self) -> None:
         """One zero command, answering the newest sample, so that the plant does not keep
         the last force until its command timeout; then silence (buffered samples dropped)."""
-        self._command_pub.publish(command_array_msg(0.0, *self._command_layout)
-                                  if self._command_array else
-                                  command_msg(self._newest_ns or 0, 0.0, self.joint))
+        self._command_pub.publish(self._command_message(self._newest_ns or 0, 0.0))
         self.unanswered += len(self._samples)
         self._samples.clear()
         self.get_logger().info(f'deactivating: zero command sent on '
