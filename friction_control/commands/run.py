@@ -250,6 +250,24 @@ SOURCE_TOPICS = (ENCODER_TOPIC, GROUND_TRUTH_TOPIC, CLOCK_TOPIC, REFERENCE_TOPIC
 FOREIGN_SETTLE_S = 1.0
 """How long ``run``'s collector listens before it starts the nodes, to hear whoever already
 publishes the run's topics on the domain (s): SPDP's first announcements come within it."""
+FOREIGN_ENDPOINTS_S = 5.0
+"""Longest further wait when other nodes are already on the domain, for their publishers to
+show (s): the graph learns a participant's node before its endpoints, and under load a
+running pipeline's publishers came after the first second (its second ``run`` then started
+beside it)."""
+
+
+def foreign_nodes(collector: Any) -> list[str]:
+    """The nodes on the domain other than ``collector`` and hidden ones (``_``-prefixed, as the
+    ros2 daemon's)."""
+    own = collector.get_name()
+    return [name for name, _ in collector.get_node_names_and_namespaces()
+            if name != own and not name.startswith('_')]
+
+
+def publishes_run_topics(collector: Any) -> bool:
+    """Whether anybody publishes one of the run's topics (:data:`SOURCE_TOPICS`)."""
+    return any(collector.get_publishers_info_by_topic(t) for t in SOURCE_TOPICS)
 
 
 def run_overrides(name: str, mode: str, duration: float, *, recorders: int = 0,
@@ -703,6 +721,10 @@ def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: fl
         # Nobody else may publish the run's topics: another pipeline on this domain (the
         # same exported ROS_DOMAIN_ID) would mix its samples and commands with this one's.
         spin_for(FOREIGN_SETTLE_S)
+        settled = time.monotonic() + FOREIGN_ENDPOINTS_S
+        while (foreign_nodes(collector) and not publishes_run_topics(collector)
+               and time.monotonic() < settled):
+            spin_for(BOOKKEEPING_PERIOD_S)
         check_sources(collector, domain_id, 0)
         # The plant starts stepping as soon as it sees its peers: start it only once this
         # collector hears the others, so that nothing they publish is missed.
