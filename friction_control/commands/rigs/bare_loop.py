@@ -23,13 +23,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from typing import Any, Callable, Sequence
 
-from friction_control.commands.rigs.pingpong import (RingResult, measuring_node, probe, ros_env,
-                                                     run_member, run_processes)
+from friction_control.commands.rigs.pingpong import (RingResult, measuring_node, probe,
+                                                     process_cpu_s, ros_env, run_member,
+                                                     run_processes)
 
 ROLES = ('plant', 'controller', 'reference', 'recorder')
 PERIOD_NS = 10_000_000
@@ -38,11 +38,6 @@ DRAIN_S = 0.3
 """How long the recorder goes on taking messages after the stop marker."""
 STOP_SEC = 2**31 - 1
 """``/clock`` seconds of the stop marker the plant sends after the last sample."""
-
-
-def _cpu_s() -> float:
-    t = os.times()
-    return t.user + t.system
 
 
 def member(role: str, count: int, warmup: int, timeout_s: float,
@@ -71,9 +66,9 @@ def member(role: str, count: int, warmup: int, timeout_s: float,
     def window(k: int) -> None:
         """CPU time of this process from sample ``warmup`` to sample ``last``."""
         if k == warmup and state['cpu_start'] is None:
-            state['cpu_start'] = _cpu_s()
+            state['cpu_start'] = process_cpu_s()
         elif k == last and state['cpu_start'] is not None and state['cpu_s'] is None:
-            state['cpu_s'] = _cpu_s() - state['cpu_start']
+            state['cpu_s'] = process_cpu_s() - state['cpu_start']
 
     def matched(wanted: Sequence[tuple[Any, int]]) -> bool:
         """Whether every (publisher, readers) has its readers (checked until it has): the

@@ -118,9 +118,9 @@ def member(index: int, hops: int, count: int, warmup: int, executor_kind: str,
     def cpu_window(seq: int) -> None:
         """CPU time (user + system) of this process from round trip ``warmup`` to the last."""
         if seq == warmup and state['cpu_start'] is None:
-            state['cpu_start'] = _cpu_s()
+            state['cpu_start'] = process_cpu_s()
         elif seq == warmup + count and state['cpu_start'] is not None:
-            state['cpu_s'] = _cpu_s() - state['cpu_start']
+            state['cpu_s'] = process_cpu_s() - state['cpu_start']
 
     def stamp(msg: JointState, seq: int) -> None:
         msg.header.stamp.sec = seq // 1_000_000
@@ -202,9 +202,10 @@ def member(index: int, hops: int, count: int, warmup: int, executor_kind: str,
     return run_member(node, executor, measure)
 
 
-def _cpu_s() -> float:
-    t = os.times()
-    return t.user + t.system
+def process_cpu_s() -> float:
+    """CPU seconds of this process, all threads (CLOCK_PROCESS_CPUTIME_ID: nanoseconds, where
+    ``os.times`` counts 10 ms ticks, too coarse for a short window: a role read 0)."""
+    return time.process_time()
 
 
 @dataclass
