@@ -24,6 +24,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from friction_control.interface import COMMAND_TOPIC
+from friction_control.nodes.node_parameters import ConfigurationError
 from friction_control.nodes.controller_node import ControllerNode
 from test_nodes import WAIT_S, Feeder, spin_until
 
@@ -182,6 +183,21 @@ def test_autostart_configures_and_activates_at_start(ros_context: Any) -> None:
         assert spin_until(executor, lambda: len(feeder.commands) == 1)
     finally:
         close(executor, controller, feeder, manager)
+
+
+def test_autostart_that_cannot_activate_ends_the_node(ros_context: Any, capfd: Any) -> None:
+    """Unmanaged (autostart), a node whose activate fails must not stay up inactive,
+    answering nothing: the constructor raises, as for a refused configure, and the node is
+    destroyed."""
+    class NoActuator(ControllerNode):
+        def _on_activate(self) -> None:
+            raise RuntimeError('the actuator did not answer')
+
+    with pytest.raises(ConfigurationError, match='activate failed'):
+        NoActuator(context=ros_context, parameter_overrides=[Parameter('law', value='pd')])
+    err = capfd.readouterr().err
+    assert 'activate failed: Traceback' in err
+    assert 'RuntimeError: the actuator did not answer' in err
 
 
 # -- the real ros2 lifecycle --------------------------------------------------------------------

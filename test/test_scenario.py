@@ -21,6 +21,7 @@ PAPER = CONFIG / 'paper_fig3_full_state.yaml'
 MAX_SIMULATED_S = 60.0  # long files (Fig. 2 runs 1500 s) are checked over their first minute
 SHIPPED = {
     'paper_fig2_open_loop.yaml', 'paper_fig3_full_state.yaml', 'paper_fig3_position_only.yaml',
+    'paper_fig3_realtime.yaml',
     'ideal_control.yaml', 'uncompensated_pd.yaml', 'noisy_quantized_encoder.yaml',
     'stribeck_viscous.yaml', 'random_load.yaml', 'ros2_control_stage.yaml',
     'studies/estimators_delta_noise.yaml'}

@@ -1,6 +1,7 @@
 """Loop timing statistics (rttest's figures) and the timer-slack helper, without ROS."""
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -305,6 +306,77 @@ def test_lock_memory_refused_to_an_unprivileged_process_says_why(
     assert all(w in error for w in words) and 'lacks CAP_IPC_LOCK' in error, error
     assert 'memlock in /etc/security/limits.conf' in error
     assert got['locked_kb'] == 0
+
+
+HALF_SETUP_CHILD = """
+import json
+import friction_control.nodes.timing as timing
+
+def refused(priority):
+    raise ValueError(f'realtime_priority {priority}: refused for the test')
+
+timing.set_realtime_priority = refused
+try:
+    timing.realtime_setup(10, True)
+    error = None
+except ValueError as exc:
+    error = str(exc)
+print(json.dumps({'error': error, 'locked_kb': timing.memory_locked_kb()}))
+"""
+
+
+def test_a_refused_priority_after_the_lock_leaves_memory_unlocked() -> None:
+    """realtime_setup is all or nothing: the lock comes first, and when the priority is then
+    refused the lock is undone before the error goes on (a managed node stays unconfigured,
+    and must not stay locked)."""
+    require_root('mlockall of a whole process')
+    got = run_child(HALF_SETUP_CHILD)
+    assert got['error'] == 'realtime_priority 10: refused for the test'
+    assert got['locked_kb'] == 0
+
+
+CLEANUP_CHILD = """
+import json, os
+import rclpy
+from rclpy.parameter import Parameter
+from friction_control.nodes.controller_node import ControllerNode
+from friction_control.nodes.timing import memory_locked_kb, thread_scheduling
+
+rclpy.init(domain_id=int(os.environ['ROS_DOMAIN_ID']))
+node = ControllerNode(parameter_overrides=[
+    Parameter('law', value='pd'), Parameter('realtime_priority', value=10),
+    Parameter('lock_memory', value=True)])
+out = {'active': str(thread_scheduling()), 'active_locked_kb': memory_locked_kb()}
+node.trigger_deactivate()
+node.trigger_cleanup()
+out.update({'cleaned': str(thread_scheduling()), 'cleaned_locked_kb': memory_locked_kb()})
+node.trigger_configure()
+node.trigger_activate()
+out.update({'again': str(thread_scheduling()), 'again_locked_kb': memory_locked_kb()})
+node.destroy_node()
+rclpy.shutdown()
+print(json.dumps(out))
+"""
+
+
+def test_cleanup_gives_back_the_controllers_realtime_setup(domain_id: int) -> None:
+    """``cleanup`` of the managed controller restores normal scheduling of its executor
+    thread and unlocks memory; ``configure`` sets both up again."""
+    require_root('SCHED_FIFO and mlockall')
+    import os
+    env = {**os.environ, 'ROS_DOMAIN_ID': str(domain_id)}
+    proc = subprocess.run([sys.executable, '-c', CLEANUP_CHILD], cwd=REPO, env=env,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    got = json.loads(proc.stdout.splitlines()[-1])
+    assert got['active'].startswith('SCHED_FIFO priority 10'), got
+    assert got['active_locked_kb'] > 0
+    assert got['cleaned'].startswith('SCHED_OTHER'), got
+    assert got['cleaned_locked_kb'] == 0
+    assert got['again'].startswith('SCHED_FIFO priority 10'), got
+    assert got['again_locked_kb'] > 0
+    assert 'real-time setup undone: thread' in proc.stderr
+    assert 'memory unlocked (munlockall)' in proc.stderr
 
 
 def test_priorities_outside_the_range_are_refused_before_asking_the_os() -> None:

@@ -320,7 +320,10 @@ class ManagedNode(LifecycleNodeMixin, ConfiguredNode):
             if isinstance(failure, ConfigurationError) or failure is None:
                 raise ConfigurationError(self.refusal or 'configure failed')
             raise failure
-        self.trigger_activate()
+        if self.trigger_activate() != TransitionCallbackReturn.SUCCESS:
+            # The hook's traceback is logged; unmanaged, a node that cannot work must end.
+            self.destroy_node()
+            raise ConfigurationError('activate failed (the error above says why)')
 
     @property
     def configured(self) -> bool:

@@ -76,6 +76,8 @@ class ControllerNode(ManagedNode):
     default_name = 'controller'
     controller: Any = None
     """The core's controller (None: ``law: none``, or not configured)."""
+    _realtime: Any = None
+    """What the real-time setup changed (a ``RealtimeSetup``; None: not configured)."""
 
     def _configure(self) -> None:
         values = self.params.values
@@ -149,10 +151,11 @@ class ControllerNode(ManagedNode):
         # builds the node and spins it on the main thread); threads started later, the
         # executor's own among them, keep normal priority (SCHED_RESET_ON_FORK).
         from friction_control.nodes.timing import SETUP_MESSAGE, realtime_setup
-        applied = build_or_raise(lambda: realtime_setup(values['realtime_priority'],
-                                                        values['lock_memory']))
-        if applied:
-            self.get_logger().info(f'{SETUP_MESSAGE}{applied} (the executor thread)')
+        setup = build_or_raise(lambda: realtime_setup(values['realtime_priority'],
+                                                      values['lock_memory']))
+        self._realtime = setup
+        if setup.text:
+            self.get_logger().info(f'{SETUP_MESSAGE}{setup.text} (the executor thread)')
 
     def _build(self, values: dict[str, Any]) -> Any:
         scenario = self.params.scenario()
@@ -423,7 +426,15 @@ class ControllerNode(ManagedNode):
                                f'{self._command_pub.topic_name}')
 
     def _on_cleanup(self) -> None:
+        """Drop the estimator and give back the real-time setup (on the executor thread, the
+        one it was made on), so that a configure with other parameters starts from normal
+        scheduling and unlocked memory."""
         self.controller = None
+        from friction_control.nodes.timing import undo_realtime_setup
+        undone = undo_realtime_setup(self._realtime) if self._realtime is not None else ''
+        self._realtime = None
+        if undone:
+            self.get_logger().info(f'real-time setup undone: {undone}')
 
     # -- the end ---------------------------------------------------------------------------
     def _run_over(self) -> str | None:

@@ -245,7 +245,7 @@ class PlantNode(ConfiguredNode):
         """
         values = self.params.values
         priority, lock = values['realtime_priority'], values['lock_memory']
-        parts = [build_or_raise(lambda: realtime_setup(0, lock))]
+        parts = [build_or_raise(lambda: realtime_setup(0, lock)).text]
         if not self.lockstep:
             self._sampler = threading.Thread(target=self._sampler_main, name=SAMPLER_THREAD,
                                              daemon=True)
@@ -262,7 +262,7 @@ class PlantNode(ConfiguredNode):
                 parts.append(f'{SPIN_APPLIED}{self._spin_ns / 1e6:g} ms before each sample')
         if priority:
             executor = priority if self.lockstep else max(1, priority - 1)
-            parts.append(build_or_raise(lambda: realtime_setup(executor, False))
+            parts.append(build_or_raise(lambda: realtime_setup(executor, False)).text
                          + (' (the executor thread, which runs the lockstep loop)'
                             if self.lockstep else ' (the executor thread)')
                          + '; DDS threads keep normal priority')

@@ -24,7 +24,7 @@ import resource
 import sys
 import threading
 from dataclasses import dataclass
-from typing import Iterable
+from typing import Iterable, NamedTuple
 
 PR_SET_TIMERSLACK = 29
 """``prctl`` option (linux/prctl.h): the calling thread's timer slack in ns."""
@@ -210,6 +210,8 @@ MCL_CURRENT, MCL_FUTURE = 1, 2
 """sys/mman.h: ``mlockall`` flags, every page mapped now, and every page mapped later."""
 M_TRIM_THRESHOLD, M_MMAP_MAX = -1, -4
 """malloc.h: ``mallopt`` options, glibc's heap trimming and its use of mmap for large blocks."""
+DEFAULT_TRIM_THRESHOLD, DEFAULT_MMAP_MAX = 128 * 1024, 65536
+"""glibc's defaults of those two (malloc/malloc.c), which :func:`unlock_memory` gives back."""
 PREFAULT_HEAP_BYTES = 8 * 1024 * 1024
 """Heap :func:`lock_memory` allocates, touches and frees once memory is locked: it then stays
 in glibc's heap, resident, for later allocations (rttest pre-faults the same way)."""
@@ -226,6 +228,7 @@ def _libc() -> ctypes.CDLL:
     libc.free.restype, libc.free.argtypes = None, [ctypes.c_void_p]
     libc.mallopt.restype, libc.mallopt.argtypes = ctypes.c_int, [ctypes.c_int, ctypes.c_int]
     libc.mlockall.restype, libc.mlockall.argtypes = ctypes.c_int, [ctypes.c_int]
+    libc.munlockall.restype, libc.munlockall.argtypes = ctypes.c_int, []
     return libc
 
 
@@ -489,17 +492,60 @@ def lock_memory(prefault_bytes: int = PREFAULT_HEAP_BYTES) -> MemoryLock:
     return MemoryLock(memory_locked_kb(), prefault_bytes, soft if binds else None)
 
 
-def realtime_setup(priority: int, lock: bool) -> str:
+def unlock_memory() -> None:
+    """Undo :func:`lock_memory`: ``munlockall``, and glibc's heap trimming and mmap of large
+    blocks back at their defaults (a cleaned-up node keeps no resident pages it no longer
+    needs)."""
+    libc = _libc()
+    libc.munlockall()
+    libc.mallopt(M_TRIM_THRESHOLD, DEFAULT_TRIM_THRESHOLD)
+    libc.mallopt(M_MMAP_MAX, DEFAULT_MMAP_MAX)
+
+
+class RealtimeSetup(NamedTuple):
+    """What :func:`realtime_setup` did to the calling thread and the process, so that
+    :func:`undo_realtime_setup` can give both back."""
+
+    text: str
+    """What now holds, for one log line ('' when nothing was asked)."""
+    scheduling: Scheduling | None
+    """The thread's scheduling before (None: left alone)."""
+    locked: bool
+    """Whether memory was locked."""
+
+
+def realtime_setup(priority: int, lock: bool) -> RealtimeSetup:
     """The real-time setup of a node's loop thread, called on that thread: with ``lock``,
     :func:`lock_memory`; with ``priority`` > 0, :func:`set_realtime_priority` for the calling
-    thread. What now holds, for one log line ('' when neither was asked).
+    thread. All or nothing: when the priority is refused after the lock, the lock is undone
+    before the error goes on.
 
     :raises ValueError: if the OS refuses either (the message names the cause).
     """
     parts = []
+    scheduling = None
     if lock:
         parts.append(str(lock_memory()))
     if priority:
-        set_realtime_priority(priority)
+        try:
+            scheduling = set_realtime_priority(priority)
+        except ValueError:
+            if lock:
+                unlock_memory()
+            raise
         parts.append(f'{thread_scheduling()} for thread {threading.get_native_id()}')
+    return RealtimeSetup('; '.join(parts), scheduling, lock)
+
+
+def undo_realtime_setup(setup: RealtimeSetup) -> str:
+    """Give back what ``setup`` changed: the calling thread's scheduling (call it on the
+    thread :func:`realtime_setup` ran on) and the memory lock. What was undone, for a log
+    line ('' when nothing)."""
+    parts = []
+    if setup.scheduling is not None:
+        restore_scheduling(setup.scheduling)
+        parts.append(f'thread {threading.get_native_id()} back to {thread_scheduling()}')
+    if setup.locked:
+        unlock_memory()
+        parts.append('memory unlocked (munlockall)')
     return '; '.join(parts)
