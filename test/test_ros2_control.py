@@ -191,6 +191,42 @@ def test_a_recording_with_unstamped_commands_takes_tau2_from_the_controller_stat
     assert list(recording.columns['tau2']) == forces
     assert list(recording.columns['x_meas']) == pytest.approx([0.0, 0.1, 0.2])
     assert any('unstamped' in note for note in recording.notes), recording.notes
+    # Nothing names the stage: the first joint, and the notes say it was a guess.
+    assert any("taken from 'axis_x', the first one" in note for note in recording.notes)
+    other = join(messages, nominal_period_s=0.01, joint='axis_y')
+    assert list(other.columns['x_meas']) == [0.0, 0.0, 0.0]  # axis_y's position
+    assert not any('the first one' in note for note in other.notes)
+
+
+def test_a_recording_of_several_joints_reads_the_stage_joint_the_commands_name() -> None:
+    """A ros2_control ``/joint_states`` lists the stage's joint anywhere among others (here
+    second): the reader takes x_meas and v_meas from the joint the stamped commands name, or
+    from the one given; a joint the samples lack is refused by name."""
+    from friction_control.interface import GROUND_TRUTH_NAMES, GROUND_TRUTH_TOPIC
+    from friction_control.nodes.messages import command_msg, named_values_msg
+    from friction_control.recording.reader import RecordingError, _Msg, join
+
+    period = 10 * MS
+    messages: dict[str, list[Any]] = {ENCODER_TOPIC: [], GROUND_TRUTH_TOPIC: [],
+                                      COMMAND_TOPIC: []}
+    for k in range(3):
+        stamp = k * period
+        state = JointState(name=['axis_a', 'axis_x', 'axis_z'],
+                           position=[-1.0, 0.1 * k, 5.0], velocity=[-2.0, 0.5 * k, 6.0])
+        state.header.stamp = ns_to_stamp(stamp)
+        messages[ENCODER_TOPIC].append(_Msg(stamp, stamp, state))
+        messages[GROUND_TRUTH_TOPIC].append(_Msg(stamp, stamp, named_values_msg(
+            stamp, GROUND_TRUTH_NAMES, [0.0] * len(GROUND_TRUTH_NAMES))))
+        messages[COMMAND_TOPIC].append(_Msg(stamp + 1, stamp + 1, command_msg(
+            stamp, 0.25, 'axis_x')))
+    recording = join(messages, nominal_period_s=0.01)
+    assert list(recording.columns['x_meas']) == pytest.approx([0.0, 0.1, 0.2])
+    assert list(recording.columns['v_meas']) == pytest.approx([0.0, 0.5, 1.0])
+    assert list(recording.columns['tau2']) == [0.25] * 3
+    given = join(messages, nominal_period_s=0.01, joint='axis_z')
+    assert list(given.columns['x_meas']) == [5.0] * 3
+    with pytest.raises(RecordingError, match=r"no joint 'axis_q' \(its joints: \['axis_a'"):
+        join(messages, nominal_period_s=0.01, joint='axis_q')
 
 
 REMAPS = ['--ros-args', '-r', '/encoder:=/joint_states',

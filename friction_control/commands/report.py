@@ -40,14 +40,15 @@ def default_out_dir(path: str | Path) -> Path:
 
 def report(path: str | Path, out_dir: str | Path | None = None,
            window_start: float | None = None, kind: str = 'auto',
-           nominal_period_s: float | None = None, dpi: int = FIGURE_DPI) -> dict[str, Any]:
+           nominal_period_s: float | None = None, dpi: int = FIGURE_DPI,
+           joint: str | None = None) -> dict[str, Any]:
     """Read a recording, write ``metrics.json`` and the figures; return the metrics dict.
 
     The top-level metric keys are exactly those of :func:`compute_metrics`, so they compare
     one to one with ``simulate --json``; ``timing``, ``topics``, ``notes`` and ``figures``
     say how the recording was read.
     """
-    recording = read_recording(path, nominal_period_s=nominal_period_s)
+    recording = read_recording(path, nominal_period_s=nominal_period_s, joint=joint)
     out = Path(out_dir) if out_dir is not None else default_out_dir(path)
     metrics: dict[str, Any] = compute_metrics(recording.columns, window_start)
     kind = detect_kind(recording.columns) if kind == 'auto' else kind
@@ -80,12 +81,16 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--period', type=float, default=None, metavar='S',
                         help='nominal sample period for the jitter histogram; default '
                         'fitted to the encoder stamps (to 1 us)')
+    parser.add_argument('--joint', default=None, metavar='NAME',
+                        help="the stage's joint where /encoder carries several (a ros2_control "
+                        '/joint_states); default: the one the stamped commands name')
     parser.add_argument('--json', action='store_true', help='print the metrics as JSON')
 
 
 def execute(args: argparse.Namespace) -> int:
     try:
-        metrics = report(args.recording, args.out, args.window_start, args.kind, args.period)
+        metrics = report(args.recording, args.out, args.window_start, args.kind, args.period,
+                         joint=args.joint)
     except (RecordingError, ValueError) as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2

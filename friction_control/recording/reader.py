@@ -7,7 +7,9 @@ in the file, and joined by header stamp into one row per encoder sample, with th
 
 * ``t`` from the encoder stamps: sim time as recorded when the run had a ``/clock``
   (lockstep), else seconds since the first encoder stamp (realtime);
-* ``x_meas``, ``v_meas`` from ``/encoder`` (``v_meas`` NaN when no velocity is measured);
+* ``x_meas``, ``v_meas`` from ``/encoder`` (``v_meas`` NaN when no velocity is measured),
+  the stage joint's where it carries several (a ros2_control ``/joint_states``: the joint
+  the commands name, or the one given);
 * ``tau2`` from the ``/force_command`` whose stamp is that of sample k (the command answering
   it; unstamped ``Float64MultiArray`` commands: the ``tau2`` of ``/controller/state``, the
   force the controller sent), ``psi_hat`` from ``/controller/state`` with that stamp. A
@@ -287,6 +289,47 @@ def _first(values: Sequence[float]) -> float:
     return float(values[0]) if len(values) else math.nan
 
 
+def _joint_value(names: Sequence[str], values: Sequence[float], joint: str | None) -> float:
+    """The entry of ``joint`` in a JointState field (NaN where the field or the joint is
+    absent); ``joint`` None: the only entry."""
+    if joint is None:
+        return _first(values)
+    for i, name in enumerate(names):
+        if name == joint:
+            return float(values[i]) if i < len(values) else math.nan
+    return math.nan
+
+
+def stage_joint(encoder: Sequence[_Msg], commands: Sequence[_Msg],
+                joint: str | None = None) -> tuple[str | None, str | None]:
+    """The stage's joint in ``/encoder`` and, where it was a guess, a note saying so.
+
+    ``joint`` when given (it must be there); None when every sample carries one joint (the
+    package's own); else the joint the stamped commands name (the controller's
+    ``joint_name``), as a ros2_control stage's ``/joint_states`` carries several; with
+    unstamped commands (which name no joint), the first sample's first joint, noted.
+
+    :raises RecordingError: for a ``joint`` the samples lack.
+    """
+    names: set[str] = set()
+    for item in encoder:
+        names.update(item.msg.name)
+    if joint is not None:
+        if joint not in names:
+            raise RecordingError(f'{ENCODER_TOPIC} has no joint {joint!r} (its joints: '
+                                 f'{sorted(names)})')
+        return joint, None
+    if len(names) <= 1:
+        return None, None
+    named = [n for c in commands if hasattr(c.msg, 'name') for n in c.msg.name]
+    if named and named[0] in names:
+        return named[0], None
+    first = encoder[0].msg.name[0]
+    return first, (f'{ENCODER_TOPIC} carries the joints {sorted(names)} and no stamped '
+                   f'{COMMAND_TOPIC} names the stage: x_meas and v_meas are taken from '
+                   f'{first!r}, the first one (report --joint says which it is)')
+
+
 def _by_stamp(items: list[_Msg]) -> tuple[dict[int, _Msg], int]:
     """Messages keyed by header stamp (first one wins) and how many duplicates were dropped."""
     out: dict[int, _Msg] = {}
@@ -384,8 +427,9 @@ def nominal_period_ns(stamps_ns: np.ndarray) -> int:
 
 
 def join(messages: Mapping[str, list[_Msg]], source: str = '<messages>',
-         nominal_period_s: float | None = None) -> Recording:
-    """Join decoded messages by header stamp into :data:`COLUMNS` (see the module doc)."""
+         nominal_period_s: float | None = None, joint: str | None = None) -> Recording:
+    """Join decoded messages by header stamp into :data:`COLUMNS` (see the module doc);
+    ``x_meas`` and ``v_meas`` are the stage joint's (:func:`stage_joint`)."""
     notes: list[str] = []
     counts = {t: len(v) for t, v in messages.items() if v}
     encoder, dup = _by_stamp(messages.get(ENCODER_TOPIC, []))
@@ -414,8 +458,14 @@ def join(messages: Mapping[str, list[_Msg]], source: str = '<messages>',
         notes.append(f'no {CLOCK_TOPIC}: t is time since the first encoder stamp '
                      f'({stamps_ns[0]} ns)')
     cols: dict[str, np.ndarray] = {'t': t}
-    cols['x_meas'] = np.array([_first(encoder[s].msg.position) for s in stamps])
-    cols['v_meas'] = np.array([_first(encoder[s].msg.velocity) for s in stamps])
+    stage, guessed = stage_joint([encoder[s] for s in stamps],
+                                 messages.get(COMMAND_TOPIC, []), joint)
+    if guessed:
+        notes.append(guessed)
+    cols['x_meas'] = np.array([_joint_value(encoder[s].msg.name, encoder[s].msg.position,
+                                            stage) for s in stamps])
+    cols['v_meas'] = np.array([_joint_value(encoder[s].msg.name, encoder[s].msg.velocity,
+                                            stage) for s in stamps])
     gt = [_named(truth[s].msg, TRUTH_FIELDS.values(), TRUTH_TOPIC) for s in stamps]
     for col, name in TRUTH_FIELDS.items():
         cols[col] = np.array([row[name] for row in gt])
@@ -482,11 +532,14 @@ def join(messages: Mapping[str, list[_Msg]], source: str = '<messages>',
                      recorded=recorded)
 
 
-def read_recording(path: str | Path, nominal_period_s: float | None = None) -> Recording:
-    """Decode and join a recording (``.mcap`` file or bag directory)."""
+def read_recording(path: str | Path, nominal_period_s: float | None = None,
+                   joint: str | None = None) -> Recording:
+    """Decode and join a recording (``.mcap`` file or bag directory); ``joint`` names the
+    stage's joint where ``/encoder`` carries several (default: the one the commands name)."""
     notes: list[str] = []
     messages = read_messages(path, TOPICS, notes)
-    recording = join(messages, source=str(path), nominal_period_s=nominal_period_s)
+    recording = join(messages, source=str(path), nominal_period_s=nominal_period_s,
+                     joint=joint)
     recording.truncated = bool(notes)
     recording.notes[:0] = notes
     return recording
