@@ -247,6 +247,9 @@ BOOKKEEPING_PERIOD_S = 0.02
 SOURCE_TOPICS = (ENCODER_TOPIC, GROUND_TRUTH_TOPIC, CLOCK_TOPIC, REFERENCE_TOPIC, COMMAND_TOPIC,
                  CONTROLLER_STATE_TOPIC)
 """The run's topics, each published by one of its nodes alone."""
+PLANT_TOPICS = (ENCODER_TOPIC, GROUND_TRUTH_TOPIC, CLOCK_TOPIC)
+"""The plant's topics: nobody may publish them until ``run`` starts its plant, the last node
+it starts."""
 FOREIGN_SETTLE_S = 1.0
 """How long ``run``'s collector listens before it starts the nodes, to hear whoever already
 publishes the run's topics on the domain (s): SPDP's first announcements come within it."""
@@ -365,11 +368,13 @@ class MissedStart(RunError):
 _stepping_seen: dict[int, float] = {}
 
 
-def check_sources(collector: Any, domain_id: int, allowed: int) -> None:
-    """RunError if a topic of the run has more than ``allowed`` publishers (0 before the
-    nodes start, then 1): a stranger or another pipeline on the domain, named from the graph."""
+def check_sources(collector: Any, domain_id: int, allowed: int,
+                  topics: Sequence[str] = SOURCE_TOPICS) -> None:
+    """RunError if one of ``topics`` (default every topic of the run) has more than
+    ``allowed`` publishers (0 before the nodes start, then 1): a stranger or another
+    pipeline on the domain, named from the graph."""
     from friction_control.nodes.configured_node import brief_names, publisher_names
-    for topic in SOURCE_TOPICS:
+    for topic in topics:
         infos = collector.get_publishers_info_by_topic(topic)
         if len(infos) > allowed:
             names = publisher_names(infos)
@@ -735,10 +740,15 @@ def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: fl
         while not all(subs[t].get_publisher_count() > 0
                       for t in (COMMAND_TOPIC, CONTROLLER_STATE_TOPIC, REFERENCE_TOPIC)):
             check_alive()
+            # Discovery goes on meanwhile: a running pipeline whose participants this
+            # collector had not heard within the settle (a loaded machine) shows now, by its
+            # plant, before this run's own plant starts.
+            check_sources(collector, domain_id, 0, PLANT_TOPICS)
             if time.monotonic() - begin > first_sample_s:
                 raise RunError(f'controller and reference not discovered within '
                                f'{first_sample_s:g} s; see the logs in {log_dir}')
             executor.spin_once(timeout_sec=0.02)
+        check_sources(collector, domain_id, 0, PLANT_TOPICS)
         start('plant')
         if placement and placement.get('recorder'):
             # This process's collector runs beside the recorder. Pinned only now, as children
