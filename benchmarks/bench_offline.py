@@ -16,9 +16,15 @@ plant core (``StickSlipPlant.advance`` over one sample, replaying the scenario's
 sampled plant the plant node runs (``SampledPlant.advance_to`` and ``sample``) and the whole
 ``simulate`` loop; steps/s of each and the speedup.
 
+With ``--against REV`` it also times ``simulate`` of the package as it was at git revision
+``REV`` (checked out into a temporary worktree, removed afterwards) against this tree's, on the
+same two scenarios, each in a fresh process, interleaved, best of ``--repeat``: how far the
+core has come since then (issue 17 asks for 6x and 3x of the core it was filed against).
+
 Usage (from the package root)::
 
     python benchmarks/bench_offline.py [--scenario FILE] [--duration S] [--repeat N]
+        [--against REV]
 
 Prints short tables, then one JSON object (last line) for scripts.
 """
@@ -28,7 +34,9 @@ import argparse
 import json
 from pathlib import Path
 import platform
+import subprocess
 import sys
+import tempfile
 import time
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -62,6 +70,58 @@ def time_run(scenario: Scenario, duration: float, repeat: int) -> dict[str, floa
             'us_per_step': 1e6 * wall / steps, 'rms_tracking_error_m': rms}
 
 
+TIMED_SIMULATE = r"""
+import json, sys, time
+sys.path.insert(0, sys.argv[1])
+try:
+    from friction_control.sim.scenario import Scenario
+    from friction_control.sim.simulation import simulate
+except ImportError:  # the layout before the layer folders
+    from friction_control.scenario import Scenario
+    from friction_control.simulation import simulate
+scenario = Scenario.from_file(sys.argv[2])
+simulate(scenario, duration=1.0)  # warm-up: imports, caches
+started = time.perf_counter()
+columns = simulate(scenario)
+print(json.dumps({'steps': len(columns['t']), 'wall_s': time.perf_counter() - started,
+                  'x_end': float(columns['x'][-1])}))
+"""
+"""Times one ``simulate`` of a scenario with the package found at ``argv[1]``."""
+
+
+def against_revision(revision: str, repeat: int) -> list[dict[str, object]]:
+    """``simulate`` steps/s of this tree and of the package at ``revision`` on
+    :data:`OFFLINE_METHOD_SCENARIOS`, each run in a fresh process, interleaved, best of
+    ``repeat``; with the ratio now / then and the two final positions (same physics: equal
+    to rounding)."""
+    rows = []
+    with tempfile.TemporaryDirectory(prefix='friction_control_then_') as tmp:
+        then = Path(tmp) / 'tree'
+        subprocess.run(['git', '-C', str(ROOT), 'worktree', 'add', '--detach', '-q', str(then),
+                        revision], check=True)
+        try:
+            for path in OFFLINE_METHOD_SCENARIOS:
+                best = {'then': float('inf'), 'now': float('inf')}
+                ends = {}
+                for _ in range(repeat):
+                    for label, root in (('then', then), ('now', ROOT)):
+                        out = subprocess.run(
+                            [sys.executable, '-c', TIMED_SIMULATE, str(root), str(root / path)],
+                            capture_output=True, text=True, check=True).stdout
+                        got = json.loads(out.splitlines()[-1])
+                        best[label] = min(best[label], got['wall_s'])
+                        ends[label], steps = got['x_end'], got['steps']
+                rows.append({'scenario': path, 'revision': revision, 'steps': steps,
+                             'then_steps_per_s': steps / best['then'],
+                             'now_steps_per_s': steps / best['now'],
+                             'speedup': best['then'] / best['now'],
+                             'x_end_then': ends['then'], 'x_end_now': ends['now']})
+        finally:
+            subprocess.run(['git', '-C', str(ROOT), 'worktree', 'remove', '--force', str(then)],
+                           check=False)
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--scenario', default=str(ROOT / 'config' / 'paper_fig3_full_state.yaml'),
@@ -69,6 +129,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--duration', type=float, default=None,
                         help="base simulated time (s); default the scenario's duration_s")
     parser.add_argument('--repeat', type=int, default=3, help='runs per length, best kept')
+    parser.add_argument('--against', metavar='REV', default=None,
+                        help='also time simulate of the package at git revision REV against '
+                        "this tree's (e.g. a22e8d4, the core issue 17 was filed against)")
     args = parser.parse_args(argv)
     scenario = Scenario.from_file(args.scenario)
     base = scenario.duration if args.duration is None else args.duration
@@ -90,6 +153,8 @@ def main(argv: list[str] | None = None) -> int:
         'realtime_factor_1x': base / one['wall_s'],
         'methods': methods,
     }
+    if args.against:
+        result['against'] = against_revision(args.against, args.repeat)
     print(f'offline simulation, {Path(args.scenario).name}, Delta = {scenario.sample_period} s')
     print(f'{"length":>7} {"sim s":>8} {"steps":>8} {"wall s":>8} {"cpu s":>8} '
           f'{"steps/s":>10} {"steps/cpu s":>12} {"us/step":>8} {"rms err m":>10}')
@@ -111,6 +176,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f'{level:>14} {fig["general_steps_per_s"]:13.0f} '
                   f'{fig["fast_steps_per_s"]:10.0f} {fig["general_us_per_step"]:11.2f} '
                   f'{fig["fast_us_per_step"]:8.2f} {fig["speedup"]:7.2f}x')
+    for row in result.get('against', []):
+        print(f'\nsimulate at {row["revision"]} against now, {Path(row["scenario"]).name}: '
+              f'{row["then_steps_per_s"]:.0f} -> {row["now_steps_per_s"]:.0f} steps/s, '
+              f'{row["speedup"]:.2f}x (x at the end {row["x_end_then"]:.9f} then, '
+              f'{row["x_end_now"]:.9f} now)')
     print(json.dumps(result))
     return 0
 
