@@ -702,7 +702,6 @@ LONG_LOSS = range(121, 146)
 EXACT_N = 1e-9
 """Bound on |psi_hat - psi_mean| where the estimate is the force balance of two fresh samples:
 exact but for the Hermite mean of x and rounding (6e-11 N offline on this scenario)."""
-CONTROLLER_STATUS = 'controller: friction compensation'
 
 
 def test_a_gap_in_the_samples_re_initialises_the_estimator(ros_context: Any) -> None:
@@ -721,13 +720,20 @@ def test_a_gap_in_the_samples_re_initialises_the_estimator(ros_context: Any) -> 
 
     path = scenario_path(FIG3)
     scenario = Scenario.from_file(path)
-    controller = ControllerNode(context=ros_context, parameter_overrides=scenario_overrides(
-        path, 'controller', {'timing_mode': 'realtime', 'reference_timeout_s': 0.0}))
+    # A name of its own: rcl keeps one /rosout publisher per logger name for the whole
+    # process, and the finalisation of any other node of that name (an earlier test's
+    # 'controller', collected late) unregisters it, after which this node's lines never
+    # reach /rosout (seen twice in full runs: the 'g1 set to' line below never came).
+    name = 'gap_controller'
+    controller = ControllerNode(context=ros_context, node_name=name,
+                                parameter_overrides=scenario_overrides(
+                                    path, 'controller',
+                                    {'timing_mode': 'realtime', 'reference_timeout_s': 0.0}))
     feeder = Feeder(ros_context)
     probe = DiagnosticsProbe(ros_context)
     logged: list[tuple[int, str]] = []  # the controller's /rosout lines, in order
     rosout = feeder.create_subscription(
-        Log, '/rosout', lambda m: logged.append((m.level, m.msg)) if m.name == 'controller'
+        Log, '/rosout', lambda m: logged.append((m.level, m.msg)) if m.name == name
         else None, QOS)
     executor = SingleThreadedExecutor(context=ros_context)
     for node in (controller, feeder, probe):
@@ -770,7 +776,7 @@ def test_a_gap_in_the_samples_re_initialises_the_estimator(ros_context: Any) -> 
         # Said so: a warning, and the next report counts the reset.
 
         def reported() -> list[DiagnosticStatus]:
-            return [s for s in probe.of(CONTROLLER_STATUS)
+            return [s for s in probe.of(f'{name}: friction compensation')
                     if diagnostic_values(s)['estimator_resets'] != '0']
 
         assert spin_until(executor, reported), probe.statuses
