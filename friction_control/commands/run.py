@@ -737,18 +737,19 @@ def run_nodes(scenario: Scenario, scenario_path: str, *, mode: str, duration: fl
         for name in names[:-1]:
             start(name)
         subs = collector.subscriptions_by_topic
-        while not all(subs[t].get_publisher_count() > 0
-                      for t in (COMMAND_TOPIC, CONTROLLER_STATE_TOPIC, REFERENCE_TOPIC)):
-            check_alive()
+        while True:
             # Discovery goes on meanwhile: a running pipeline whose participants this
             # collector had not heard within the settle (a loaded machine) shows now, by its
             # plant, before this run's own plant starts.
             check_sources(collector, domain_id, 0, PLANT_TOPICS)
+            if all(subs[t].get_publisher_count() > 0
+                   for t in (COMMAND_TOPIC, CONTROLLER_STATE_TOPIC, REFERENCE_TOPIC)):
+                break
+            check_alive()
             if time.monotonic() - begin > first_sample_s:
                 raise RunError(f'controller and reference not discovered within '
                                f'{first_sample_s:g} s; see the logs in {log_dir}')
             executor.spin_once(timeout_sec=0.02)
-        check_sources(collector, domain_id, 0, PLANT_TOPICS)
         start('plant')
         if placement and placement.get('recorder'):
             # This process's collector runs beside the recorder. Pinned only now, as children

@@ -274,10 +274,11 @@ def _stamp_ns(msg: Any) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
-def _named(msg: Any, names: Iterable[str], topic: str) -> dict[str, float]:
-    """Values of a JointState's ``position`` by joint name (NaN for absent names)."""
+def _named(msg: Any, names: Iterable[str], topic: str,
+           field: str = 'position') -> dict[str, float]:
+    """Values of a JointState's ``field`` by joint name (NaN for absent names)."""
     index = {n: i for i, n in enumerate(msg.name)}
-    values = list(msg.position)
+    values = list(getattr(msg, field))
     out = {}
     for name in names:
         i = index.get(name)
@@ -289,15 +290,12 @@ def _first(values: Sequence[float]) -> float:
     return float(values[0]) if len(values) else math.nan
 
 
-def _joint_value(names: Sequence[str], values: Sequence[float], joint: str | None) -> float:
-    """The entry of ``joint`` in a JointState field (NaN where the field or the joint is
-    absent); ``joint`` None: the only entry."""
+def _joint_value(msg: Any, field: str, joint: str | None) -> float:
+    """``joint``'s entry of a JointState's ``field`` (NaN where absent); ``joint`` None: the
+    only entry."""
     if joint is None:
-        return _first(values)
-    for i, name in enumerate(names):
-        if name == joint:
-            return float(values[i]) if i < len(values) else math.nan
-    return math.nan
+        return _first(getattr(msg, field))
+    return _named(msg, [joint], ENCODER_TOPIC, field)[joint]
 
 
 def stage_joint(encoder: Sequence[_Msg], commands: Sequence[_Msg],
@@ -462,10 +460,8 @@ def join(messages: Mapping[str, list[_Msg]], source: str = '<messages>',
                                  messages.get(COMMAND_TOPIC, []), joint)
     if guessed:
         notes.append(guessed)
-    cols['x_meas'] = np.array([_joint_value(encoder[s].msg.name, encoder[s].msg.position,
-                                            stage) for s in stamps])
-    cols['v_meas'] = np.array([_joint_value(encoder[s].msg.name, encoder[s].msg.velocity,
-                                            stage) for s in stamps])
+    cols['x_meas'] = np.array([_joint_value(encoder[s].msg, 'position', stage) for s in stamps])
+    cols['v_meas'] = np.array([_joint_value(encoder[s].msg, 'velocity', stage) for s in stamps])
     gt = [_named(truth[s].msg, TRUTH_FIELDS.values(), TRUTH_TOPIC) for s in stamps]
     for col, name in TRUTH_FIELDS.items():
         cols[col] = np.array([row[name] for row in gt])
