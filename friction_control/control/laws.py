@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 from friction_control.physics.encoder import Measurement
 from friction_control.physics.forces import ExternalForce
@@ -62,9 +62,8 @@ def tracking_law(ref: ReferenceSample, x1: float, x2: float, gains: TrackingGain
     return ref.ydd - gains.g1 * (x2 - ref.yd) - gains.g2 * (x1 - ref.y)
 
 
-@dataclass(frozen=True)
-class Estimate:
-    """Output of a disturbance estimator at one sample.
+class Estimate(NamedTuple):
+    """Output of a disturbance estimator at one sample (a named tuple: one a sample).
 
     :param psi_hat: estimate of ``psi = tau1 - F`` (N), or NaN while not yet available.
     :param velocity: velocity used by the tracking law (m/s): measured or estimated.
@@ -99,8 +98,7 @@ class HoldPredictor(Protocol):
         ...
 
 
-@dataclass(frozen=True)
-class _Sample:
+class _Sample(NamedTuple):
     t: float
     x: float
     v: float | None
@@ -190,9 +188,11 @@ class ForceBalanceEstimator:
         return m * accel + alpha * x_mean - force
 
 
-@dataclass(frozen=True)
-class ControlOutput:
-    """One control step's result: command and the quantities worth publishing."""
+class ControlOutput(NamedTuple):
+    """One control step's result: command and the quantities worth publishing.
+
+    A named tuple, like the other records of a sample: one is built every sample.
+    """
 
     tau2: float
     psi_hat: float
@@ -201,8 +201,7 @@ class ControlOutput:
     desired_acceleration: float
 
 
-@dataclass(frozen=True)
-class Oracle:
+class Oracle(NamedTuple):
     """Ground truth at the sample, given only to the ideal (oracle) control."""
 
     x: float
@@ -265,8 +264,7 @@ class _TrackingController:
         v = tracking_law(ref, x1, x2, self.gains)
         tau2 = _saturate(self.mass * v + self.stiffness * x1 + compensation, self._force_limit)
         self.last_command = tau2
-        return ControlOutput(tau2=tau2, psi_hat=psi_hat, tracking_error=x1 - ref.y,
-                             velocity=x2, desired_acceleration=v)
+        return ControlOutput(tau2, psi_hat, x1 - ref.y, x2, v)
 
     def reset(self) -> None:
         self.last_command = 0.0
@@ -332,8 +330,7 @@ class ForceBalanceController(_TrackingController):
         v = tracking_law(ref_mid, x_mid, v_mid, self.gains)
         tau2 = _saturate(self.mass * v + self.stiffness * x_mid - psi_hat, self._force_limit)
         self.last_command = tau2
-        return ControlOutput(tau2=tau2, psi_hat=psi_hat, tracking_error=x1 - ref.y,
-                             velocity=x2, desired_acceleration=v)
+        return ControlOutput(tau2, psi_hat, x1 - ref.y, x2, v)
 
     def reset(self) -> None:
         super().reset()

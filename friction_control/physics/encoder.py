@@ -6,14 +6,13 @@ reproducible sample for sample, in the offline simulation and in the plant node 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 
-@dataclass(frozen=True)
-class Measurement:
-    """One encoder sample as the controller sees it.
+class Measurement(NamedTuple):
+    """One encoder sample as the controller sees it (a named tuple: one is built every sample).
 
     :param t: sample time (s).
     :param x: measured position (m).
@@ -65,4 +64,4 @@ class Encoder:
             vm = v
             if self.velocity_noise_std > 0.0:
                 vm += self.velocity_noise_std * float(self._rng.standard_normal())
-        return Measurement(t=t, x=xm, v=vm, applied_force=applied_force)
+        return Measurement(t, xm, vm, applied_force)

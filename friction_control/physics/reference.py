@@ -4,12 +4,14 @@ from __future__ import annotations
 import bisect
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 
-@dataclass(frozen=True)
-class ReferenceSample:
-    """Desired position ``y`` (m), velocity ``yd`` (m/s) and acceleration ``ydd`` (m/s^2)."""
+class ReferenceSample(NamedTuple):
+    """Desired position ``y`` (m), velocity ``yd`` (m/s) and acceleration ``ydd`` (m/s^2).
+
+    A named tuple, like the other records of a sample: one is built every sample.
+    """
 
     y: float
     yd: float
