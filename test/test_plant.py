@@ -14,8 +14,8 @@ from friction_control.physics.forces import PiecewiseLinearForce, SineForce, Ste
 from friction_control.physics.friction import (ConstantLoad, CoulombFriction, FrictionModel,
                                                LinearLoad, PiecewiseLinearLoad, StribeckFriction,
                                                ViscousFriction)
-from friction_control.physics.plant import (METHODS, IntervalReport, PlantParameters,
-                                            StickSlipPlant, merge_reports)
+from friction_control.physics.plant import (METHODS, IntervalReport, PlantDivergedError,
+                                            PlantParameters, StickSlipPlant, merge_reports)
 from friction_control.sim.scenario import Scenario
 
 from conftest import external_forces
@@ -406,6 +406,25 @@ def test_advance_rejects_bad_arguments():
         coulomb_plant(1.0, 1.0, 1.0, x0=math.inf)
     report = plant.advance(1.0, 0.3)  # zero-length interval is allowed
     assert report.t_start == report.t_end == 1.0 and plant.state.x == 0.0
+
+
+@pytest.mark.filterwarnings('ignore:overflow encountered in dot:RuntimeWarning')
+def test_a_state_that_overflows_raises_and_the_plant_keeps_its_last_finite_state():
+    """A finite command that drives the state past the float range is a clear error, and the
+    plant stays where it was before that interval (never inf or NaN); it goes on from there.
+    (Both methods: the module's fixture.)"""
+    plant = StickSlipPlant(PlantParameters(stiffness=0.0, friction=FrictionModel(
+        CoulombFriction(0.0))))
+    plant.advance(1.0, 1e300)
+    before = plant.state
+    assert before.v == pytest.approx(1e300) and before.x == pytest.approx(0.5e300)
+    with pytest.raises(PlantDivergedError, match='the stage diverged') as caught:
+        plant.advance(3.0, 1e308)
+    assert 'keeps its state at t = 1 s' in str(caught.value)
+    assert plant.state == before
+    plant.advance(1.5, -1e300)  # a command that brakes: integrated from the kept state
+    assert plant.state.t == 1.5 and plant.state.x == pytest.approx(0.875e300)
+    assert plant.state.v == pytest.approx(0.5e300)
 
 
 def test_merge_reports_time_weighted():

@@ -11,7 +11,7 @@ import yaml
 
 from friction_control.sim.metrics import compute_metrics
 from friction_control.sim.scenario import Scenario
-from friction_control.sim.simulation import simulate
+from friction_control.sim.simulation import CommandDivergedError, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = 'config/paper_fig3_full_state.yaml'
@@ -94,6 +94,23 @@ def bad_file(tmp_path, section, key, value):
     path = tmp_path / 'bad.yaml'
     path.write_text(yaml.safe_dump(tree))
     return str(path)
+
+
+def test_a_diverging_loop_is_an_error_line_not_a_traceback(tmp_path):
+    """Gains that make the sampled loop unstable: exit 1 and one 'error:' line that says the
+    loop diverged, at which sample, and why (no traceback, no overflow warnings)."""
+    tree = yaml.safe_load((ROOT / PAPER).read_text())
+    tree['/**']['ros__parameters']['sample_period_s'] = 0.02
+    tree['controller']['ros__parameters'].update(g1=2000.0, g2=1.0e6)
+    path = tmp_path / 'unstable.yaml'
+    path.write_text(yaml.safe_dump(tree))
+    proc = run_cli(str(path), '--duration', '12')
+    assert proc.returncode == 1
+    assert proc.stdout == ''
+    assert proc.stderr.startswith('error: the loop diverged: the controller commanded tau2 = ')
+    assert 'Traceback' not in proc.stderr and 'Warning' not in proc.stderr
+    with pytest.raises(CommandDivergedError, match=r'\(sample \d+\)'):
+        simulate(Scenario.from_file(path), duration=12.0)
 
 
 @pytest.mark.parametrize('section, key, value, needle', [

@@ -226,7 +226,7 @@ def test_a_failing_point_is_recorded_with_its_reason(
     rows = [run_point(study.task(p, code_version())) for p in study.points()]
     assert [r['status'] for r in rows] == ['ok', 'failed', 'failed']
     assert 'full_state but measure_velocity is false' in rows[1]['error']
-    assert 'must be finite' in rows[2]['error']
+    assert rows[2]['error'].startswith('CommandDivergedError: the loop diverged: ')
     # a metric that comes out NaN fails the point too, and says which
     real = study_module.compute_metrics
 

@@ -8,7 +8,7 @@ import time
 
 from friction_control.commands.cli import add_scenario_arguments, load_scenario
 from friction_control.sim.metrics import compute_metrics, format_metrics
-from friction_control.sim.simulation import simulate, write_trajectory_csv
+from friction_control.sim.simulation import DIVERGED, simulate, write_trajectory_csv
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -22,7 +22,11 @@ def execute(args: argparse.Namespace) -> int:
     if scenario is None:
         return 2
     started = time.perf_counter()
-    columns = simulate(scenario, duration=args.duration)
+    try:
+        columns = simulate(scenario, duration=args.duration)
+    except DIVERGED as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 1
     elapsed = time.perf_counter() - started
     try:
         metrics = compute_metrics(columns, args.window_start)

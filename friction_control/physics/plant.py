@@ -79,6 +79,11 @@ METHODS = ('auto', 'general')
 Dormand-Prince (the reference path)."""
 
 
+class PlantDivergedError(ValueError):
+    """The stage's state left the floating-point range over an interval: the closed loop (or
+    the forces) drove it to infinity. The plant keeps the state it had before the interval."""
+
+
 @dataclass(frozen=True)
 class PlantParameters:
     """Physical constants of the stage.
@@ -256,6 +261,8 @@ class StickSlipPlant:
         """Integrate from the current time to ``t_end`` holding the command ``tau2`` (N).
 
         :raises ValueError: for a non-finite command or a ``t_end`` in the past.
+        :raises PlantDivergedError: when the state would leave the float range (it is kept as
+            it was before the call).
         """
         if not math.isfinite(tau2):
             raise ValueError(f'command force must be finite, got {tau2}')
@@ -267,17 +274,27 @@ class StickSlipPlant:
             if report is not None:
                 return report
         t_start = self._t
+        before = (self._x, self._v, self._stuck, self._direction, self._h, self._hold_until,
+                  self._grazes, self.zero_crossings)
         acc = _Accumulator()
         force = self.external_force
         stops = force.breakpoints(t_start, t_end) if self._kinked else []
         stops.append(t_end)
-        for t_stop in stops:
-            self._settle(self._t, u)
-            while self._t < t_stop:
-                if self._stuck:
-                    self._stick_until(t_stop, u, acc)
-                else:
-                    self._slip(t_stop, u, acc)
+        if self._closed is not None:  # its series may overflow: a divergence, reported below
+            with np.errstate(over='ignore', invalid='ignore'):
+                self._phases(stops, u, acc)
+        else:
+            self._phases(stops, u, acc)
+        if not (math.isfinite(self._x) and math.isfinite(self._v)):
+            x, v = self._x, self._v
+            self._t = t_start
+            (self._x, self._v, self._stuck, self._direction, self._h, self._hold_until,
+             self._grazes, self.zero_crossings) = before
+            raise PlantDivergedError(
+                f'the stage diverged: x = {x} m, v = {v} m/s at t = {t_end:.6g} s, from '
+                f'x = {self._x:.6g} m, v = {self._v:.6g} m/s at t = {t_start:.6g} s under '
+                f'tau2 = {u:.6g} N (an unstable loop: gains, sample period, force limit); '
+                f'the plant keeps its state at t = {t_start:.6g} s')
         span = t_end - t_start
         tau1_end = force(t_end)
         friction_end = self.friction_now(u)
@@ -290,6 +307,16 @@ class StickSlipPlant:
                               tau1_end, acc.stuck_time)
 
     # -- modes -----------------------------------------------------------------------------
+    def _phases(self, stops: list[float], u: float, acc: '_Accumulator') -> None:
+        """Stick and slip phases up to each of ``stops`` (the force's breakpoints, the end)."""
+        for t_stop in stops:
+            self._settle(self._t, u)
+            while self._t < t_stop:
+                if self._stuck:
+                    self._stick_until(t_stop, u, acc)
+                else:
+                    self._slip(t_stop, u, acc)
+
     def _applied(self, t: float, x: float, u: float) -> float:
         """Force other than friction on the stage: ``tau1 + tau2 - alpha x``."""
         return self.external_force(t) + u - self.params.stiffness * x
@@ -384,8 +411,8 @@ class StickSlipPlant:
         constant = u + regime.offset
         phases = cf.phase_inputs(t)
         x1, v1, a1, ix, q1, iq = rows.dot([x, v, constant, 0.0, 0.0, *phases]).tolist()
-        if s * v1 <= 0.0 or s * (x1 - (regime.hi if s > 0.0 else regime.lo)) > 0.0:
-            return None
+        if not s * v1 > 0.0 or not s * (x1 - (regime.hi if s > 0.0 else regime.lo)) <= 0.0:
+            return None  # stops, leaves the piece, or diverges (inf, NaN): the general loop
         n = cf.n_sines
         tau1 = (phases[0] if n == 1 else sum(phases[:n])) if n else 0.0
         if s * (constant + tau1 - regime.c * v - regime.k * x) < 0.0 < s * a1:
@@ -934,5 +961,5 @@ class _ClosedForm:
         return self.terms.integral(t0, t1)
 
 
-__all__ = ['PlantParameters', 'PlantState', 'IntervalReport', 'StickSlipPlant',
-           'merge_reports', 'EVENT_TIME_TOLERANCE', 'METHODS']
+__all__ = ['PlantDivergedError', 'PlantParameters', 'PlantState', 'IntervalReport',
+           'StickSlipPlant', 'merge_reports', 'EVENT_TIME_TOLERANCE', 'METHODS']

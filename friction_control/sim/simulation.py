@@ -17,10 +17,19 @@ from friction_control.control.laws import Controller, Oracle
 from friction_control.physics.encoder import Encoder, Measurement
 from friction_control.physics.forces import ExternalForce
 from friction_control.sim.metrics import COLUMNS
-from friction_control.physics.plant import (IntervalReport, PlantParameters, StickSlipPlant,
-                                            merge_reports)
+from friction_control.physics.plant import (IntervalReport, PlantDivergedError,
+                                            PlantParameters, StickSlipPlant, merge_reports)
 from friction_control.physics.reference import Reference
 from friction_control.sim.scenario import Scenario
+
+
+class CommandDivergedError(ValueError):
+    """The controller's command is no longer a finite number: the closed loop diverged."""
+
+
+DIVERGED = (PlantDivergedError, CommandDivergedError)
+"""What :func:`simulate` raises when the closed loop runs away (a study records the point as
+failed with the message; the command line prints it)."""
 
 
 def ns_to_s(ns: int) -> float:
@@ -131,6 +140,9 @@ def simulate(scenario: Scenario, duration: float | None = None,
     ``controller=None`` the scenario's own controller is used; ``law: none`` is open loop
     (``tau2 = 0``). ``method`` selects the plant's slip integration (see
     :class:`~friction_control.physics.plant.StickSlipPlant`).
+
+    :raises PlantDivergedError: the stage's state overflowed under a finite command.
+    :raises CommandDivergedError: the controller's command is not finite (inf or NaN).
     """
     duration = scenario.duration if duration is None else duration
     period_ns = s_to_ns(scenario.sample_period)
@@ -148,6 +160,12 @@ def simulate(scenario: Scenario, duration: float | None = None,
             ctrl.accept(meas)  # the node's stamp gate; offline every sample is fresh
             out = ctrl.update(meas, r, truth.oracle() if ctrl.requires_oracle else None)
             tau2, psi_hat = out.tau2, out.psi_hat
+            if not math.isfinite(tau2):
+                raise CommandDivergedError(
+                    f'the loop diverged: the controller commanded tau2 = {tau2} N at '
+                    f't = {meas.t:.6g} s (sample {k}) from x = {meas.x:.6g} m, v = {truth.v:.6g} '
+                    f'm/s (an unstable loop: gains, sample period; a finite force_limit_n '
+                    f'bounds the command)')
         rows[k] = (meas.t, truth.x, truth.v, meas.x,
                    meas.v if meas.v is not None else math.nan, r.y, r.yd, r.ydd, truth.tau1,
                    tau2, truth.applied_force, truth.friction, truth.psi, truth.psi_mean,
