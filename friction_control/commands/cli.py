@@ -14,6 +14,13 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from friction_control.sim.scenario import Scenario
 
+DESCRIPTION = ('A motion stage with friction (Coulomb, Stribeck, viscous, position-dependent '
+               'load) and its on-line force-balance friction estimator: offline runs, ROS 2 '
+               'pipelines recorded to MCAP, reports, comparisons and parameter studies. The '
+               'nodes themselves: ros2 run friction_control {plant,controller,reference,'
+               'recorder}.')
+"""What ``--help`` tells a user (the module docstring above is for who reads the code)."""
+
 COMMANDS = {
     'simulate': ('friction_control.commands.simulate', 'run a scenario offline, without ROS'),
     'run': ('friction_control.commands.run', 'run plant, controller and reference as ROS 2 '
@@ -53,7 +60,8 @@ def load_scenario(args: argparse.Namespace) -> 'Scenario | None':
 
 
 def build_parser() -> tuple[argparse.ArgumentParser, dict[str, object]]:
-    parser = argparse.ArgumentParser(prog='python -m friction_control', description=__doc__)
+    parser = argparse.ArgumentParser(prog='python -m friction_control',
+                                     description=DESCRIPTION)
     sub = parser.add_subparsers(dest='command', required=True, metavar='COMMAND')
     modules: dict[str, object] = {}
     for name, (module_name, help_text) in COMMANDS.items():
