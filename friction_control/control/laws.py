@@ -63,7 +63,7 @@ def tracking_law(ref: ReferenceSample, x1: float, x2: float, gains: TrackingGain
 
 
 class Estimate(NamedTuple):
-    """Output of a disturbance estimator at one sample (a named tuple: one a sample).
+    """Output of a disturbance estimator at one sample (a named tuple: one per sample).
 
     :param psi_hat: estimate of ``psi = tau1 - F`` (N), or NaN while not yet available.
     :param velocity: velocity used by the tracking law (m/s): measured or estimated.
