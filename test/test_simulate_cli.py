@@ -113,6 +113,20 @@ def test_a_diverging_loop_is_an_error_line_not_a_traceback(tmp_path):
         simulate(Scenario.from_file(path), duration=12.0)
 
 
+def test_a_command_beyond_max_command_n_ends_simulate_where_the_plant_node_drops_it():
+    """The bound is the plant node's own: the paper's loop commands up to 4.33 N; with
+    max_command_n 3 N it stops at the first larger command, with 5 N it runs to the end."""
+    scenario = Scenario.from_file(ROOT / PAPER)
+    scenario.set('plant', 'max_command_n', 3.0)
+    with pytest.raises(CommandDivergedError, match=r'beyond max_command_n = 3 N, where the '
+                       r'plant node drops commands as implausible') as caught:
+        simulate(scenario, duration=20.0)
+    tau2 = float(str(caught.value).split('tau2 = ')[1].split(' N')[0])
+    assert 3.0 < abs(tau2) < 4.33
+    scenario.set('plant', 'max_command_n', 5.0)
+    assert np.max(np.abs(simulate(scenario, duration=20.0)['tau2'])) <= 5.0
+
+
 @pytest.mark.parametrize('section, key, value, needle', [
     ('controller', 'gain', 1.0, 'gain'),
     ('/**', 'mass_kg', -2.0, 'mass_kg'),

@@ -24,7 +24,9 @@ from friction_control.sim.scenario import Scenario
 
 
 class CommandDivergedError(ValueError):
-    """The controller's command is no longer a finite number: the closed loop diverged."""
+    """The controller's command left the plausible range (beyond the scenario's
+    ``max_command_n``, inf or NaN): the closed loop diverged. The plant node drops such a
+    command as implausible, so a run through ROS would part from :func:`simulate` there."""
 
 
 DIVERGED = (PlantDivergedError, CommandDivergedError)
@@ -142,7 +144,8 @@ def simulate(scenario: Scenario, duration: float | None = None,
     :class:`~friction_control.physics.plant.StickSlipPlant`).
 
     :raises PlantDivergedError: the stage's state overflowed under a finite command.
-    :raises CommandDivergedError: the controller's command is not finite (inf or NaN).
+    :raises CommandDivergedError: the controller's command is beyond ``max_command_n``
+        (what the plant node drops as implausible), inf or NaN.
     """
     duration = scenario.duration if duration is None else duration
     period_ns = s_to_ns(scenario.sample_period)
@@ -151,6 +154,7 @@ def simulate(scenario: Scenario, duration: float | None = None,
     ref = reference if reference is not None else scenario.reference()
     ctrl = controller if controller is not None else scenario.controller()
     rows = np.empty((n + 1, len(COLUMNS)))
+    plausible = scenario.values['plant']['max_command_n']
     for k in range(n + 1):
         meas, truth = plant.sample()
         r = ref.evaluate(meas.t)
@@ -160,12 +164,13 @@ def simulate(scenario: Scenario, duration: float | None = None,
             ctrl.accept(meas)  # the node's stamp gate; offline every sample is fresh
             out = ctrl.update(meas, r, truth.oracle() if ctrl.requires_oracle else None)
             tau2, psi_hat = out.tau2, out.psi_hat
-            if not math.isfinite(tau2):
+            if not abs(tau2) <= plausible:
                 raise CommandDivergedError(
-                    f'the loop diverged: the controller commanded tau2 = {tau2} N at '
+                    f'the loop diverged: the controller commanded tau2 = {tau2:.6g} N at '
                     f't = {meas.t:.6g} s (sample {k}) from x = {meas.x:.6g} m, v = {truth.v:.6g} '
-                    f'm/s (an unstable loop: gains, sample period; a finite force_limit_n '
-                    f'bounds the command)')
+                    f'm/s, beyond max_command_n = {plausible:g} N, where the plant node drops '
+                    f'commands as implausible (an unstable loop: gains, sample period; or raise '
+                    f'max_command_n if such forces are meant)')
         rows[k] = (meas.t, truth.x, truth.v, meas.x,
                    meas.v if meas.v is not None else math.nan, r.y, r.yd, r.ydd, truth.tau1,
                    tau2, truth.applied_force, truth.friction, truth.psi, truth.psi_mean,
