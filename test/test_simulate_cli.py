@@ -1,6 +1,7 @@
 """``python -m friction_control simulate``: metrics out, JSON that parses, CSV, clean errors."""
 import csv
 import json
+import math
 from pathlib import Path
 import subprocess
 import sys
@@ -9,6 +10,7 @@ import numpy as np
 import pytest
 import yaml
 
+from friction_control.control.laws import ControlOutput
 from friction_control.sim.metrics import compute_metrics
 from friction_control.sim.scenario import Scenario
 from friction_control.sim.simulation import CommandDivergedError, simulate
@@ -125,6 +127,27 @@ def test_a_command_beyond_max_command_n_ends_simulate_where_the_plant_node_drops
     assert 3.0 < abs(tau2) < 4.33
     scenario.set('plant', 'max_command_n', 5.0)
     assert np.max(np.abs(simulate(scenario, duration=20.0)['tau2'])) <= 5.0
+
+
+def test_a_nan_command_ends_simulate_saying_it_is_not_a_number():
+    """A controller whose command turns NaN (here from its fourth sample): stopped there."""
+    class Broken:
+        requires_oracle = False
+
+        def __init__(self) -> None:
+            self.k = 0
+
+        def accept(self, meas: object) -> bool:
+            return True
+
+        def update(self, meas: object, ref: object, oracle: object) -> ControlOutput:
+            self.k += 1
+            tau2 = math.nan if self.k > 3 else 0.5
+            return ControlOutput(tau2, 0.0, 0.0, 0.0, 0.0)
+
+    with pytest.raises(CommandDivergedError, match=r'tau2 = nan N at t = 0\.03 s \(sample 3\).*'
+                       r'not a finite number'):
+        simulate(Scenario.from_file(ROOT / PAPER), duration=1.0, controller=Broken())
 
 
 @pytest.mark.parametrize('section, key, value, needle', [

@@ -165,12 +165,14 @@ def simulate(scenario: Scenario, duration: float | None = None,
             out = ctrl.update(meas, r, truth.oracle() if ctrl.requires_oracle else None)
             tau2, psi_hat = out.tau2, out.psi_hat
             if not abs(tau2) <= plausible:
+                why = (f'beyond max_command_n = {plausible:g} N, where the plant node drops '
+                       f'commands as implausible (an unstable loop: gains, sample period; or '
+                       f'raise max_command_n if such forces are meant)' if math.isfinite(tau2)
+                       else 'not a finite number (an unstable loop: gains, sample period)')
                 raise CommandDivergedError(
                     f'the loop diverged: the controller commanded tau2 = {tau2:.6g} N at '
                     f't = {meas.t:.6g} s (sample {k}) from x = {meas.x:.6g} m, v = {truth.v:.6g} '
-                    f'm/s, beyond max_command_n = {plausible:g} N, where the plant node drops '
-                    f'commands as implausible (an unstable loop: gains, sample period; or raise '
-                    f'max_command_n if such forces are meant)')
+                    f'm/s, {why}')
         rows[k] = (meas.t, truth.x, truth.v, meas.x,
                    meas.v if meas.v is not None else math.nan, r.y, r.yd, r.ydd, truth.tau1,
                    tau2, truth.applied_force, truth.friction, truth.psi, truth.psi_mean,
