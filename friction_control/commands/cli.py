@@ -11,14 +11,15 @@ import importlib
 import sys
 from typing import TYPE_CHECKING
 
+from friction_control.sim.parameters import NODE_NAMES
+
 if TYPE_CHECKING:
     from friction_control.sim.scenario import Scenario
 
 DESCRIPTION = ('A motion stage with friction (Coulomb, Stribeck, viscous, position-dependent '
                'load) and its on-line force-balance friction estimator: offline runs, ROS 2 '
                'pipelines recorded to MCAP, reports, comparisons and parameter studies. The '
-               'nodes themselves: ros2 run friction_control {plant,controller,reference,'
-               'recorder}.')
+               f'nodes themselves: ros2 run friction_control {{{",".join(NODE_NAMES)}}}.')
 """What ``--help`` tells a user (the module docstring above is for who reads the code)."""
 
 COMMANDS = {
