@@ -51,29 +51,11 @@ from typing import NamedTuple
 
 import numpy as np
 
+from friction_control.physics import stickslip as ss
 from friction_control.physics.forces import ExternalForce, ForceTerms, SineForce, ZeroForce
-from friction_control.physics.friction import ConstantLoad, FrictionModel, LoadPiece
+from friction_control.physics.friction import ConstantLoad, FrictionModel, LinearLoad, LoadPiece
+from friction_control.physics.stickslip import EVENT_TIME_TOLERANCE, MAX_STEP, SlipModel
 
-# Dormand-Prince 5(4) tableau.
-_C2, _C3, _C4, _C5 = 1 / 5, 3 / 10, 4 / 5, 8 / 9
-_A21 = 1 / 5
-_A31, _A32 = 3 / 40, 9 / 40
-_A41, _A42, _A43 = 44 / 45, -56 / 15, 32 / 9
-_A51, _A52, _A53, _A54 = 19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729
-_A61, _A62, _A63, _A64, _A65 = 9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656
-_B1, _B3, _B4, _B5, _B6 = 35 / 384, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84
-_E1, _E3, _E4, _E5, _E6, _E7 = (71 / 57600, -71 / 16695, 71 / 1920, -17253 / 339200,
-                                22 / 525, -1 / 40)
-# Five-point Gauss-Legendre rule on [0, 1], for time integrals while stuck.
-_GL_NODES = (0.04691007703066800, 0.23076534494715845, 0.5, 0.76923465505284155,
-             0.95308992296933200)
-_GL_WEIGHTS = (0.11846344252809454, 0.23931433524968324, 0.28444444444444444,
-               0.23931433524968324, 0.11846344252809454)
-
-EVENT_TIME_TOLERANCE = 1e-13
-"""Width (s) to which zero-velocity and break-away instants are located."""
-MAX_STEP = 0.05
-"""Longest slip step (s): keeps a step from spanning two velocity reversals."""
 METHODS = ('auto', 'general')
 """``auto``: the closed form wherever it is exact, else Dormand-Prince; ``general``: always
 Dormand-Prince (the reference path)."""
@@ -214,12 +196,14 @@ class StickSlipPlant:
         """Whether tau1 may have breakpoints (a force without profiles has none)."""
         if self._closed is not None:
             self._slip = self._slip_closed
-            self._tau1_integral = self._closed.tau1_integral
+            self.model = _object_model(params, self.external_force, rtol, atol,
+                                       self._closed.tau1_integral)
         else:
-            self._slip = self._slip_until
-            self._tau1_integral = self._tau1_quadrature
-            if method == 'auto':
-                self._rhs = _specialised_rhs(params, self.external_force)  # type: ignore
+            self._slip = None
+            self.model = (standard_model(params, self.external_force, rtol, atol)
+                          if method == 'auto' else None) or _object_model(
+                params, self.external_force, rtol, atol)
+        """The plant as :mod:`~friction_control.physics.stickslip`'s functions take it."""
         self._t = float(t0)
         self._x = float(x0)
         self._v = float(v0)
@@ -232,7 +216,8 @@ class StickSlipPlant:
         self.zero_crossings = 0
         """Number of zero-velocity events so far (stops and reversals)."""
         if self._v == 0.0:
-            self._settle(self._t, 0.0)
+            self._stuck, self._direction = ss.settle(self.model, self._t, self._x, self._v, 0.0,
+                                                     self._direction)
 
     # -- public API ------------------------------------------------------------------------
     @property
@@ -248,9 +233,8 @@ class StickSlipPlant:
 
         Sticking friction is whatever balances the applied force (within the static limit).
         """
-        if self._stuck:
-            return self._applied(self._t, self._x, tau2)
-        return self.params.friction.sliding_force(self._x, self._v, self._direction)
+        return ss.friction_now(self.model, self._t, self._x, self._v, self._stuck,
+                               self._direction, tau2)
 
     def saturate(self, tau2: float) -> float:
         """The force the actuator actually delivers for command ``tau2``."""
@@ -276,7 +260,7 @@ class StickSlipPlant:
         t_start = self._t
         before = (self._x, self._v, self._stuck, self._direction, self._h, self._hold_until,
                   self._grazes, self.zero_crossings)
-        acc = _Accumulator()
+        acc = [0.0, 0.0, 0.0]  # integrals of friction and tau1, time stuck
         force = self.external_force
         stops = force.breakpoints(t_start, t_end) if self._kinked else []
         stops.append(t_end)
@@ -299,99 +283,37 @@ class StickSlipPlant:
         tau1_end = force(t_end)
         friction_end = self.friction_now(u)
         if span > 0.0:
-            friction_mean, tau1_mean = acc.friction / span, acc.tau1 / span
+            friction_mean, tau1_mean = acc[0] / span, acc[1] / span
         else:
             friction_mean, tau1_mean = friction_end, tau1_end
         # Positional: a named tuple's keyword construction costs three times as much.
         return IntervalReport(t_start, t_end, u, friction_mean, tau1_mean, friction_end,
-                              tau1_end, acc.stuck_time)
+                              tau1_end, acc[2])
 
     # -- modes -----------------------------------------------------------------------------
-    def _phases(self, stops: list[float], u: float, acc: '_Accumulator') -> None:
-        """Stick and slip phases up to each of ``stops`` (the force's breakpoints, the end)."""
-        for t_stop in stops:
-            self._settle(self._t, u)
+    def _phases(self, stops: list[float], u: float, acc: list[float]) -> None:
+        """Stick and slip phases up to each of ``stops`` (the force's breakpoints, the end);
+        ``acc`` the integrals of friction, tau1 and the time stuck, summed on."""
+        model = self.model
+        if self._slip is None:  # all of it in the shared functions
+            for t_stop in stops:
+                (self._t, self._x, self._v, self._stuck, self._direction, self._h,
+                 self._hold_until, self._grazes, self.zero_crossings, acc[0], acc[1],
+                 acc[2]) = ss.phases_until(
+                    model, self._t, self._x, self._v, self._stuck, self._direction, self._h,
+                    self._hold_until, self._grazes, self.zero_crossings, t_stop, u, acc[0],
+                    acc[1], acc[2])
+            return
+        for t_stop in stops:  # as phases_until, with the closed form's slip
+            self._stuck, self._direction = ss.settle(model, self._t, self._x, self._v, u,
+                                                     self._direction)
             while self._t < t_stop:
                 if self._stuck:
-                    self._stick_until(t_stop, u, acc)
+                    self._t, self._stuck, self._direction, acc[0], acc[1], acc[2] = (
+                        ss.stick_until(model, self._t, self._x, t_stop, u, self._direction,
+                                       self._hold_until, acc[0], acc[1], acc[2]))
                 else:
                     self._slip(t_stop, u, acc)
-
-    def _applied(self, t: float, x: float, u: float) -> float:
-        """Force other than friction on the stage: ``tau1 + tau2 - alpha x``."""
-        return self.external_force(t) + u - self.params.stiffness * x
-
-    def _settle(self, t: float, u: float) -> None:
-        """At ``v = 0``: stick if the applied force is within the static limit, else slip."""
-        if self._v != 0.0:
-            self._stuck = False
-            self._direction = 1.0 if self._v > 0.0 else -1.0
-            return
-        f = self._applied(t, self._x, u)
-        if abs(f) <= self.params.friction.static_limit(self._x):
-            self._stuck = True
-        else:
-            self._stuck = False
-            self._direction = 1.0 if f > 0.0 else -1.0
-
-    def _stick_until(self, t_stop: float, u: float, acc: '_Accumulator') -> None:
-        """Hold ``x`` until ``t_stop`` or the first instant ``|f(t)|`` exceeds the limit."""
-        x = self._x
-        limit = self.params.friction.static_limit(x)
-        offset = u - self.params.stiffness * x
-        force = self.external_force
-
-        def excess(t: float) -> float:
-            return abs(force(t) + offset) - limit
-
-        bandwidth = force.bandwidth
-        scan = t_stop - self._t
-        if bandwidth > 0.0:
-            scan = min(scan, 0.05 / bandwidth)
-        t_a = self._t
-        t_break = None
-        while t_a < t_stop:
-            t_b = min(t_a + scan, t_stop)
-            if excess(t_b) > 0.0:
-                t_break = _first_root(excess, t_a, t_b)
-                break
-            t_a = t_b
-        if t_break is not None and t_break < self._hold_until:
-            t_break = min(self._hold_until, t_stop)
-        t_end = t_stop if t_break is None else t_break
-        span = t_end - self._t
-        if span > 0.0:
-            tau1_int = self._tau1_integral(self._t, t_end, scan)
-            acc.tau1 += tau1_int
-            acc.friction += tau1_int + offset * span
-            acc.stuck_time += span
-        self._t = t_end
-        if t_break is not None:
-            f = force(t_break) + offset
-            self._stuck = False
-            self._direction = 1.0 if f > 0.0 else -1.0
-
-    def _tau1_quadrature(self, t0: float, t1: float, panel: float) -> float:
-        """``int tau1 dt`` over a sticking interval by Gauss-Legendre panels (general path)."""
-        return _integrate(self.external_force, t0, t1, panel)
-
-    def _end_phase_at_rest(self, from_rest: bool, t_phase: float, u: float) -> None:
-        """After ``v`` reached zero at ``self._t``: stick or go on, as the force decides.
-
-        A grazing break-away (the force touched the limit and fell back before any motion)
-        sticks and holds for a moment, to guarantee progress past this instant. The hold
-        doubles with each graze in a row: a force whose excess over the limit moves nothing
-        (it rounds to no acceleration: a constant force one ulp above the limit, a subnormal
-        command on a frictionless stage) would otherwise re-break every 1e-12 s forever.
-        """
-        self.zero_crossings += 1
-        if from_rest and self._t - t_phase <= EVENT_TIME_TOLERANCE:
-            self._stuck = True
-            self._hold_until = self._t + 10 * EVENT_TIME_TOLERANCE * 2.0 ** min(self._grazes, 64)
-            self._grazes += 1
-        else:
-            self._grazes = 0
-            self._settle(self._t, u)
 
     def _closed_interval(self, t_end: float, u: float) -> IntervalReport | None:
         """The whole interval as one closed-form step, when it is one: sliding throughout,
@@ -426,7 +348,7 @@ class StickSlipPlant:
         return IntervalReport(t, t_end, u, friction_int / h, iq / h, friction_end,
                               self.external_force(t_end), 0.0)
 
-    def _slip_closed(self, t_stop: float, u: float, acc: '_Accumulator') -> None:
+    def _slip_closed(self, t_stop: float, u: float, acc: list[float]) -> None:
         """One slip phase in closed form, until ``t_stop``, ``v = 0`` or a new load piece.
 
         Steps end at ``t_stop`` (or after ``1/rho``); in each, the first instant ``s v``
@@ -462,7 +384,8 @@ class StickSlipPlant:
             tau_stop = None
             # From rest the sign of s a(0) decides between a slip and a grazing touch: taken
             # from the very expression the general path uses, so that both decide alike.
-            start = s * self._rhs(t, x, v, s, u)[0] if v == 0.0 else None
+            start = (s * self.model.rhs(t, x, v, s, u, self.model.p)[0] if v == 0.0
+                     else None)
             if s * v1 <= 0.0:
                 series = regime.series(inputs)
                 tau_stop = series.first_stop(s, h, start)
@@ -486,205 +409,97 @@ class StickSlipPlant:
                     series = regime.series(inputs)
                 tau_end = series.crossing(bound, s, tau_end)
                 x1, v1, a1, ix, q1, iq = regime.propagator(tau_end).dot(inputs).tolist()
-                acc.friction += regime.friction_integral(tau_end, x1 - x, ix)
-                acc.tau1 += iq
+                acc[0] += regime.friction_integral(tau_end, x1 - x, ix)
+                acc[1] += iq
                 t, x, v = t + tau_end, x1, v1
                 regime = cf.regime(s, x, after=regime)
                 continue
-            acc.friction += regime.friction_integral(tau_end, x1 - x, ix)
-            acc.tau1 += iq
+            acc[0] += regime.friction_integral(tau_end, x1 - x, ix)
+            acc[1] += iq
             if tau_stop is not None:
                 self._t, self._x, self._v = t + tau_end, x1, 0.0
-                self._end_phase_at_rest(from_rest, t_phase, u)
+                (self._stuck, self._direction, self._hold_until, self._grazes,
+                 self.zero_crossings) = ss.end_phase_at_rest(
+                    self.model, from_rest, t_phase, self._t, x1, u, self._direction,
+                    self._hold_until, self._grazes, self.zero_crossings)
                 return
             t, x, v = t + h, x1, v1
         self._t, self._x, self._v = t_stop, x, v
         if v != 0.0:
             self._grazes = 0  # it moved
 
-    def _slip_until(self, t_stop: float, u: float, acc: '_Accumulator') -> None:
-        """Integrate one slip phase until ``t_stop`` or until the velocity reaches zero."""
-        s = self._direction
-        t, x, v = self._t, self._x, self._v
-        from_rest = v == 0.0
-        self._t_phase = t
-        k1 = self._rhs(t, x, v, s, u)
-        while t < t_stop:
-            h = min(self._h, t_stop - t)
-            if h < 1e-15 * max(1.0, abs(t)):
-                t = t_stop  # remainder below time resolution: nothing to integrate
-                break
-            x1, v1, fi, ti, err, k7 = self._rk_step(t, x, v, h, s, u, k1)
-            scale_x = self.atol + self.rtol * max(abs(x), abs(x1))
-            scale_v = self.atol + self.rtol * max(abs(v), abs(v1))
-            ratio = max(abs(err[0]) / scale_x, abs(err[1]) / scale_v)
-            if ratio > 1.0:
-                self._h = h * max(0.2, 0.9 * ratio ** -0.2)
-                continue
-            span = h
-            if s * v1 > 0.0 and v != 0.0 and s * k1[0] < 0.0 < s * k7[0]:
-                # |v| has a minimum inside the step; if it reaches zero there, the phase ends
-                # before it (the sign of v at the step's end alone would step over it). Not
-                # from rest: a start with s a <= 0 there is a grazing touch, the case below.
-                h_min = _bracketed_root(
-                    lambda tau: -s * self._rk_step(t, x, v, tau, s, u, k1)[5][0], 0.0, h)
-                if s * self._rk_step(t, x, v, h_min, s, u, k1)[1] <= 0.0:
-                    span = h_min
-            if span < h or s * v1 <= 0.0:
-                # The velocity reached zero inside this step: find the instant.
-                theta = self._locate_stop(t, x, v, span, s, u, k1)
-                hs = theta * span
-                if hs > 0.0:
-                    x1, v1, fi, ti, _, _ = self._rk_step(t, x, v, hs, s, u, k1)
-                else:
-                    x1, fi, ti = x, 0.0, 0.0
-                acc.friction += fi
-                acc.tau1 += ti
-                self._t, self._x, self._v = t + hs, x1, 0.0
-                self._end_phase_at_rest(from_rest, self._t_phase, u)
-                return
-            acc.friction += fi
-            acc.tau1 += ti
-            t, x, v, k1 = t + h, x1, v1, k7
-            if h == self._h:
-                self._h = min(MAX_STEP, h * min(5.0, 0.9 * max(ratio, 1e-10) ** -0.2))
-        self._t, self._x, self._v = t_stop, x, v
-        if v != 0.0:
-            self._grazes = 0  # it moved
 
-    def _locate_stop(self, t: float, x: float, v: float, h: float, s: float, u: float,
-                     k1: tuple[float, float, float]) -> float:
-        """Fraction of the step ``h`` at which ``s v`` first reaches 0 (Illinois method).
-
-        From rest (``v = 0`` at the step's start, after a break-away) the search runs on
-        ``s v / theta``, which starts at ``s a > 0``: on ``s v`` itself, zero at both ends, a
-        short slip that ends inside the step would count as no motion at all.
-        """
-        lo, hi = 0.0, 1.0
-        g_lo, g_hi = s * v, s * self._rk_step(t, x, v, h, s, u, k1)[1]
-        if v == 0.0:
-            g_lo = s * k1[0]
-
-            def g(theta: float) -> float:
-                return s * self._rk_step(t, x, v, theta * h, s, u, k1)[1] / theta
-        else:
-            def g(theta: float) -> float:
-                return s * self._rk_step(t, x, v, theta * h, s, u, k1)[1]
-        return _bracketed_root(g, lo, hi, g_lo=g_lo, g_hi=g_hi, scale=h)
-
-    def _rhs(self, t: float, x: float, v: float, s: float,
-             u: float) -> tuple[float, float, float]:
-        """Acceleration, friction and ``tau1`` while sliding in direction ``s``."""
-        tau1 = self.external_force(t)
-        friction = self.params.friction.sliding_force(x, v, s)
-        a = (tau1 + u - self.params.stiffness * x - friction) / self.params.mass
-        return a, friction, tau1
-
-    def _rk_step(self, t: float, x: float, v: float, h: float, s: float, u: float,
-                 k1: tuple[float, float, float] | None):
-        """One Dormand-Prince step; returns new x, v, integrals of F and tau1, error, last k."""
-        rhs = self._rhs
-        if k1 is None:
-            k1 = rhs(t, x, v, s, u)
-        a1, f1, q1 = k1
-        v1 = v
-        x2, v2 = x + h * _A21 * v1, v + h * _A21 * a1
-        a2, f2, q2 = rhs(t + _C2 * h, x2, v2, s, u)
-        x3 = x + h * (_A31 * v1 + _A32 * v2)
-        v3 = v + h * (_A31 * a1 + _A32 * a2)
-        a3, f3, q3 = rhs(t + _C3 * h, x3, v3, s, u)
-        x4 = x + h * (_A41 * v1 + _A42 * v2 + _A43 * v3)
-        v4 = v + h * (_A41 * a1 + _A42 * a2 + _A43 * a3)
-        a4, f4, q4 = rhs(t + _C4 * h, x4, v4, s, u)
-        x5 = x + h * (_A51 * v1 + _A52 * v2 + _A53 * v3 + _A54 * v4)
-        v5 = v + h * (_A51 * a1 + _A52 * a2 + _A53 * a3 + _A54 * a4)
-        a5, f5, q5 = rhs(t + _C5 * h, x5, v5, s, u)
-        x6 = x + h * (_A61 * v1 + _A62 * v2 + _A63 * v3 + _A64 * v4 + _A65 * v5)
-        v6 = v + h * (_A61 * a1 + _A62 * a2 + _A63 * a3 + _A64 * a4 + _A65 * a5)
-        a6, f6, q6 = rhs(t + h, x6, v6, s, u)
-        x_new = x + h * (_B1 * v1 + _B3 * v3 + _B4 * v4 + _B5 * v5 + _B6 * v6)
-        v_new = v + h * (_B1 * a1 + _B3 * a3 + _B4 * a4 + _B5 * a5 + _B6 * a6)
-        k7 = rhs(t + h, x_new, v_new, s, u)
-        a7, f7, q7 = k7
-        err_x = h * (_E1 * v1 + _E3 * v3 + _E4 * v4 + _E5 * v5 + _E6 * v6 + _E7 * v_new)
-        err_v = h * (_E1 * a1 + _E3 * a3 + _E4 * a4 + _E5 * a5 + _E6 * a6 + _E7 * a7)
-        f_int = h * (_B1 * f1 + _B3 * f3 + _B4 * f4 + _B5 * f5 + _B6 * f6)
-        q_int = h * (_B1 * q1 + _B3 * q3 + _B4 * q4 + _B5 * q5 + _B6 * q6)
-        return x_new, v_new, f_int, q_int, (err_x, err_v), k7
+# -- the plant as the stick-slip functions take it ----------------------------------------
+def standard_parameters(params: PlantParameters, force: ExternalForce) -> tuple | None:
+    """The plant in :mod:`~friction_control.physics.stickslip`'s standard form (plain floats:
+    what the compiled loop runs), or ``None`` where it has another load or force: a constant
+    or the paper's linear load, no force or one sinusoid."""
+    friction, load = params.friction, params.friction.load
+    if isinstance(load, ConstantLoad):
+        linear, k, phi = 0, 0.0, load.value
+    elif isinstance(load, LinearLoad):
+        linear, k, phi = 1, load.k, 1.0
+    else:
+        return None
+    if isinstance(force, SineForce):
+        amplitude, omega, phase = force.amplitude, force.omega, force.phase
+    elif isinstance(force, ZeroForce):
+        amplitude, omega, phase = 0.0, 0.0, 0.0
+    else:
+        return None
+    return (params.mass, params.stiffness, friction.coulomb.beta1, friction.stribeck.beta2,
+            friction.stribeck.mu, friction.viscous.beta3, linear, k, phi, amplitude, omega,
+            phase)
 
 
-def _specialised_rhs(params: PlantParameters, force: ExternalForce):
-    """:meth:`StickSlipPlant._rhs` for this plant as a closure over its constants, with the
-    same arithmetic in the same order (so the same bits) and none of the attribute and method
-    look-ups: the Dormand-Prince path's seven evaluations per step cost about half."""
-    friction = params.friction
-    beta1, beta3 = friction.coulomb.beta1, friction.viscous.beta3
-    beta2, mu = friction.stribeck.beta2, friction.stribeck.mu
-    mass, alpha = params.mass, params.stiffness
-    load = friction.load
-    exp, sin = math.exp, math.sin
-    if isinstance(load, ConstantLoad) and isinstance(force, (SineForce, ZeroForce)):
-        phi = load.value
-        amplitude, omega, phase = ((force.amplitude, force.omega, force.phase)
-                                   if isinstance(force, SineForce) else (0.0, 0.0, 0.0))
-
-        def rhs(t: float, x: float, v: float, s: float,
-                u: float) -> tuple[float, float, float]:
-            tau1 = amplitude * sin(omega * t + phase) if amplitude else 0.0
-            f = phi * (s * (beta1 + beta2 * exp(-mu * abs(v))) + beta3 * v)
-            return (tau1 + u - alpha * x - f) / mass, f, tau1
-        return rhs
-
-    def rhs_any(t: float, x: float, v: float, s: float,
-                u: float) -> tuple[float, float, float]:
-        tau1 = force(t)
-        f = load(x) * (s * (beta1 + beta2 * exp(-mu * abs(v))) + beta3 * v)
-        return (tau1 + u - alpha * x - f) / mass, f, tau1
-    return rhs_any
+def standard_model(params: PlantParameters, force: ExternalForce, rtol: float,
+                   atol: float) -> SlipModel | None:
+    """The plant on the standard form's functions, ``None`` where it has no standard form."""
+    p = standard_parameters(params, force)
+    if p is None:
+        return None
+    return SlipModel(ss.standard_tau1, ss.standard_static_limit, ss.standard_sliding_force,
+                     ss.standard_rhs, ss.standard_tau1_integral, p, params.stiffness,
+                     force.bandwidth, rtol, atol)
 
 
-@dataclass(slots=True)
-class _Accumulator:
-    """Running time integrals over one hold interval."""
-
-    friction: float = 0.0
-    tau1: float = 0.0
-    stuck_time: float = 0.0
+def _object_tau1(t: float, p: tuple) -> float:
+    return p[0](t)
 
 
-def _first_root(g, t_a: float, t_b: float) -> float:
-    """Instant in ``(t_a, t_b]`` where ``g`` turns positive (``g(t_a) <= 0 < g(t_b)``)."""
-    g_a, g_b = g(t_a), g(t_b)
-    side = 0
-    while t_b - t_a > EVENT_TIME_TOLERANCE:
-        mid = t_b - g_b * (t_b - t_a) / (g_b - g_a) if g_b != g_a else 0.5 * (t_a + t_b)
-        if not (t_a < mid < t_b):
-            mid = 0.5 * (t_a + t_b)
-        if mid in (t_a, t_b):
-            break
-        g_m = g(mid)
-        if g_m > 0.0:
-            t_b, g_b = mid, g_m
-            if side == 1:
-                g_a *= 0.5
-            side = 1
-        else:
-            t_a, g_a = mid, g_m
-            if side == -1:
-                g_b *= 0.5
-            side = -1
-    return t_b
+def _object_static_limit(x: float, p: tuple) -> float:
+    return p[1].static_limit(x)
 
 
-def _integrate(f, t0: float, t1: float, panel: float) -> float:
-    """Composite five-point Gauss-Legendre integral of ``f`` over ``[t0, t1]``."""
-    n = max(1, math.ceil((t1 - t0) / panel - 1e-12)) if panel > 0.0 else 1
-    width = (t1 - t0) / n
-    total = 0.0
-    for i in range(n):
-        a = t0 + i * width
-        total += width * sum(w * f(a + z * width) for z, w in zip(_GL_NODES, _GL_WEIGHTS))
-    return total
+def _object_sliding_force(x: float, v: float, s: float, p: tuple) -> float:
+    return p[1].sliding_force(x, v, s)
+
+
+def _object_rhs(t: float, x: float, v: float, s: float, u: float,
+                p: tuple) -> tuple[float, float, float]:
+    """Acceleration, friction and ``tau1`` from the force and friction objects themselves:
+    the general path's right-hand side, the reference."""
+    force, friction, stiffness, mass = p
+    tau1 = force(t)
+    f = friction.sliding_force(x, v, s)
+    return (tau1 + u - stiffness * x - f) / mass, f, tau1
+
+
+def _object_tau1_quadrature(t0: float, t1: float, panel: float, p: tuple) -> float:
+    return ss.integrate(_object_tau1, p, t0, t1, panel)
+
+
+def _object_model(params: PlantParameters, force: ExternalForce, rtol: float, atol: float,
+                  tau1_integral=None) -> SlipModel:
+    """The plant on its force and friction objects (any force, any load)."""
+    if tau1_integral is None:
+        integral = _object_tau1_quadrature
+    else:
+        def integral(t0: float, t1: float, panel: float, p: tuple) -> float:
+            return tau1_integral(t0, t1, panel)
+    return SlipModel(_object_tau1, _object_static_limit, _object_sliding_force, _object_rhs,
+                     integral, (force, params.friction, params.stiffness, params.mass),
+                     params.stiffness, force.bandwidth, rtol, atol)
 
 
 # -- closed form --------------------------------------------------------------------------
@@ -745,61 +560,33 @@ class _Series:
         ``v / tau``, which starts at ``s a(0)`` (positive: the force beyond the limit
         accelerates the stage) and has the sign of ``v`` after it.
         """
-        horner = self._horner
         if start is None:
-            coefficients = self._v
-            return _bracketed_root(lambda tau: s * horner(coefficients, tau), 0.0, tau_hi)
-        shifted = self._v_shifted
-        return _bracketed_root(lambda tau: s * horner(shifted, tau), 0.0, tau_hi, start)
+            return ss.bracketed_root(_signed_polynomial, (s, self._v), 0.0, tau_hi, math.nan,
+                                     math.nan, 1.0)
+        return ss.bracketed_root(_signed_polynomial, (s, self._v_shifted), 0.0, tau_hi, start,
+                                 math.nan, 1.0)
 
     def acceleration_root(self, s: float, tau_hi: float) -> float:
         """``tau`` in ``(0, tau_hi)`` where ``s a`` turns from negative to positive."""
-        a = self._a
-        horner = self._horner
-        return _bracketed_root(lambda tau: -s * horner(a, tau), 0.0, tau_hi)
+        return ss.bracketed_root(_signed_polynomial, (-s, self._a), 0.0, tau_hi, math.nan,
+                                 math.nan, 1.0)
 
     def crossing(self, bound: float, s: float, tau_hi: float) -> float:
         """First ``tau`` in ``(0, tau_hi]`` where ``x`` passes ``bound`` in direction ``s``."""
-        x = self._x
-        horner = self._horner
-        return _bracketed_root(lambda tau: s * (bound - horner(x, tau)), 0.0, tau_hi)
+        return ss.bracketed_root(_signed_distance, (s, bound, self._x), 0.0, tau_hi,
+                                 math.nan, math.nan, 1.0)
 
 
-def _bracketed_root(g, lo: float, hi: float, g_lo: float | None = None,
-                    g_hi: float | None = None, scale: float = 1.0) -> float:
-    """Where ``g`` turns non-positive in ``(lo, hi]`` (``g(lo) >= 0 >= g(hi)``), located to
-    :data:`EVENT_TIME_TOLERANCE` by the Illinois method; the end at which ``g <= 0``.
+def _signed_polynomial(tau: float, args: tuple[float, list[float]]) -> float:
+    """``sign p(tau)``, ``p`` by its coefficients (highest power first)."""
+    sign, coefficients = args
+    return sign * _Series._horner(coefficients, tau)
 
-    :param g_lo: ``g(lo)`` when it is known better than ``g`` computes it (or already known);
-        ``g_hi`` likewise.
-    :param scale: seconds per unit of the variable (a fraction of a step of ``scale`` s), so
-        that the tolerance stays one of time.
-    """
-    g_lo = g(lo) if g_lo is None else g_lo
-    g_hi = g(hi) if g_hi is None else g_hi
-    if g_lo <= 0.0:
-        return lo
-    side = 0
-    for _ in range(200):
-        if (hi - lo) * scale <= EVENT_TIME_TOLERANCE:
-            break
-        mid = hi - g_hi * (hi - lo) / (g_hi - g_lo) if g_hi != g_lo else 0.5 * (lo + hi)
-        if not (lo < mid < hi):
-            mid = 0.5 * (lo + hi)
-        if mid in (lo, hi):
-            break
-        g_mid = g(mid)
-        if g_mid > 0.0:
-            lo, g_lo = mid, g_mid
-            if side == -1:
-                g_hi *= 0.5
-            side = -1
-        else:
-            hi, g_hi = mid, g_mid
-            if side == 1:
-                g_lo *= 0.5
-            side = 1
-    return hi
+
+def _signed_distance(tau: float, args: tuple[float, float, list[float]]) -> float:
+    """``s (bound - x(tau))``: positive until ``x`` passes ``bound`` in direction ``s``."""
+    s, bound, coefficients = args
+    return s * (bound - _Series._horner(coefficients, tau))
 
 
 class _Regime:
@@ -962,4 +749,4 @@ class _ClosedForm:
 
 
 __all__ = ['PlantDivergedError', 'PlantParameters', 'PlantState', 'IntervalReport',
-           'StickSlipPlant', 'merge_reports', 'EVENT_TIME_TOLERANCE', 'METHODS']
+           'StickSlipPlant', 'merge_reports', 'EVENT_TIME_TOLERANCE', 'MAX_STEP', 'METHODS']
