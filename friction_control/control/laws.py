@@ -59,7 +59,59 @@ class TrackingGains:
 
 def tracking_law(ref: ReferenceSample, x1: float, x2: float, gains: TrackingGains) -> float:
     """Desired acceleration ``v = y'' - g1 (x2 - y') - g2 (x1 - y)`` (stable sign convention)."""
-    return ref.ydd - gains.g1 * (x2 - ref.yd) - gains.g2 * (x1 - ref.y)
+    return desired_acceleration(ref.y, ref.yd, ref.ydd, x1, x2, gains.g1, gains.g2)
+
+
+# The numeric steps of the paper's controller as plain functions of floats: the classes below
+# run them as Python, the compiled offline loop (friction_control.sim.compiled) compiled.
+def desired_acceleration(y: float, yd: float, ydd: float, x1: float, x2: float, g1: float,
+                         g2: float) -> float:
+    """:func:`tracking_law` on floats."""
+    return ydd - g1 * (x2 - yd) - g2 * (x1 - y)
+
+
+def command_force(mass: float, stiffness: float, v: float, x1: float, compensation: float,
+                  limit: float) -> float:
+    """``tau2 = m v + alpha x1 + compensation``, saturated at ``limit`` (N)."""
+    return _saturate(mass * v + stiffness * x1 + compensation, limit)
+
+
+def balance_full_state(t0: float, x0: float, v0: float, t1: float, x1: float, v1: float,
+                       force: float, mass: float, stiffness: float) -> float:
+    """Window-mean ``psi`` over ``[t0, t1]`` from measured velocities (eq. 10, applied
+    balance): ``m a + alpha x_mean - force``."""
+    dt = t1 - t0
+    accel = (v1 - v0) / dt
+    # Hermite mean of x over the window (exact for cubic motion).
+    x_mean = 0.5 * (x0 + x1) + dt * (v0 - v1) / 12.0
+    return mass * accel + stiffness * x_mean - force
+
+
+def balance_position_only(t0: float, x0: float, t1: float, x1: float, t2: float, x2: float,
+                          f1: float, f2: float, mass: float, stiffness: float) -> float:
+    """Window-mean ``psi`` over ``[t0, t2]`` from positions only (second difference); ``f1``
+    and ``f2`` the forces applied over ``[t0, t1]`` and ``[t1, t2]``."""
+    d0, d1 = t1 - t0, t2 - t1
+    accel = 2.0 * ((x2 - x1) / d1 - (x1 - x0) / d0) / (d0 + d1)
+    # The second difference weights acceleration by a hat over [t0, t2], each
+    # interval in proportion to its length: weight force and position alike.
+    force = (d0 * f1 + d1 * f2) / (d0 + d1)
+    # Hat-weighted mean of x from the hat's moments (exact for quadratics on any
+    # spacing; (x0 + 10 x1 + x2) / 12, exact for cubics, when d0 = d1).
+    m1, m2 = (d1 - d0) / 3.0, (d0 * d0 - d0 * d1 + d1 * d1) / 6.0
+    w0, w2 = (m2 - d1 * m1) / (d0 * (d0 + d1)), (m2 + d0 * m1) / (d1 * (d0 + d1))
+    x_mean = (1.0 - w0 - w2) * x1 + w0 * x0 + w2 * x2
+    return mass * accel + stiffness * x_mean - force
+
+
+def filtered_estimate(raw: float, psi_hat: float, paper: bool) -> float:
+    """The estimate after a new balance ``raw``: ``raw`` itself, or with the paper's eq. (11)
+    (sign corrected) the mean of ``raw`` and the last estimate; NaN ``raw`` keeps the last."""
+    if math.isfinite(raw):
+        if paper and math.isfinite(psi_hat):
+            return 0.5 * (raw + psi_hat)
+        return raw
+    return psi_hat
 
 
 class Estimate(NamedTuple):
@@ -142,12 +194,8 @@ class ForceBalanceEstimator:
         if self.variant == 'full_state' and meas.v is None:
             raise ValueError('full-state estimator needs a measured velocity')
         self._history.append(_Sample(meas.t, meas.x, meas.v, applied_force))
-        raw = self._balance()
-        if math.isfinite(raw):
-            if self.balance == 'paper' and math.isfinite(self._psi_hat):
-                self._psi_hat = 0.5 * (raw + self._psi_hat)
-            else:
-                self._psi_hat = raw
+        self._psi_hat = filtered_estimate(self._balance(), self._psi_hat,
+                                          self.balance == 'paper')
         return Estimate(self._psi_hat, self._velocity())
 
     def _velocity(self) -> float:
@@ -161,31 +209,17 @@ class ForceBalanceEstimator:
     def _balance(self) -> float:
         """Window-mean ``psi`` from the force balance, NaN until there is enough history."""
         h = self._history
-        m, alpha = self.mass, self.stiffness
         if self.variant == 'full_state':
             if len(h) < 2:
                 return math.nan
             s0, s1 = h[-2], h[-1]
-            dt = s1.t - s0.t
-            accel = (s1.v - s0.v) / dt  # type: ignore[operator]
-            # Hermite mean of x over the window (exact for cubic motion).
-            x_mean = 0.5 * (s0.x + s1.x) + dt * (s0.v - s1.v) / 12.0  # type: ignore[operator]
-            force = s1.force
-        else:
-            if len(h) < 3:
-                return math.nan
-            s0, s1, s2 = h[-3], h[-2], h[-1]
-            d0, d1 = s1.t - s0.t, s2.t - s1.t
-            accel = 2.0 * ((s2.x - s1.x) / d1 - (s1.x - s0.x) / d0) / (d0 + d1)
-            # The second difference weights acceleration by a hat over [t0, t2], each
-            # interval in proportion to its length: weight force and position alike.
-            force = (d0 * s1.force + d1 * s2.force) / (d0 + d1)
-            # Hat-weighted mean of x from the hat's moments (exact for quadratics on any
-            # spacing; (x0 + 10 x1 + x2) / 12, exact for cubics, when d0 = d1).
-            m1, m2 = (d1 - d0) / 3.0, (d0 * d0 - d0 * d1 + d1 * d1) / 6.0
-            w0, w2 = (m2 - d1 * m1) / (d0 * (d0 + d1)), (m2 + d0 * m1) / (d1 * (d0 + d1))
-            x_mean = (1.0 - w0 - w2) * s1.x + w0 * s0.x + w2 * s2.x
-        return m * accel + alpha * x_mean - force
+            return balance_full_state(s0.t, s0.x, s0.v, s1.t, s1.x, s1.v,  # type: ignore[arg-type]
+                                      s1.force, self.mass, self.stiffness)
+        if len(h) < 3:
+            return math.nan
+        s0, s1, s2 = h[-3], h[-2], h[-1]
+        return balance_position_only(s0.t, s0.x, s1.t, s1.x, s2.t, s2.x, s1.force, s2.force,
+                                     self.mass, self.stiffness)
 
 
 class ControlOutput(NamedTuple):
@@ -262,7 +296,7 @@ class _TrackingController:
     def _command(self, x1: float, x2: float, ref: ReferenceSample, compensation: float,
                  psi_hat: float) -> ControlOutput:
         v = tracking_law(ref, x1, x2, self.gains)
-        tau2 = _saturate(self.mass * v + self.stiffness * x1 + compensation, self._force_limit)
+        tau2 = command_force(self.mass, self.stiffness, v, x1, compensation, self._force_limit)
         self.last_command = tau2
         return ControlOutput(tau2, psi_hat, x1 - ref.y, x2, v)
 

@@ -58,10 +58,15 @@ class Encoder:
         if self.position_noise_std > 0.0:
             xm += self.position_noise_std * float(self._rng.standard_normal())
         if self.counts_per_metre > 0.0:
-            xm = round(xm * self.counts_per_metre) / self.counts_per_metre
+            xm = quantize(xm, self.counts_per_metre)
         vm = None
         if self.measure_velocity:
             vm = v
             if self.velocity_noise_std > 0.0:
                 vm += self.velocity_noise_std * float(self._rng.standard_normal())
         return Measurement(t, xm, vm, applied_force)
+
+
+def quantize(x: float, counts_per_metre: float) -> float:
+    """``x`` (m) rounded to the nearest count (half to even), as an encoder reports it."""
+    return round(x * counts_per_metre) / counts_per_metre

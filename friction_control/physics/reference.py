@@ -40,10 +40,16 @@ class SineReference(Reference):
     offset: float = 0.0
 
     def evaluate(self, t: float) -> ReferenceSample:
-        arg = self.omega * t + self.phase
-        s, c = math.sin(arg), math.cos(arg)
-        b, w = self.amplitude, self.omega
-        return ReferenceSample(self.offset + b * s, b * w * c, -b * w * w * s)
+        return ReferenceSample(*sine_reference(t, self.amplitude, self.omega, self.phase,
+                                               self.offset))
+
+
+def sine_reference(t: float, amplitude: float, omega: float, phase: float,
+                   offset: float) -> tuple[float, float, float]:
+    """``(y, y', y'')`` of :class:`SineReference` on floats (what the compiled loop runs)."""
+    arg = omega * t + phase
+    s, c = math.sin(arg), math.cos(arg)
+    return offset + amplitude * s, amplitude * omega * c, -amplitude * omega * omega * s
 
 
 @dataclass(frozen=True)
