@@ -222,6 +222,12 @@ class ForceBalanceEstimator:
                                      self.mass, self.stiffness)
 
 
+KERNELS = (desired_acceleration, command_force, balance_full_state, balance_position_only,
+           filtered_estimate)
+"""The controller's numeric steps as plain functions (with :func:`_saturate`), for the
+compiled loop to compile."""
+
+
 class ControlOutput(NamedTuple):
     """One control step's result: command and the quantities worth publishing.
 

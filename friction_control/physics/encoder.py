@@ -51,6 +51,17 @@ class Encoder:
         self.measure_velocity = bool(measure_velocity)
         self._rng = np.random.default_rng(seed)
 
+    @property
+    def draws_per_sample(self) -> int:
+        """Normal draws :meth:`measure` takes from the generator per sample (0, 1 or 2)."""
+        velocity_draws = self.measure_velocity and self.velocity_noise_std > 0.0
+        return int(self.position_noise_std > 0.0) + int(velocity_draws)
+
+    def standard_normals(self, count: int) -> np.ndarray:
+        """The generator's next ``count`` standard normals, in the order :meth:`measure` would
+        draw them one by one (position, then velocity; what a compiled loop reads ahead)."""
+        return self._rng.standard_normal(count)
+
     def measure(self, t: float, x: float, v: float,
                 applied_force: float = math.nan) -> Measurement:
         """Sample the true position ``x`` and velocity ``v`` at time ``t``."""

@@ -224,6 +224,13 @@ class StickSlipPlant:
     def state(self) -> PlantState:
         return PlantState(self._t, self._x, self._v, self._stuck)
 
+    def slip_state(self) -> tuple[float, float, float, bool, float, float, float, int, int]:
+        """The state as :mod:`~friction_control.physics.stickslip`'s functions take it: ``t, x,
+        v``, stuck, the direction of motion, the integrator's next step, the end of a grazing
+        hold, grazes in a row, zero crossings so far."""
+        return (self._t, self._x, self._v, self._stuck, self._direction, self._h,
+                self._hold_until, self._grazes, self.zero_crossings)
+
     def position_velocity(self) -> tuple[float, float]:
         """``(x, v)`` now: what a sample reads, without building a :class:`PlantState`."""
         return self._x, self._v

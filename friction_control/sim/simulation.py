@@ -100,6 +100,11 @@ class SampledPlant:
         return cls(scenario.plant_parameters(), scenario.external_force(), scenario.encoder(),
                    x0=pl['initial_position_m'], v0=pl['initial_velocity_m_s'], method=method)
 
+    @property
+    def last_report(self) -> IntervalReport:
+        """The last sampled interval's report (before any: the initial state's)."""
+        return self._last
+
     def advance_to(self, t_ns: int, tau2: float) -> None:
         """Integrate to ``t_ns`` holding ``tau2`` (already validated as finite)."""
         if t_ns <= self.t_ns:
@@ -132,21 +137,38 @@ def sample_time_ns(k: int, period_ns: int) -> int:
     return k * period_ns
 
 
+ENGINES = ('python', 'compiled')
+"""What runs :func:`simulate`'s loop: ``python`` (every scenario; the nodes' own code path) or
+``compiled`` (:mod:`friction_control.sim.compiled`: the same functions compiled, for studies)."""
+
+
 def simulate(scenario: Scenario, duration: float | None = None,
              controller: Controller | None = None,
              reference: Reference | None = None,
-             method: str = 'auto') -> dict[str, np.ndarray]:
+             method: str = 'auto', engine: str = 'python') -> dict[str, np.ndarray]:
     """Run the scenario's closed (or open) loop offline; one row per sample.
 
     The scenario's ``timing_mode`` is irrelevant here: this is the lockstep sequence. With
     ``controller=None`` the scenario's own controller is used; ``law: none`` is open loop
     (``tau2 = 0``). ``method`` selects the plant's slip integration (see
-    :class:`~friction_control.physics.plant.StickSlipPlant`).
+    :class:`~friction_control.physics.plant.StickSlipPlant`). ``engine='compiled'`` runs the
+    loop compiled (the scenario's own controller and reference, the Dormand-Prince path: equal
+    to ``method='general'`` bit for bit); it raises ValueError for a scenario it does not run
+    (:func:`friction_control.sim.compiled.unsupported`).
 
     :raises PlantDivergedError: the stage's state overflowed under a finite command.
     :raises CommandDivergedError: the controller's command is beyond ``max_command_n``
         (what the plant node drops as implausible), inf or NaN.
     """
+    if engine != 'python':
+        if engine != 'compiled':
+            raise ValueError(f'engine must be one of {ENGINES}, got {engine!r}')
+        if controller is not None or reference is not None or method != 'auto':
+            raise ValueError("the compiled engine runs the scenario's own controller and "
+                             'reference on its own plant path: no controller, reference or '
+                             'method to pass')
+        from friction_control.sim.compiled import simulate_compiled
+        return simulate_compiled(scenario, duration)
     duration = scenario.duration if duration is None else duration
     period_ns = s_to_ns(scenario.sample_period)
     n = last_sample_index(duration, period_ns)
