@@ -14,12 +14,14 @@ the reference; ``'auto'``: the closed form where it is exact) on the paper's sce
 ``config/stribeck_viscous.yaml``, interleaved, best of ``--repeat`` rounds, at three levels: the
 plant core (``StickSlipPlant.advance`` over one sample, replaying the scenario's commands), the
 sampled plant the plant node runs (``SampledPlant.advance_to`` and ``sample``) and the whole
-``simulate`` loop; steps/s of each and the speedup.
+``simulate`` loop; steps/s of each and the speedup; and the compiled loop
+(``engine='compiled'``) in the same rounds, with whether its columns equal the general path's.
 
 With ``--against REV`` it also times ``simulate`` of the package as it was at git revision
 ``REV`` (checked out into a temporary worktree, removed afterwards) against this tree's, on the
 same two scenarios, each in a fresh process, interleaved, best of ``--repeat``: how far the
-core has come since then (issue 17 asks for 6x and 3x of the core it was filed against).
+core has come since then (issue 17 asks for 6x and 3x of the core it was filed against), and
+``simulate --engine compiled`` of this tree beside them.
 
 Usage (from the package root)::
 
@@ -80,13 +82,15 @@ except ImportError:  # the layout before the layer folders
     from friction_control.scenario import Scenario
     from friction_control.simulation import simulate
 scenario = Scenario.from_file(sys.argv[2])
-simulate(scenario, duration=1.0)  # warm-up: imports, caches
+options = {'engine': sys.argv[3]} if len(sys.argv) > 3 else {}
+simulate(scenario, duration=1.0, **options)  # warm-up: imports, caches, compiling
 started = time.perf_counter()
-columns = simulate(scenario)
+columns = simulate(scenario, **options)
 print(json.dumps({'steps': len(columns['t']), 'wall_s': time.perf_counter() - started,
                   'x_end': float(columns['x'][-1])}))
 """
-"""Times one ``simulate`` of a scenario with the package found at ``argv[1]``."""
+"""Times one ``simulate`` of a scenario with the package found at ``argv[1]`` (with
+``argv[3]``, on that engine)."""
 
 
 def against_revision(revision: str, repeat: int) -> list[dict[str, object]]:
@@ -100,22 +104,26 @@ def against_revision(revision: str, repeat: int) -> list[dict[str, object]]:
         subprocess.run(['git', '-C', str(ROOT), 'worktree', 'add', '--detach', '-q', str(then),
                         revision], check=True)
         try:
+            runs = (('then', then, []), ('now', ROOT, []), ('compiled', ROOT, ['compiled']))
             for path in OFFLINE_METHOD_SCENARIOS:
-                best = {'then': float('inf'), 'now': float('inf')}
+                best = {label: float('inf') for label, _, _ in runs}
                 ends = {}
                 for _ in range(repeat):
-                    for label, root in (('then', then), ('now', ROOT)):
+                    for label, root, engine in runs:
                         out = subprocess.run(
-                            [sys.executable, '-c', TIMED_SIMULATE, str(root), str(root / path)],
-                            capture_output=True, text=True, check=True).stdout
+                            [sys.executable, '-c', TIMED_SIMULATE, str(root), str(root / path),
+                             *engine], capture_output=True, text=True, check=True).stdout
                         got = json.loads(out.splitlines()[-1])
                         best[label] = min(best[label], got['wall_s'])
                         ends[label], steps = got['x_end'], got['steps']
                 rows.append({'scenario': path, 'revision': revision, 'steps': steps,
                              'then_steps_per_s': steps / best['then'],
                              'now_steps_per_s': steps / best['now'],
+                             'compiled_steps_per_s': steps / best['compiled'],
                              'speedup': best['then'] / best['now'],
-                             'x_end_then': ends['then'], 'x_end_now': ends['now']})
+                             'compiled_speedup': best['then'] / best['compiled'],
+                             'x_end_then': ends['then'], 'x_end_now': ends['now'],
+                             'x_end_compiled': ends['compiled']})
         finally:
             subprocess.run(['git', '-C', str(ROOT), 'worktree', 'remove', '--force', str(then)],
                            check=False)
@@ -176,11 +184,18 @@ def main(argv: list[str] | None = None) -> int:
             print(f'{level:>14} {fig["general_steps_per_s"]:13.0f} '
                   f'{fig["fast_steps_per_s"]:10.0f} {fig["general_us_per_step"]:11.2f} '
                   f'{fig["fast_us_per_step"]:8.2f} {fig["speedup"]:7.2f}x')
+        comp = run['compiled']
+        print(f'{"compiled":>14} {"":>13} {comp["steps_per_s"]:10.0f} {"":>11} '
+              f'{comp["us_per_step"]:8.2f} {comp["speedup_over_general"]:7.1f}x over general, '
+              f'{comp["speedup_over_fast"]:.1f}x over fast (simulate --engine compiled; '
+              f'compiled once in {comp["compile_s"]:.1f} s; columns '
+              f'{"equal to" if comp["equal_to_general"] else "DIFFER from"} general bit for bit)')
     for row in result.get('against', []):
         print(f'\nsimulate at {row["revision"]} against now, {Path(row["scenario"]).name}: '
               f'{row["then_steps_per_s"]:.0f} -> {row["now_steps_per_s"]:.0f} steps/s, '
-              f'{row["speedup"]:.2f}x (x at the end {row["x_end_then"]:.9f} then, '
-              f'{row["x_end_now"]:.9f} now)')
+              f'{row["speedup"]:.2f}x; compiled {row["compiled_steps_per_s"]:.0f} steps/s, '
+              f'{row["compiled_speedup"]:.1f}x (x at the end {row["x_end_then"]:.9f} then, '
+              f'{row["x_end_now"]:.9f} now, {row["x_end_compiled"]:.9f} compiled)')
     print(json.dumps(result))
     return 0
 

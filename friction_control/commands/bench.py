@@ -130,23 +130,40 @@ def offline_methods(scenario_path: str, *, duration: float | None = None,
         simulate(scenario, duration, method=method)
         return time.perf_counter() - started
 
+    def compiled() -> float:
+        started = time.perf_counter()
+        simulate(scenario, duration, engine='compiled')
+        return time.perf_counter() - started
+
+    started = time.perf_counter()
+    compiled_columns = simulate(scenario, duration, engine='compiled')  # compiles, first time
+    compile_s = time.perf_counter() - started
     runs = {'plant': plant, 'sampled_plant': sampled_plant, 'simulate': whole}
     best = {(level, m): float('inf') for level in OFFLINE_LEVELS for m in ('general', 'auto')}
+    best_compiled = float('inf')
     for _ in range(rounds):
         for level, run in runs.items():
             for method in ('general', 'auto'):
                 best[level, method] = min(best[level, method], run(method))
+        best_compiled = min(best_compiled, compiled())
     steps = len(commands)
+    general_columns = simulate(scenario, duration, method='general')
     out: dict[str, Any] = {
         'scenario': scenario_path, 'duration_s': duration, 'steps': steps, 'rounds': rounds,
         'integrator': SampledPlant.from_scenario(scenario).plant.integrator,
         'max_abs_dx_m': float(max(abs(a - b) for a, b in zip(
-            simulate(scenario, duration, method='general')['x'], columns['x'])))}
+            general_columns['x'], columns['x'])))}
     for level in OFFLINE_LEVELS:
         general, fast = best[level, 'general'], best[level, 'auto']
         out[level] = {'general_steps_per_s': steps / general, 'fast_steps_per_s': steps / fast,
                       'general_us_per_step': 1e6 * general / steps,
                       'fast_us_per_step': 1e6 * fast / steps, 'speedup': general / fast}
+    out['compiled'] = {
+        'steps_per_s': steps / best_compiled, 'us_per_step': 1e6 * best_compiled / steps,
+        'speedup_over_general': best['simulate', 'general'] / best_compiled,
+        'speedup_over_fast': best['simulate', 'auto'] / best_compiled, 'compile_s': compile_s,
+        'equal_to_general': all(np.array_equal(compiled_columns[k], general_columns[k],
+                                               equal_nan=True) for k in general_columns)}
     return out
 
 
@@ -831,6 +848,18 @@ def table(result: dict[str, Any]) -> str:
                     f' ({run["integrator"].replace("_", " ")}) | '
                     f'{_f(fig["fast_steps_per_s"], ".0f")} | general '
                     f'{_f(fig["general_steps_per_s"], ".0f")} | {_f(fig["speedup"], ".2f")}x |')
+            comp = run.get('compiled')
+            if comp:
+                lines.append(
+                    f'| offline simulate steps/s, {Path(run["scenario"]).name}, compiled '
+                    f'(`--engine compiled`; compiling {_f(comp["compile_s"], ".1f")} s once) | '
+                    f'{_f(comp["steps_per_s"], ".0f")} | general '
+                    f'{_f(run["simulate"]["general_steps_per_s"], ".0f")}, fast '
+                    f'{_f(run["simulate"]["fast_steps_per_s"], ".0f")} | '
+                    f'{_f(comp["speedup_over_general"], ".1f")}x, '
+                    f'{_f(comp["speedup_over_fast"], ".1f")}x; columns '
+                    + ('equal to general bit for bit |' if comp['equal_to_general']
+                       else 'DIFFER from general |'))
     job = result.get('main_job')
     if job:
         lines.append(f'| main job (`run {MAIN_JOB_SCENARIO} --out ...`, '

@@ -739,6 +739,8 @@ def show_point(study: Study, which: str) -> int:
           + ', '.join(f'{k}={label_text(v)}' for k, v in point.labels.items()))
     if study.window_start is not None:
         print(f'# simulate it with --window-start {study.window_start:g}')
+    if study.engine != 'python':
+        print(f'# simulate it with --engine {study.engine}')
     print(yaml.safe_dump(scenario_document(scenario), sort_keys=False), end='')
     return 0
 

@@ -33,7 +33,7 @@ import yaml
 from friction_control.sim.metrics import compute_metrics
 from friction_control.sim.parameters import ParameterSpec, spec
 from friction_control.sim.scenario import Scenario, ScenarioError
-from friction_control.sim.simulation import simulate
+from friction_control.sim.simulation import ENGINES, simulate
 
 STUDY_SECTIONS = ('shared', 'plant', 'controller', 'reference')
 """Sections a study may address (the recorder's parameters change nothing offline)."""
@@ -356,11 +356,13 @@ class PointTask:
     assignments: dict[str, Any]
     window_start: float | None
     code: str
+    engine: str = 'python'
+    """What runs the point's ``simulate`` (:data:`~friction_control.sim.simulation.ENGINES`)."""
 
 
 # -- the study ---------------------------------------------------------------------------------
-STUDY_KEYS = ('name', 'scenario', 'window_start_s', 'set', 'axes', 'seeds', 'metrics',
-              'summary', 'figures')
+STUDY_KEYS = ('name', 'scenario', 'window_start_s', 'engine', 'set', 'axes', 'seeds',
+              'metrics', 'summary', 'figures')
 
 
 @dataclass
@@ -377,6 +379,8 @@ class Study:
     window_start: float | None = None
     summary: SummarySpec | None = None
     figures: tuple[FigureSpec, ...] = ()
+    engine: str = 'python'
+    """What runs each point's ``simulate``: ``python`` or ``compiled``."""
 
     @classmethod
     def from_file(cls, path: str | Path) -> 'Study':
@@ -416,6 +420,9 @@ class Study:
         if not isinstance(raw_axes, list) or not raw_axes:
             raise StudyError(f'{source}: axes: expected a non-empty list of axes')
         axes = tuple(parse_axis(a, f'{source}: axes[{i}]') for i, a in enumerate(raw_axes))
+        engine = data.get('engine', 'python')
+        if engine not in ENGINES:
+            raise StudyError(f'{source}: engine: one of {list(ENGINES)}, got {engine!r}')
         seeds = _seeds(data.get('seeds'), f'{source}: seeds')
         _check_names(axes, seeds, source)
         metrics = data.get('metrics', list(METRICS))
@@ -425,7 +432,7 @@ class Study:
                              f'got {metrics!r}')
         study = cls(name=name, source=source, scenario_path=scenario_path, base=base,
                     axes=axes, seeds=seeds, metrics=tuple(dict.fromkeys(metrics)),
-                    window_start=window)
+                    window_start=window, engine=engine)
         study.summary = _summary(data.get('summary'), study, f'{source}: summary')
         study.figures = tuple(_figure(f, study, f'{source}: figures[{i}]')
                               for i, f in enumerate(data.get('figures') or []))
@@ -458,8 +465,12 @@ class Study:
         return self.base.values[section][name]
 
     def fingerprint(self) -> str:
-        """A hash of what every point shares: the base values and the metric window."""
-        return digest({'base': self.base.values, 'window_start_s': self.window_start})
+        """A hash of what every point shares: the base values, the metric window and the
+        engine (named only when it is not Python's: the ids of earlier studies stay)."""
+        shared: dict[str, Any] = {'base': self.base.values, 'window_start_s': self.window_start}
+        if self.engine != 'python':
+            shared['engine'] = self.engine
+        return digest(shared)
 
     # -- points --------------------------------------------------------------------------------
     def points(self) -> list[Point]:
@@ -487,7 +498,8 @@ class Study:
 
     def task(self, point: Point, code: str) -> PointTask:
         return PointTask(point.point_id, f'{self.source} point {point.index}',
-                         self.base.values, point.assignments, self.window_start, code)
+                         self.base.values, point.assignments, self.window_start, code,
+                         self.engine)
 
     def point_scenario(self, point: Point) -> Scenario:
         """The scenario point ``point`` runs (raises ScenarioError for a bad combination)."""
@@ -648,7 +660,7 @@ def run_point(task: PointTask) -> dict[str, Any]:
     try:
         scenario = point_scenario(task.base, task.assignments, task.source)
         started = time.perf_counter()
-        columns = simulate(scenario)
+        columns = simulate(scenario, engine=task.engine)
         elapsed = time.perf_counter() - started
         metrics = compute_metrics(columns, task.window_start)
     except Exception as exc:  # the point's own failure, recorded as its result
