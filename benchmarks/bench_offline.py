@@ -188,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f'{"compiled":>14} {"":>13} {comp["steps_per_s"]:10.0f} {"":>11} '
               f'{comp["us_per_step"]:8.2f} {comp["speedup_over_general"]:7.1f}x over general, '
               f'{comp["speedup_over_fast"]:.1f}x over fast (simulate --engine compiled; '
-              f'compiled once in {comp["compile_s"]:.1f} s; columns '
+              f'first call {comp["compile_s"]:.1f} s; columns '
               f'{"equal to" if comp["equal_to_general"] else "DIFFER from"} general bit for bit)')
     for row in result.get('against', []):
         print(f'\nsimulate at {row["revision"]} against now, {Path(row["scenario"]).name}: '

@@ -193,13 +193,17 @@ def test_a_study_on_the_compiled_engine() -> None:
 
 
 def test_the_nodes_and_the_core_never_import_numba() -> None:
-    """numba is the compiled engine's alone: the core's modules and every node import
-    without it (a node's start-up and memory stay what they were)."""
-    code = ('import sys; import friction_control.sim.simulation, friction_control.sim.study, '
-            'friction_control.nodes.plant_node, friction_control.nodes.controller_node, '
-            'friction_control.nodes.reference_node, friction_control.nodes.recorder_node; '
-            'print("numba" in sys.modules)')
-    out = subprocess.run([sys.executable, '-c', code], cwd=REPO, capture_output=True,
-                         text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == 'False'
+    """numba is the compiled engine's alone: the core's modules import without it, and the
+    nodes without it or the other study libraries (README: a node's start-up and memory stay
+    what they were)."""
+    def imported(modules: str) -> list[str]:
+        code = (f'import sys; import {modules}; print(" ".join(m for m in ("numba", "dask", '
+                f'"distributed", "pyarrow", "matplotlib") if m in sys.modules))')
+        out = subprocess.run([sys.executable, '-c', code], cwd=REPO, capture_output=True,
+                             text=True, timeout=120)
+        assert out.returncode == 0, out.stderr
+        return out.stdout.split()
+    nodes = ', '.join(f'friction_control.nodes.{n}_node'
+                      for n in ('plant', 'controller', 'reference', 'recorder'))
+    assert imported(nodes) == []
+    assert 'numba' not in imported('friction_control.sim.simulation, friction_control.sim.study')

@@ -852,7 +852,8 @@ def table(result: dict[str, Any]) -> str:
             if comp:
                 lines.append(
                     f'| offline simulate steps/s, {Path(run["scenario"]).name}, compiled '
-                    f'(`--engine compiled`; compiling {_f(comp["compile_s"], ".1f")} s once) | '
+                    f'(`--engine compiled`; first call {_f(comp["compile_s"], ".1f")} s'
+                    f'{", compiling" if comp["compile_s"] > 0.5 else ", compiled already"}) | '
                     f'{_f(comp["steps_per_s"], ".0f")} | general '
                     f'{_f(run["simulate"]["general_steps_per_s"], ".0f")}, fast '
                     f'{_f(run["simulate"]["fast_steps_per_s"], ".0f")} | '

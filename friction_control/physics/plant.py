@@ -39,9 +39,13 @@ phase ends where ``v`` reaches zero (as above) or ``x`` leaves the load piece (t
 cut-off of eq. 4; the next piece's ODE continues the phase): roots of that series, found by the
 same regula falsi to :data:`EVENT_TIME_TOLERANCE`. Sticking and break-away are the same code as
 below. Everything else (the Stribeck term, viscous friction on a varying load, a force or load
-of another kind) runs the Dormand-Prince integrator, with a right-hand side specialised to the
-plant (the same arithmetic, bit for bit); ``method='general'`` runs the generic one everywhere,
-the reference path.
+of another kind) runs the Dormand-Prince integrator, on the plant's standard form in floats
+where it has one (:func:`standard_model`: the same arithmetic as the objects', bit for bit);
+``method='general'`` runs it on the force and friction objects everywhere, the reference path.
+
+The algorithm itself (the phases, the integrator, the event searches) is plain functions of
+scalars in :mod:`~friction_control.physics.stickslip`; :class:`StickSlipPlant` holds the state
+and runs them, and the compiled offline loop runs the same functions compiled.
 """
 from __future__ import annotations
 
