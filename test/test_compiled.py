@@ -207,3 +207,15 @@ def test_the_nodes_and_the_core_never_import_numba() -> None:
                       for n in ('plant', 'controller', 'reference', 'recorder'))
     assert imported(nodes) == []
     assert 'numba' not in imported('friction_control.sim.simulation, friction_control.sim.study')
+
+
+def test_the_bench_times_the_compiled_loop_beside_the_plant_paths() -> None:
+    """bench's offline figures carry the compiled loop, timed in the same rounds, with
+    whether its columns equal the general path's (they do)."""
+    from friction_control.commands.bench import offline_methods
+    out = offline_methods(str(CONFIG / 'stribeck_viscous.yaml'), duration=2.0, rounds=1)
+    compiled = out['compiled']
+    assert compiled['equal_to_general'] is True
+    assert compiled['steps_per_s'] > 0.0 and compiled['compile_s'] >= 0.0
+    assert compiled['speedup_over_general'] == pytest.approx(
+        out['simulate']['general_us_per_step'] / compiled['us_per_step'])
