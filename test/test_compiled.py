@@ -140,7 +140,8 @@ def test_a_plant_of_another_form_has_no_standard_form() -> None:
 # -- where users meet it ------------------------------------------------------------------------
 def test_the_command_line_engine_option() -> None:
     """simulate --engine compiled prints the metrics --engine python prints (Stribeck: both
-    loops take the same path); an unsupported scenario is one error line, exit 2."""
+    loops take the same path) and nothing else; an unsupported scenario is one error line,
+    exit 2."""
     def run(*args: str) -> subprocess.CompletedProcess:
         return subprocess.run([sys.executable, '-m', 'friction_control', 'simulate', *args],
                               cwd=REPO, capture_output=True, text=True, timeout=300)
@@ -148,6 +149,7 @@ def test_the_command_line_engine_option() -> None:
     python = run(scenario, '--json', '--engine', 'python')
     compiled = run(scenario, '--json', '--engine', 'compiled')
     assert python.returncode == 0 and compiled.returncode == 0, compiled.stderr
+    assert compiled.stderr == ''  # compiling says nothing (no numba warnings)
     a, b = json.loads(python.stdout), json.loads(compiled.stdout)
     for key in a:
         if key != 'wall_time_s':
@@ -219,3 +221,15 @@ def test_the_bench_times_the_compiled_loop_beside_the_plant_paths() -> None:
     assert compiled['steps_per_s'] > 0.0 and compiled['compile_s'] >= 0.0
     assert compiled['speedup_over_general'] == pytest.approx(
         out['simulate']['general_us_per_step'] / compiled['us_per_step'])
+
+
+def test_the_shipped_compiled_study_runs_every_point_compiled() -> None:
+    """config/studies/paper_delta_coulomb.yaml: every point is one the compiled loop runs (none
+    would fail for the engine), and a point's row is computed."""
+    shipped = Study.from_file(CONFIG / 'studies' / 'paper_delta_coulomb.yaml')
+    assert shipped.engine == 'compiled' and shipped.size == 240
+    points = shipped.points()
+    assert all(unsupported(shipped.point_scenario(p)) is None for p in points)
+    row = run_point(shipped.task(points[-1], code_version()))
+    assert row['status'] == 'ok', row['error']
+    assert 0.0 < row['rms_tracking_error_m'] < 0.1

@@ -749,7 +749,8 @@ def dry_run(study: Study, out: Path) -> int:
     rows = Journal(out / JOURNAL).read()
     points = study.points()
     done = sum(1 for p in points if is_final(rows.get(p.point_id)))
-    print(f'study {study.name}: base {study.scenario_path}, {len(points)} points')
+    print(f'study {study.name}: base {study.scenario_path}, {len(points)} points'
+          f'{", engine " + study.engine if study.engine != "python" else ""}')
     for axis in study.axes:
         labels = ', '.join(label_text(label) for label, _ in axis.entries[:8])
         more = f', ... ({len(axis)})' if len(axis) > 8 else ''

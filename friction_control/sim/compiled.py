@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import math
 import threading
-import warnings
 from typing import Any
 
 import numpy as np
@@ -165,17 +164,12 @@ def _compile() -> tuple[Any, Any]:
     with _lock:
         if not _compiled:
             import numba
-            from numba.core.errors import NumbaExperimentalFeatureWarning
             from numba.extending import register_jitable
 
             for fn in (*ss.KERNELS, *laws.KERNELS, laws._saturate, quantize, sine_reference):
                 register_jitable(fn)
             functions = tuple(numba.njit(getattr(ss, f'standard_{name}')) for name in _FUNCTIONS)
-            with warnings.catch_warnings():
-                # the functions passed as values (root finders' g) are numba's first-class
-                # function type, labelled experimental; the results are checked by the tests
-                warnings.simplefilter('ignore', NumbaExperimentalFeatureWarning)
-                _compiled['loop'] = numba.njit(_sample_loop)
+            _compiled['loop'] = numba.njit(_sample_loop)  # compiled at its first call
             _compiled['functions'] = functions
         return _compiled['loop'], _compiled['functions']
 
