@@ -60,8 +60,9 @@ def unsupported(scenario: Scenario) -> str | None:
 
 def _sample_loop(model, plant_state, report, force_limit, n, period_ns, encoder, noise,
                  reference, control, plausible, rows):
-    """Samples 0..n of the loop into ``rows``; ``(status, k, x, v)``: 0, or where it stopped
-    (1: the command left ``plausible``, 2: the plant's state left the float range)."""
+    """Samples 0..n of the loop into ``rows``; ``(status, k, a, b)``: status 0, or where it
+    stopped: 1, the command ``a`` left ``plausible`` at sample ``k``; 2, the plant's state
+    ``(a, b)`` left the float range after it."""
     t, x, v, stuck, direction, h_step, hold_until, grazes, zero_crossings = plant_state
     r_start, r_end, r_applied, r_friction_mean, r_tau1_mean, r_friction_end, r_tau1_end, \
         r_stuck = report
