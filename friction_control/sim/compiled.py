@@ -45,16 +45,16 @@ _OK, _COMMAND_DIVERGED, _PLANT_DIVERGED = 0, 1, 2
 def unsupported(scenario: Scenario) -> str | None:
     """Why the compiled loop cannot run ``scenario`` (``None``: it can)."""
     if standard_parameters(scenario.plant_parameters(), scenario.external_force()) is None:
-        return ("its plant: the compiled loop runs a constant or the paper's linear normal "
-                'load and no external force or one sinusoid')
+        return ("its plant (it runs a constant or the paper's linear normal load, and no "
+                'external force or one sinusoid)')
     if not isinstance(scenario.reference(), (SineReference, ConstantReference)):
-        return 'its reference: the compiled loop runs a sine or a constant'
+        return 'its reference (it runs a sine or a constant)'
     ctrl = scenario.controller()
     if ctrl is not None and not (isinstance(ctrl, ForceBalanceController)
                                  and type(ctrl.estimator) is ForceBalanceEstimator
                                  and not ctrl.hold_prediction):
-        return ('its controller: the compiled loop runs open loop or the force-balance '
-                'estimator without hold_prediction')
+        return ('its controller (it runs open loop or the force-balance estimator without '
+                'hold_prediction)')
     return None
 
 
