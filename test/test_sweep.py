@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import dataclasses
 import io
 import json
 import math
@@ -464,6 +465,28 @@ def swept_on_a_cluster(tmp_path: Path) -> Iterator[
         yield out, address, workers, proc
 
 
+def numba_loaded() -> bool:
+    return 'numba' in sys.modules
+
+
+@pytest.mark.parametrize('engine', ['compiled', 'python'])
+def test_workers_warm_up_on_the_studys_engine_before_any_point(engine: str) -> None:
+    """Before the first batch every worker of the cluster runs a point of the study for two
+    samples: on the compiled engine that imports numba and loads the loop in all workers at
+    once (not inside a point, whose time would then mislead the batch sizes); on the Python
+    engine numba stays out."""
+    study = Study.from_dict(study_dict(engine=engine, seeds=None))
+    task = study.task(study.points()[0], code_version())
+    with sweep.dask_client(None, 2) as client:
+        client.wait_for_workers(2, timeout=WAIT_S)
+        assert not any(client.run(numba_loaded).values())
+        assert sweep.warm_workers(client, task) > 0
+        loaded = client.run(numba_loaded)
+    assert len(loaded) == 2 and all(v == (engine == 'compiled') for v in loaded.values())
+    broken = dataclasses.replace(task, assignments={'controller.g1': -1.0})
+    assert study_points.warm_up(broken) >= 0  # the point's own row says what is wrong
+
+
 def test_scheduler_and_two_workers_give_the_serial_table(
         tmp_path: Path, serial: dict[str, dict[str, Any]]) -> None:
     with swept_on_a_cluster(tmp_path) as (out, address, _, proc):
@@ -547,13 +570,17 @@ def test_the_sweep_bench_measures_every_way_and_prints_them(tmp_path: Path) -> N
                                               'values': [1.5, 2.5]}],
                                        seeds=None, summary=None, figures=None))
     result = sweep.sweep_round(study, tmp_path)
-    for key in ('workers_1', 'workers_2', 'plain_2'):
+    for key in ('workers_1', 'workers_2', 'external_2', 'plain_2'):
         assert result[key]['points_per_s'] > 0 and 'parallel_efficiency' in result[key]
+    for key in sweep.WAYS:  # every Dask way warmed its workers before the points
+        assert result[key]['warm_up_s'] > 0 and result[key]['efficiency_with_warm_up'] > 0
+    assert result['external_2']['workers'] == 2
     assert len(result['serial']) == 2
     result.update(points=2, duration_s=2.0, rounds=[])
     text = table.table({'machine': common.machine(), 'scenario': 'x', 'quick': True,
                         'sweep': result})
     assert 'local Dask cluster, 2 workers' in text and '2 plain processes' in text
+    assert 'external Dask cluster' in text and 'with the warm-up' in text
 
 
 def test_figure_labels_say_only_what_was_averaged_and_log_ticks_are_plain_numbers(

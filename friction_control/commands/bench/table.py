@@ -224,44 +224,56 @@ def realtime_rows(rt: dict[str, Any]) -> list[str]:
 
 
 def sweep_rows(sw: dict[str, Any]) -> list[str]:
-    """The sweep rows: the serial loop, 1 and 2 Dask workers, 2 plain processes, start-up
-    and, when there were several, every round."""
+    """The sweep rows: the serial loop, 1 and 2 local Dask workers, 2 external ones, 2 plain
+    processes, warm-up and start-up and, when there were several, every round."""
     lines: list[str] = []
     runs = ', '.join(_f(s['points_per_s'], '.3g') for s in sw['serial'])
     one, two = sw['workers_1'], sw['workers_2']
     lines.append(f'| sweep points/s, plain serial loop ({sw["points"]} points of '
-                 f'{sw["duration_s"]:g} s, simulate {_f(1e3 * one["simulate_s_per_point"])}'
-                 f' ms each; load average {_f(sw["load_average"], ".2f")}) | '
+                 f'{sw["duration_s"]:g} s, engine {sw.get("engine", "?")}, simulate '
+                 f'{_f(1e3 * one["simulate_s_per_point"])} ms each; load average '
+                 f'{_f(sw["load_average"], ".2f")}) | '
                  f'{_f(sw["serial_points_per_s"])} | before and after: {runs} | |')
-    lines.append(f'| sweep points/s, local Dask cluster, 1 worker | '
-                 f'{_f(one["points_per_s"])} | serial loop | {_f(one["speed_up"], ".2f")}; '
-                 f'overhead {_f(100 * one["overhead_frac"], ".1f")} % of simulate per '
-                 f'point, CPU {_f(100 * one["cpu_overhead_frac"], ".1f")} % |')
-    lines.append(f'| sweep points/s, local Dask cluster, 2 workers | '
-                 f'{_f(two["points_per_s"])} | 2 x serial loop | efficiency '
-                 f'{_f(two["parallel_efficiency"], ".2f")}; overhead '
-                 f'{_f(100 * two["overhead_frac"], ".1f")} %, CPU '
-                 f'{_f(100 * two["cpu_overhead_frac"], ".1f")} % |')
+
+    def dask_row(label: str, run: dict[str, Any]) -> str:
+        base = 'serial loop' if run['workers'] == 1 else f'{run["workers"]} x serial loop'
+        return (f'| sweep points/s, {label} | {_f(run["points_per_s"])} | {base} | '
+                f'efficiency {_f(run["parallel_efficiency"], ".2f")}, with the warm-up '
+                f'{_f(run["efficiency_with_warm_up"], ".2f")}; overhead '
+                f'{_f(100 * run["overhead_frac"], ".1f")} % of simulate per point, CPU '
+                f'{_f(100 * run["cpu_overhead_frac"], ".1f")} % |')
+    lines.append(dask_row('local Dask cluster, 1 worker', one))
+    lines.append(dask_row('local Dask cluster, 2 workers', two))
+    if 'external_2' in sw:
+        lines.append(dask_row('external Dask cluster (`dask scheduler`, 2 `dask worker`)',
+                              sw['external_2']))
     plain = sw['plain_2']
     lines.append(f'| same points on 2 plain processes (multiprocessing, no Dask): what the '
                  f'cores give | {_f(plain["points_per_s"])} | 2 x serial loop | efficiency '
                  f'{_f(plain["parallel_efficiency"], ".2f")}; CPU '
                  f'{_f(100 * plain["cpu_overhead_frac"], ".1f")} %; Dask 2 workers / '
                  f'this: {_f(two["ratio_to_plain_2"], ".2f")} |')
+    warm = ', '.join(_f(sw[w]['warm_up_s']) for w in ('workers_1', 'workers_2', 'external_2')
+                     if w in sw)
+    lines.append(f'| warm-up (s): a fresh process; the workers of each cluster above | '
+                 f'{_f(plain["fresh_warm_up_s"])}; {warm} | in "with the warm-up" only | |')
     lines.append(f'| local cluster start-up (s), 1 and 2 workers | '
                  f'{_f(one["startup_s"])}, {_f(two["startup_s"])} | not in the rates | |')
     if len(sw.get('rounds', ())) > 1:
         rounds = sw['rounds']
 
         def each(key: str, scale: float = 1.0, fmt: str = '.2f', unit: str = '') -> str:
-            return ', '.join(f'{_f(scale * r[key], fmt)}{unit}' for r in rounds)
+            return ', '.join(f'{_f(scale * r[key], fmt)}{unit}' for r in rounds if key in r)
 
-        lines.append(f'| sweep rounds (median shown): efficiency with 2 workers; 2 plain '
-                     f'processes | {each("parallel_efficiency_2")}; '
-                     f'{each("plain_2_parallel_efficiency")} | overhead with 1 worker: '
-                     f'{each("overhead_frac_1", 100, ".1f", " %")}; CPU overhead with 2: '
-                     f'{each("cpu_overhead_frac_2", 100, ".1f", " %")} | load average: '
-                     f'{each("load_average")} |')
+        lines.append(f'| sweep rounds (median shown): efficiency with 2 workers, local; '
+                     f'external; 2 plain processes | '
+                     f'{each("parallel_efficiency_workers_2")}; '
+                     f'{each("parallel_efficiency_external_2")}; '
+                     f'{each("plain_2_parallel_efficiency")} | with the warm-up: '
+                     f'{each("efficiency_with_warm_up_workers_2")}; '
+                     f'{each("efficiency_with_warm_up_external_2")}; CPU overhead with 2: '
+                     f'{each("cpu_overhead_frac_workers_2", 100, ".1f", " %")} | load '
+                     f'average: {each("load_average")} |')
     return lines
 
 

@@ -35,7 +35,7 @@ from friction_control.commands.cli import find_config
 from friction_control.commands.sweep.cluster import (BATCHES_PER_SLOT, MAX_BATCH, TARGET_BATCH_S,
                                                      Batcher, SweepError, check_workers,
                                                      dask_client, dask_results, dask_setup,
-                                                     run_batch, serial_results)
+                                                     run_batch, serial_results, warm_workers)
 from friction_control.commands.sweep.journal import (JOURNAL, Journal, Outcome, full_row,
                                                      is_final, locked, run_sweep)
 from friction_control.commands.sweep.outputs import (FORMATS, SUMMARY, label_text, read_table,
@@ -53,7 +53,7 @@ __all__ = [
     'dask_results', 'dask_setup', 'dry_run', 'duration_text', 'execute', 'full_row',
     'is_final', 'label_text', 'locked', 'read_table', 'run_batch', 'run_sweep',
     'serial_results', 'show_point', 'summary_text', 'table_columns', 'write_figure',
-    'write_outputs', 'write_table',
+    'warm_workers', 'write_outputs', 'write_table',
 ]
 
 DEFAULT_OUT = Path('runs') / 'sweeps'

@@ -15,7 +15,7 @@ import signal
 import time
 from typing import Any, Iterator, Mapping, Sequence
 
-from friction_control.sim.study import PointTask, code_version, run_point
+from friction_control.sim.study import PointTask, code_version, run_point, warm_up
 
 CONNECT_TIMEOUT_S = 30.0
 """Bound on reaching a scheduler and on its first worker joining."""
@@ -117,6 +117,15 @@ def check_workers(client: Any, code: str) -> int:
     return len(versions)
 
 
+def warm_workers(client: Any, task: PointTask) -> float:
+    """Every worker runs :func:`~friction_control.sim.study.warm_up` on ``task`` (a point of
+    the study) at once, before any batch: on the compiled engine each loads the loop (or
+    compiles it) now, not inside its first point. The wall seconds it took."""
+    started = time.perf_counter()
+    client.run(warm_up, task)
+    return time.perf_counter() - started
+
+
 def cluster_cpu(client: Any) -> dict[str, float]:
     """CPU seconds so far of this process and of every worker, by worker address."""
     return {'driver': time.process_time(), **client.run(time.process_time)}
@@ -127,7 +136,10 @@ TARGET_BATCH_S = 0.5
 milliseconds per task on this machine (a scheduler round trip, the result's transfer), more
 than 10 % of a 30 s point; a batch of 0.5 s makes that well under 1 %, and a killed worker or
 Ctrl-C still loses at most one batch per worker."""
-MAX_BATCH = 64
+MAX_BATCH = 1024
+"""A bound for very cheap points only: the batch's time is what :data:`TARGET_BATCH_S` holds.
+(At 64, batches of the compiled engine's 2-5 ms points took 0.1-0.3 s, where the few ms Dask
+costs per task came to several per cent.)"""
 BATCHES_PER_SLOT = 2
 """Batches in flight per worker thread: one running, one waiting on the worker."""
 SLOTS_REFRESH_S = 1.0

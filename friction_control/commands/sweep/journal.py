@@ -22,7 +22,8 @@ from types import FrameType
 from typing import IO, Any, Callable, Iterator, Mapping
 
 from friction_control.commands.sweep.cluster import (SweepError, check_workers, cluster_cpu,
-                                                     dask_client, dask_results, serial_results)
+                                                     dask_client, dask_results, serial_results,
+                                                     warm_workers)
 from friction_control.commands.sweep.progress import Progress
 from friction_control.sim.study import FINAL, Point, Study, code_version
 
@@ -129,8 +130,12 @@ class Outcome:
     skipped_lines: int = 0
     workers: int = 0
     wall_s: float = 0.0
+    warm_s: float = 0.0
+    """The workers' warm-up before the first point (on the compiled engine, loading or
+    compiling the loop: :func:`~friction_control.commands.sweep.cluster.warm_workers`)."""
     compute_s: float = 0.0
-    """From the first point handed out (the cluster up and checked) to the last result."""
+    """From the first point handed out (the cluster up, checked and warm) to the last
+    result."""
     cpu_s: float | None = None
     """CPU time of the driver (client, and the scheduler of a local cluster) and the workers
     over ``compute_s``; None when workers came or went meanwhile (or serially)."""
@@ -197,6 +202,7 @@ def run_sweep(study: Study, out: Path, *, runner: str = 'dask', scheduler: str |
                 elif tasks:
                     client = stack.enter_context(dask_client(scheduler, workers))
                     outcome.workers = check_workers(client, code)
+                    outcome.warm_s = warm_workers(client, tasks[0])
                     cpu_before = cluster_cpu(client)
                     bar.started = time.monotonic()
                     results = dask_results(client, tasks)

@@ -21,7 +21,7 @@ The execution (Dask, journal, progress, files, figures) is
 """
 from friction_control.sim.study.points import (FINAL, STATUSES, PointTask, code_version,
                                                non_finite, point_scenario, run_point,
-                                               scenario_document)
+                                               scenario_document, warm_up)
 from friction_control.sim.study.results import aggregate, finite, summarise
 from friction_control.sim.study.schema import (AGGREGATES, GOALS, MAX_POINTS, METRICS,
                                                REPLICATE, RESERVED, SAMPLERS, SEED_MODULUS,
@@ -37,5 +37,5 @@ __all__ = [
     'FigureSpec', 'Point', 'PointTask', 'Seeds', 'Study', 'StudyError', 'SummarySpec',
     'address_of', 'aggregate', 'canonical', 'checked', 'code_version', 'derive_seed', 'digest',
     'finite', 'grid_values', 'non_finite', 'parameter', 'parse_axis', 'point_scenario',
-    'run_point', 'sample_entries', 'scenario_document', 'summarise',
+    'run_point', 'sample_entries', 'scenario_document', 'summarise', 'warm_up',
 ]

@@ -91,6 +91,24 @@ def non_finite(metrics: Mapping[str, Any]) -> list[str]:
             if isinstance(v, float) and not math.isfinite(v)]
 
 
+def warm_up(task: PointTask) -> float:
+    """Run ``task``'s point for two samples on its engine; the seconds it took.
+
+    A process's first run on the compiled engine imports numba and loads the loop from the
+    disk cache (about a second here), or compiles it (a minute) after an edit: a worker does
+    that before its first batch, all workers at once, instead of inside a point whose time
+    then misleads the batch sizes. A failure is left for the point itself to report.
+    """
+    started = time.perf_counter()
+    if task.engine == 'compiled':
+        try:
+            scenario = point_scenario(task.base, task.assignments, task.source)
+            run_offline(scenario, 1.5 * scenario.sample_period, engine=task.engine)
+        except Exception:  # noqa: BLE001  (the point's own row says what is wrong)
+            pass
+    return time.perf_counter() - started
+
+
 def run_point(task: PointTask) -> dict[str, Any]:
     """Run one point exactly as ``simulate`` runs a scenario file; never raises for the point.
 
