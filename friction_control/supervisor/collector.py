@@ -260,25 +260,25 @@ def make_collector(context: Any, recording: Recording | None = None,
             return all(self.subscriptions_by_topic[t].get_publisher_count() > 0
                        for t in topics)
 
+        def _arrived(self, topic: str) -> None:
+            """Count a message of ``topic``, whatever is kept of it."""
+            self.received += 1
+            self.arrived[topic] = self.arrived.get(topic, 0) + 1
+
         def _store(self, topic: str) -> Any:
             def on_message(data: bytes) -> None:
                 self.raw[topic].append(data)
-                self.received += 1
-                self.arrived[topic] = self.arrived.get(topic, 0) + 1
+                self._arrived(topic)
             return on_message
 
         def _timed(self, topic: str) -> Any:
             def on_message(data: bytes, info: dict[str, Any]) -> None:
                 self.raw[topic].append((data, info['source_timestamp']))
-                self.received += 1
-                self.arrived[topic] = self.arrived.get(topic, 0) + 1
+                self._arrived(topic)
             return on_message
 
         def _counter(self, topic: str) -> Any:
-            def on_message(data: bytes) -> None:
-                self.received += 1
-                self.arrived[topic] = self.arrived.get(topic, 0) + 1
-            return on_message
+            return lambda data: self._arrived(topic)
 
         def _on_diagnostics(self, data: bytes) -> None:
             self.received += 1
