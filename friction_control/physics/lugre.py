@@ -26,10 +26,11 @@ of one direction of motion ``s`` integrates the smooth ``s v`` in its place, and
 step straddles the kink.
 
 The arithmetic is in the style of :mod:`~friction_control.physics.stickslip` (no objects,
-closures or optional arguments, only floats, ints, bools, tuples and the model's functions),
-so that the compiled loop can take the very same functions; it does not yet: LuGre runs on
-the Python engine, and only through :class:`LuGreStage` (not yet a plant of the scenario
-files, the nodes or the studies: docs/lugre.md, "What is not done").
+closures or optional arguments, only floats, ints, bools, tuples and the model's functions,
+called through :data:`HANDLES`), so that the compiled loop
+(:mod:`friction_control.sim.compiled`) runs the very same functions: :class:`LuGreStage` runs
+them as Python, the compiled engine compiles them on the stage's record, and the two give
+the same numbers bit for bit.
 """
 from __future__ import annotations
 
@@ -232,7 +233,14 @@ def object_load(x: float, load: NormalLoad) -> tuple[float, float]:
     """``(phi, dphi/dx)`` of any load object (the slope by a central difference: it only
     steers Newton's iteration, the residual is exact)."""
     h = 1e-7 * max(1.0, abs(x))
-    return load(x), (load(x + h) - load(x - h)) / (2.0 * h)
+    return (load_value(load, x),
+            (load_value(load, x + h) - load_value(load, x - h)) / (2.0 * h))
+
+
+def load_value(load: NormalLoad, x: float) -> float:
+    """``phi(x)`` of a load object (its call; the compiled loop overloads it for the load in
+    numbers)."""
+    return load(x)
 
 
 def sine_tau1(t: float, force: tuple[float, float, float, float, float]) -> float:
@@ -248,15 +256,28 @@ def object_tau1(t: float, force: ExternalForce) -> float:
     return force(t)
 
 
+# -- the model's functions, as the algorithm calls them ------------------------------------
+# One function per kind of call, as in friction_control.physics.stickslip: here the model's
+# own function on its parameters; the compiled loop overloads each for the model's record.
+def tau1_of(model: LuGreModel, t: float) -> float:
+    """``tau1(t)`` of the model."""
+    return model.tau1(t, model.force)
+
+
+def load_of(model: LuGreModel, x: float) -> tuple[float, float]:
+    """``(phi, dphi/dx)`` of the model's normal load at ``x``."""
+    return model.load(x, model.load_p)
+
+
 def lugre_rhs(model: LuGreModel, t: float, x: float, v: float, z: float, s: float,
               u: float) -> tuple[float, float, float, float]:
     """``(x'', z', F, tau1)`` at a state, in a phase of direction ``s``, under the command
     ``u``."""
     mass, alpha, fc, fs, vs, delta, sigma0, sigma1, sigma2 = model.p
-    tau1 = model.tau1(t, model.force)
+    tau1 = tau1_of(model, t)
     g = stribeck(v, s, fc, fs, vs, delta)[0]
     zdot = v - (s * v) * sigma0 / g * z
-    f = model.load(x, model.load_p)[0] * (sigma0 * z + sigma1 * zdot + sigma2 * v)
+    f = load_of(model, x)[0] * (sigma0 * z + sigma1 * zdot + sigma2 * v)
     return (tau1 + u - alpha * x - f) / mass, zdot, f, tau1
 
 
@@ -265,7 +286,7 @@ def lugre_friction(model: LuGreModel, x: float, v: float, z: float, s: float) ->
     fc, fs, vs, delta, sigma0, sigma1, sigma2 = model.p[2:]
     g = stribeck(v, s, fc, fs, vs, delta)[0]
     zdot = v - (s * v) * sigma0 / g * z
-    return model.load(x, model.load_p)[0] * (sigma0 * z + sigma1 * zdot + sigma2 * v)
+    return load_of(model, x)[0] * (sigma0 * z + sigma1 * zdot + sigma2 * v)
 
 
 def lugre_jacobian(model: LuGreModel, x: float, v: float, z: float,
@@ -278,7 +299,7 @@ def lugre_jacobian(model: LuGreModel, x: float, v: float, z: float,
     zdot = v - r * z
     dzdot_dz = -r
     dzdot_dv = 1.0 - s * sigma0 * z * (g - v * dg) / (g * g)
-    phi, dphi = model.load(x, model.load_p)
+    phi, dphi = load_of(model, x)
     df_dx = dphi * (sigma0 * z + sigma1 * zdot + sigma2 * v)
     df_dv = phi * (sigma1 * dzdot_dv + sigma2)
     df_dz = phi * (sigma0 + sigma1 * dzdot_dz)
@@ -335,6 +356,12 @@ NO_GUESS = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 """A :func:`radau_step` guess of none: Newton starts from ``Z = 0``."""
 
 
+def _rms(a: float, b: float, c: float) -> float:
+    """The root mean square of three numbers (squares as products: ``a ** 2`` is libm's
+    pow in Python and a product compiled, not always the same float)."""
+    return math.sqrt((a * a + b * b + c * c) / 3.0)
+
+
 def _collocation(theta: float, p1: float, p2: float, p3: float) -> float:
     """The collocation polynomial of a step at ``theta`` (a fraction of it), through 0 at the
     start and the stage increments ``p1, p2, p3`` at ``c1, c2, 1``."""
@@ -370,7 +397,7 @@ def radau_step(model: LuGreModel, t: float, x: float, v: float, z: float, h: flo
     sx = atol + rtol * abs(x)
     sv = atol + rtol * abs(v)
     sz = rtol * max(zmax, abs(z))
-    newton_tol = max(10.0 * 2.220446049250313e-16 / rtol, min(0.03, rtol ** 0.5))
+    newton_tol = max(10.0 * 2.220446049250313e-16 / rtol, min(0.03, math.sqrt(rtol)))
     mr = _MU_REAL / h
     mcr, mci = _MU_CR / h, _MU_CI / h
     t1, t2, t3 = t + _C1 * h, t + _C2 * h, t + h
@@ -430,13 +457,16 @@ def radau_step(model: LuGreModel, t: float, x: float, v: float, z: float, h: flo
             _TI31 * a1 + _TI32 * a2 + _TI33 * a3 - (mcr * w2v + mci * w1v),
             _TI21 * zd1 + _TI22 * zd2 + _TI23 * zd3 - (mcr * w1z - mci * w2z),
             _TI31 * zd1 + _TI32 * zd2 + _TI33 * zd3 - (mcr * w2z + mci * w1z))
-        norm = math.sqrt(((d0x / sx) ** 2 + (d1x / sx) ** 2 + (d2x / sx) ** 2
-                          + (d0v / sv) ** 2 + (d1v / sv) ** 2 + (d2v / sv) ** 2
-                          + (d0z / sz) ** 2 + (d1z / sz) ** 2 + (d2z / sz) ** 2) / 9.0)
+        # squares as products: ``q ** 2`` is libm's pow in Python and a product compiled
+        qx0, qx1, qx2 = d0x / sx, d1x / sx, d2x / sx
+        qv0, qv1, qv2 = d0v / sv, d1v / sv, d2v / sv
+        qz0, qz1, qz2 = d0z / sz, d1z / sz, d2z / sz
+        norm = math.sqrt((qx0 * qx0 + qx1 * qx1 + qx2 * qx2 + qv0 * qv0 + qv1 * qv1
+                          + qv2 * qv2 + qz0 * qz0 + qz1 * qz1 + qz2 * qz2) / 9.0)
         if not math.isfinite(norm):
             break
         rate = norm / norm_old if norm_old > 0.0 else -1.0
-        if rate >= 1.0 or (rate > 0.0 and rate ** (NEWTON_MAXITER - k) / (1.0 - rate) * norm
+        if rate >= 1.0 or (rate > 0.0 and rate ** float(NEWTON_MAXITER - k) / (1.0 - rate) * norm
                            > newton_tol):
             break  # diverging, or too slow to converge in the iterations left
         w0x += d0x
@@ -474,16 +504,16 @@ def radau_step(model: LuGreModel, t: float, x: float, v: float, z: float, h: flo
     sx = atol + rtol * max(abs(x), abs(x1))
     sv = atol + rtol * max(abs(v), abs(v1))
     sz = rtol * max(zmax, abs(z), abs(zz1))
-    error = math.sqrt(((err_x / sx) ** 2 + (err_v / sv) ** 2 + (err_z / sz) ** 2) / 3.0)
+    error = _rms(err_x / sx, err_v / sv, err_z / sz)
     if retry and error > 1.0:
         ar, zdr = lugre_rhs(model, t, x + err_x, v + err_v, z + err_z, s, u)[:2]
         err_x, err_v, err_z = _solve_real(mr, j10, j11, j12, j21, j22, v + err_v + ex,
                                           ar + ev, zdr + ez)
-        error = math.sqrt(((err_x / sx) ** 2 + (err_v / sv) ** 2 + (err_z / sz) ** 2) / 3.0)
+        error = _rms(err_x / sx, err_v / sv, err_z / sz)
     # the integrals of F and tau1: the collocation quadrature at the converged stages
-    q1 = model.tau1(t1, model.force)
-    q2 = model.tau1(t2, model.force)
-    q3 = model.tau1(t3, model.force)
+    q1 = tau1_of(model, t1)
+    q2 = tau1_of(model, t2)
+    q3 = tau1_of(model, t3)
     f1 = lugre_friction(model, x + z1x, v + z1v, z + z1z, s)
     f2 = lugre_friction(model, x + z2x, v + z2v, z + z2z, s)
     f3 = lugre_friction(model, x1, v1, zz1, s)
@@ -630,13 +660,50 @@ def lugre_until(model: LuGreModel, t: float, x: float, v: float, z: float, s: fl
         steps += 1
         flipped = False
         t, x, v, z = t + hh, x1, v1, z1
-        guess = (stages[0], 1.0, *stages[2:])
+        guess = (stages[0], 1.0, stages[2], stages[3], stages[4], stages[5], stages[6],
+                 stages[7], stages[8], stages[9], stages[10])  # written out: numba builds it
         if v == 0.0:
             s = phase_direction(model, t, x, v, z, u, s)
             guess = NO_GUESS
         if hh == min(h, MAX_STEP):
             h = hh * min(MAX_FACTOR, safety * max(error, 1e-10) ** -0.25)
     return t_stop, x, v, z, s, h, friction_int, tau1_int, reversals, steps
+
+
+def lugre_interval(model: LuGreModel, t: float, x: float, v: float, z: float, s: float,
+                   h: float, reversals: int, steps: int, stops: Any, n: int, u: float):
+    """Hold the (saturated) command ``u`` from the state over the phases up to each of
+    ``stops[:n]`` (the force's breakpoints in the interval, then its end).
+
+    Returns ``(ok, t, x, v, z, s, h, reversals, steps, friction_int, tau1_int)``; not ok (the
+    state left the float range), the state is the one that overflowed.
+    """
+    f_int = q_int = 0.0
+    for i in range(n):
+        (t, x, v, z, s, h, f_int, q_int, reversals, steps) = lugre_until(
+            model, t, x, v, z, s, h, stops[i], u, f_int, q_int, reversals, steps)
+        if not (math.isfinite(x) and math.isfinite(v) and math.isfinite(z)):
+            return False, t, x, v, z, s, h, reversals, steps, f_int, q_int
+    return True, t, x, v, z, s, h, reversals, steps, f_int, q_int
+
+
+def lugre_means(model: LuGreModel, t_start: float, t_end: float, x: float, v: float,
+                z: float, s: float, friction_int: float, tau1_int: float,
+                tau1_end: float) -> tuple[float, float, float, float]:
+    """``(friction_mean, tau1_mean, friction_end, tau1_end)`` of an interval from its
+    integrals and the state at its end (an empty interval's means are the values at its
+    end)."""
+    span = t_end - t_start
+    friction_end = lugre_friction(model, x, v, z, s)
+    if span > 0.0:
+        return friction_int / span, tau1_int / span, friction_end, tau1_end
+    return friction_end, tau1_end, friction_end, tau1_end
+
+
+def diverged_message(x: float, v: float, t_end: float, t_start: float, u: float) -> str:
+    """Why an interval was refused: the state it reached."""
+    return (f'the stage diverged: x = {x} m, v = {v} m/s at t = {t_end:.6g} s under '
+            f'tau2 = {u:.6g} N; it keeps its state at t = {t_start:.6g} s')
 
 
 def _first_zero(g0: float, g1: float, g2: float, g3: float) -> float:
@@ -789,36 +856,25 @@ class LuGreStage:
             raise ValueError(f'cannot integrate backwards from t={self.t} to t={t_end}')
         u = self.saturate(float(tau2))
         t_start = self.t
-        state = (self.t, self.x, self.v, self.z, self.direction, self.h, self.reversals,
-                 self.steps)
-        f_int = q_int = 0.0
-        for t_stop in [*self.external_force.breakpoints(t_start, t_end), t_end]:
-            (self.t, self.x, self.v, self.z, self.direction, self.h, f_int, q_int,
-             self.reversals, self.steps) = lugre_until(
-                self.model, self.t, self.x, self.v, self.z, self.direction, self.h, t_stop,
-                u, f_int, q_int, self.reversals, self.steps)
-            if not (math.isfinite(self.x) and math.isfinite(self.v)
-                    and math.isfinite(self.z)):
-                break
-        if not (math.isfinite(self.x) and math.isfinite(self.v) and math.isfinite(self.z)):
-            x, v = self.x, self.v
-            (self.t, self.x, self.v, self.z, self.direction, self.h, self.reversals,
-             self.steps) = state
-            raise PlantDivergedError(
-                f'the stage diverged: x = {x} m, v = {v} m/s at t = {t_end:.6g} s under '
-                f'tau2 = {u:.6g} N; it keeps its state at t = {t_start:.6g} s')
-        span = t_end - t_start
-        tau1_end = self.external_force(t_end)
-        friction_end = self.friction_now()
-        if span > 0.0:
-            friction_mean, tau1_mean = f_int / span, q_int / span
-        else:
-            friction_mean, tau1_mean = friction_end, tau1_end
+        stops = [*self.external_force.breakpoints(t_start, t_end), t_end]
+        (ok, t, x, v, z, s, h, reversals, steps, f_int, q_int) = lugre_interval(
+            self.model, self.t, self.x, self.v, self.z, self.direction, self.h,
+            self.reversals, self.steps, stops, len(stops), u)
+        if not ok:  # the stage keeps the state it had
+            raise PlantDivergedError(diverged_message(x, v, t_end, t_start, u))
+        (self.t, self.x, self.v, self.z, self.direction, self.h, self.reversals,
+         self.steps) = t, x, v, z, s, h, reversals, steps
+        friction_mean, tau1_mean, friction_end, tau1_end = lugre_means(
+            self.model, t_start, t_end, x, v, z, s, f_int, q_int, self.external_force(t_end))
         return IntervalReport(t_start, t_end, u, friction_mean, tau1_mean, friction_end,
                               tau1_end, 0.0)
 
 
-KERNELS = (stribeck, bristle_rate, linear_load, sine_tau1, lugre_rhs, lugre_friction,
-           lugre_jacobian, _solve_real, _cdiv, _solve_complex, _collocation, radau_step,
-           locate_stop, phase_direction, lugre_until, _first_zero)
-"""Every plain function above: what a compiled loop would compile."""
+KERNELS = (stribeck, bristle_rate, linear_load, object_load, sine_tau1, lugre_rhs,
+           lugre_friction, lugre_jacobian, _solve_real, _cdiv, _solve_complex, _rms, _collocation,
+           radau_step, locate_stop, phase_direction, lugre_until, lugre_interval, lugre_means,
+           _first_zero)
+"""Every plain function above, for the compiled loop to compile, but the model's functions."""
+HANDLES = (tau1_of, load_of, load_value)
+"""The functions of the model's handles, which the compiled loop overloads for the model's
+record (:mod:`friction_control.sim.compiled`)."""

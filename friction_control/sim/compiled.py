@@ -44,10 +44,11 @@ from friction_control.control.laws import (ForceBalanceController, ForceBalanceE
                                            HoldIntervalIdealController, IdealController,
                                            PDController)
 from friction_control.physics import encoder as encoder_kernels
-from friction_control.physics import forces, friction, reference, stickslip as ss
+from friction_control.physics import forces, friction, lugre, reference, stickslip as ss
 from friction_control.physics.encoder import EncoderParameters
 from friction_control.physics.forces import Forcing
 from friction_control.physics.friction import FrictionLaw, FrictionModel
+from friction_control.physics.lugre import LuGreModel, LuGreStage
 from friction_control.physics.plant import PlantDivergedError, standard_parameters
 from friction_control.physics.reference import ReferencePlan
 from friction_control.physics.stickslip import SlipModel, SlipState, StandardPlant
@@ -68,6 +69,14 @@ ESTIMATOR_KINDS = {ForceBalanceEstimator: BALANCE, ExtendedStateObserver: ESO,
 LAW_KINDS = {ForceBalanceController: FORCE_BALANCE, PDController: PD, IdealController: IDEAL,
              HoldIntervalIdealController: HOLD_IDEAL}
 """The controller classes with a record."""
+TAU1_SINE, TAU1_FORCING = range(2)
+"""How a :class:`LuGreRecord`'s model evaluates ``tau1``: as the stage's own
+:func:`~friction_control.physics.lugre.sine_tau1` (a sine or no force) or packed
+(:func:`~friction_control.physics.forces.forcing_at`, what the force object computes)."""
+LOAD_LINEAR, LOAD_TABLE = range(2)
+"""How a :class:`LuGreRecord`'s model evaluates its load: as the stage's own
+:func:`~friction_control.physics.lugre.linear_load` (constant or eq. 4) or a table (through
+:func:`~friction_control.physics.lugre.object_load`, on the load's own function)."""
 
 
 # -- the records -----------------------------------------------------------------------------
@@ -141,6 +150,48 @@ class PlantRecord(NamedTuple):
     diverged: Any
 
 
+class LuGreForce(NamedTuple):
+    """A LuGre model's ``force`` in its record: the numbers of
+    :func:`~friction_control.physics.lugre.sine_tau1` (``TAU1_SINE``) and the force packed,
+    which also gives ``tau1`` at an interval's end as the force object does."""
+
+    sine: tuple[float, float, float, float, float]
+    forcing: Forcing
+
+
+class LuGreLoad(NamedTuple):
+    """A LuGre model's ``load_p`` in its record: the numbers of
+    :func:`~friction_control.physics.lugre.linear_load` (``LOAD_LINEAR``) and the load as a
+    friction law (``LOAD_TABLE``)."""
+
+    linear: tuple[int, float, float]
+    law: FrictionLaw
+
+
+class LuGreRecord(NamedTuple):
+    """The sampled plant with LuGre friction as the compiled loop takes it: the stage's
+    :class:`~friction_control.physics.lugre.LuGreModel` with the kinds of its force and load
+    for functions (``TAU1_*``, ``LOAD_*``) and their numbers (:class:`LuGreForce`,
+    :class:`LuGreLoad`), the state ``(t, x, v, z, direction, h, reversals, steps)`` as
+    floats, and the rest as :class:`PlantRecord`'s, with the bristle deflection at each
+    sample read (``deflections``, ``reads`` of them so far); ``diverged`` is ``x, v, t_end,
+    t_start, u``."""
+
+    model: LuGreModel
+    breakpoints: Any
+    state: Any
+    report: Any
+    t_ns: Any
+    stops: Any
+    force_limit: float
+    encoder: EncoderParameters
+    normals: Any
+    draw: Any
+    diverged: Any
+    deflections: Any
+    reads: Any
+
+
 # -- the stages on the records -----------------------------------------------------------------
 def read_record(p: PlantRecord) -> Reading:
     """:meth:`~friction_control.sim.simulation.SampledPlant.read` on the record."""
@@ -175,6 +226,59 @@ def advance_record(p: PlantRecord, t_ns: int, tau2: float) -> bool:
     rep[3], rep[4], rep[5], rep[6], rep[7] = means
     p.t_ns[0] = t_ns
     return True
+
+
+def read_lugre_record(p: LuGreRecord) -> Reading:
+    """:meth:`~friction_control.sim.simulation.SampledPlant.read` on a LuGre record, the
+    bristle deflection noted as ``simulate`` notes it."""
+    rep, s = p.report, p.state
+    r, draw = sample.reading(rep[0], rep[1], rep[2], rep[3], rep[4], rep[5], rep[6], rep[7],
+                             p.encoder, p.normals, p.draw[0], p.t_ns[0] / 1e9, s[1], s[2])
+    p.draw[0] = draw
+    p.deflections[p.reads[0]] = s[3]
+    p.reads[0] += 1
+    return r
+
+
+def advance_lugre_record(p: LuGreRecord, t_ns: int, tau2: float) -> bool:
+    """:meth:`~friction_control.sim.simulation.SampledPlant.advance_to` on a LuGre record
+    (:meth:`~friction_control.physics.lugre.LuGreStage.advance`'s functions); False (the
+    state kept) when the interval diverged."""
+    if t_ns <= p.t_ns[0]:
+        return True
+    s = p.state
+    t_start = s[0]
+    t_end = t_ns / 1e9
+    u = ss.saturate(tau2, p.force_limit)
+    n = ss.interval_stops(p.breakpoints, t_start, t_end, p.stops)
+    (ok, t, x, v, z, direction, h, reversals, steps, f_int, q_int) = lugre.lugre_interval(
+        p.model, t_start, s[1], s[2], s[3], s[4], s[5], int(s[6]), int(s[7]), p.stops, n, u)
+    if not ok:
+        d = p.diverged
+        d[0], d[1], d[2], d[3], d[4] = x, v, t_end, t_start, u
+        return False
+    means = lugre.lugre_means(p.model, t_start, t_end, x, v, z, direction, f_int, q_int,
+                              forces.forcing_at(p.model.force.forcing, t_end))
+    s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7] = t, x, v, z, direction, h, reversals, steps
+    rep = p.report
+    rep[0], rep[1], rep[2] = t_start, t_end, u
+    rep[3], rep[4], rep[5], rep[6], rep[7] = means[0], means[1], means[2], means[3], 0.0
+    p.t_ns[0] = t_ns
+    return True
+
+
+def lugre_tau1(model: LuGreModel, t: float) -> float:
+    """:func:`~friction_control.physics.lugre.tau1_of` on a LuGre record's model."""
+    if model.tau1 == TAU1_SINE:
+        return lugre.sine_tau1(t, model.force.sine)
+    return forces.forcing_at(model.force.forcing, t)
+
+
+def lugre_load(model: LuGreModel, x: float) -> tuple[float, float]:
+    """:func:`~friction_control.physics.lugre.load_of` on a LuGre record's model."""
+    if model.load == LOAD_LINEAR:
+        return lugre.linear_load(x, model.load_p.linear)
+    return lugre.object_load(x, model.load_p.law)
 
 
 def interval_matrices(m: IntervalMatrices, dt: float) -> tuple[Any, Any, Any]:
@@ -268,10 +372,11 @@ def control_record(c: ControllerRecord, r: Reading, y: float, yd: float,
 
 # -- compiling --------------------------------------------------------------------------------
 KERNELS = (*forces.KERNELS, *friction.KERNELS, *encoder_kernels.KERNELS, *reference.KERNELS,
-           *ss.KERNELS, *laws.KERNELS, *est.KERNELS, *sample.KERNELS, interval_matrices)
+           *ss.KERNELS, *lugre.KERNELS, *laws.KERNELS, *est.KERNELS, *sample.KERNELS,
+           interval_matrices)
 """Every function the loop compiles as it is."""
-RECORD_STAGES = (read_record, advance_record, estimate_record, predict_record, reset_record,
-                 control_record)
+RECORD_STAGES = (read_record, advance_record, read_lugre_record, advance_lugre_record,
+                 estimate_record, predict_record, reset_record, control_record)
 """The stages on the records, compiled into their callers (inlined): a record passed as an
 argument would be copied, all of it, at every call."""
 
@@ -296,15 +401,32 @@ OVERLOADS: dict[Callable, Callable] = {
     grazes, zero_crossings, friction_int, tau1_int: ss.slip_until(
         model, t, x, v, direction, h_step, t_stop, u, hold_until, grazes, zero_crossings,
         friction_int, tau1_int),
+    lugre.tau1_of: lugre_tau1, lugre.load_of: lugre_load,
+    lugre.load_value: lambda load, x: friction.law_load(load, x),
     laws.estimate_with: estimate_record, laws.predict_with: predict_record,
     laws.sliding_with: friction.law_sliding_force,
     laws.static_limit_with: friction.law_static_limit, laws.tau1_with: forces.forcing_at,
-    est.flat_matrices: interval_matrices, sample.read_plant: read_record,
-    sample.advance_plant: advance_record, sample.evaluate_reference: reference.reference_at,
+    est.flat_matrices: interval_matrices, sample.evaluate_reference: reference.reference_at,
     sample.control_sample: control_record}
 """What each function of a handle is on the records: every one of the ``HANDLES`` of
-:mod:`~friction_control.physics.stickslip`, :mod:`~friction_control.control.laws`,
-:mod:`~friction_control.control.estimators` and :mod:`~friction_control.sim.sample`."""
+:mod:`~friction_control.physics.stickslip`, :mod:`~friction_control.physics.lugre`,
+:mod:`~friction_control.control.laws`, :mod:`~friction_control.control.estimators` and
+:mod:`~friction_control.sim.sample` but the plant's stages (:data:`PLANT_STAGES`)."""
+PLANT_STAGES: dict[Callable, tuple[Callable, Callable]] = {
+    sample.read_plant: (read_record, read_lugre_record),
+    sample.advance_plant: (advance_record, advance_lugre_record)}
+"""The plant's stages on a :class:`PlantRecord` and on a :class:`LuGreRecord`: each record
+type compiles the loop with its own (and only its own), so a LuGre plant costs the other
+runs no compile time."""
+
+
+def _plant_stage(stick_slip: Callable, with_memory: Callable) -> Callable:
+    """The typing of a plant stage's overload: the stage of the record's type."""
+    def typed(plant: Any, *args: Any) -> Callable:
+        return with_memory if getattr(plant, 'instance_class', None) is LuGreRecord else (
+            stick_slip)
+    return typed
+
 
 SOURCE_LAYERS = ('physics', 'control', 'sim')
 """The layers whose source the loop compiles in (with ``interface.py``)."""
@@ -369,10 +491,14 @@ def _compile() -> dict[str, Any]:
                 inline = 'always' if implementation in RECORD_STAGES else 'never'
                 overload(fn, jit_options={'_nrt': False}, strict=False, inline=inline)(
                     lambda *args, implementation=implementation: implementation)
+            for fn, (stick_slip, with_memory) in PLANT_STAGES.items():
+                overload(fn, jit_options={'_nrt': False}, strict=False, inline='always')(
+                    _plant_stage(stick_slip, with_memory))
             locators = _cache_locators(sources_stamp())
             caching.CacheImpl._locator_classes[:0] = locators
             _compiled['run_samples'] = numba.njit(sample.run_samples, cache=True, _nrt=False)
-            for name, fn in (('advance', advance_record),):
+            for name, fn in (('advance', advance_record),
+                             ('advance_lugre', advance_lugre_record)):
                 _compiled[name] = numba.njit(fn, _nrt=False)
         return _compiled
 
@@ -519,13 +645,50 @@ def controller_record(controller: Any, interval: float,
     return record, copies
 
 
-def plant_record(scenario: Scenario, n: int) -> PlantRecord:
-    """The scenario's sampled plant, on the Dormand-Prince path, with ``n + 1`` readings'
-    draws of the encoder's generator."""
+def lugre_record(sampled: Any, n: int) -> LuGreRecord:
+    """The record of a sampled plant with LuGre friction (a
+    :class:`~friction_control.sim.simulation.SampledPlant` of a
+    :class:`~friction_control.physics.lugre.LuGreStage`), with ``n + 1`` readings' draws of
+    the encoder's generator and room for as many deflections."""
+    stage: LuGreStage = sampled.plant
+    encoder, model = sampled.encoder, stage.model
+    forcing = stage.external_force.forcing()
+    if forcing is None:
+        raise _Unrunnable(f'its external force (a {type(stage.external_force).__name__})')
+    sine = model.force if model.tau1 is lugre.sine_tau1 else (0.0, 0.0, 0.0, 0.0, 0.0)
+    load = stage.friction.load
+    if model.load is lugre.linear_load:
+        load_kind, linear, law = LOAD_LINEAR, model.load_p, _NO_FRICTION
+    else:
+        law = FrictionModel(load=load).law()
+        if law is None:
+            raise _Unrunnable(f'its normal load (a {type(load).__name__})')
+        load_kind, linear = LOAD_TABLE, (0, 0.0, 1.0)
+    record_model = LuGreModel(
+        TAU1_SINE if model.tau1 is lugre.sine_tau1 else TAU1_FORCING,
+        LuGreForce(tuple(float(q) for q in sine), _arrays(forcing)), load_kind,
+        LuGreLoad((int(linear[0]), float(linear[1]), float(linear[2])), _arrays(law)),
+        tuple(float(q) for q in model.p), float(model.rtol), float(model.atol))
+    breakpoints = np.array(sorted(set(stage.external_force.breakpoints(-math.inf, math.inf))),
+                           dtype=np.float64)
+    state = (stage.t, stage.x, stage.v, stage.z, stage.direction, stage.h, stage.reversals,
+             stage.steps)
+    return LuGreRecord(
+        record_model, breakpoints, np.array(state, dtype=np.float64),
+        np.array(sampled.last_report, dtype=np.float64),
+        np.array([sampled.t_ns], dtype=np.int64), np.zeros(len(breakpoints) + 1),
+        float(stage.force_limit), _arrays(encoder.parameters()),
+        encoder.standard_normals(encoder.draws_per_sample * (n + 1)),
+        np.zeros(1, dtype=np.int64), np.zeros(5), np.zeros(n + 1), np.zeros(1, dtype=np.int64))
+
+
+def plant_record(scenario: Scenario, n: int) -> PlantRecord | LuGreRecord:
+    """The scenario's sampled plant, on the Dormand-Prince path (LuGre: its own integrator),
+    with ``n + 1`` readings' draws of the encoder's generator."""
     from friction_control.sim.simulation import SampledPlant
     sampled = SampledPlant.from_scenario(scenario, method='general')
     if sampled.has_memory:
-        raise _Unrunnable('its friction with memory (friction_dynamics lugre)')
+        return lugre_record(sampled, n)
     plant, encoder = sampled.plant, sampled.encoder
     p = standard_parameters(plant.params, plant.external_force)
     if p is None:
@@ -550,8 +713,8 @@ def plant_record(scenario: Scenario, n: int) -> PlantRecord:
 
 
 def records(scenario: Scenario, duration: float | None = None, controller: Any = None,
-            reference: Any = None) -> tuple[PlantRecord, ReferencePlan, ControllerRecord,
-                                            list[tuple[Any, Any]]]:
+            reference: Any = None) -> tuple[PlantRecord | LuGreRecord, ReferencePlan,
+                                            ControllerRecord, list[tuple[Any, Any]]]:
     """The compiled loop's records of ``scenario`` (its own controller and reference unless
     given), and the objects' memories they copy.
 
@@ -595,8 +758,13 @@ def simulate_compiled(scenario: Scenario, duration: float | None = None,
     if status == COMMAND_DIVERGED:
         raise CommandDivergedError(command_diverged_message(k, tau2, t, x_meas, v, plausible))
     if status != OK:
-        raise PlantDivergedError(ss.diverged_message(*plant.diverged))
-    return columns(rows)
+        raise PlantDivergedError(lugre.diverged_message(*plant.diverged)
+                                 if isinstance(plant, LuGreRecord)
+                                 else ss.diverged_message(*plant.diverged))
+    out = columns(rows)
+    if isinstance(plant, LuGreRecord):  # its state beyond x and v, as simulate adds it
+        out['z'] = plant.deflections.copy()
+    return out
 
 
 __all__ = ['records', 'simulate_compiled', 'StandardPlant']
