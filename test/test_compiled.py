@@ -1,7 +1,8 @@
 """The compiled engine (``simulate(engine='compiled')``): the sample's one sequence and the same
 step functions as the Python engine, compiled, so the same numbers bit for bit on the same plant
-path, for every scenario, suite row, study point, estimator, law, reference, encoder, load and
-force."""
+path, for every scenario, suite row (the LuGre suite's too), study point, estimator, law,
+reference, encoder, load and force."""
+from dataclasses import replace
 import itertools
 import json
 import math
@@ -37,7 +38,8 @@ from conftest import CONFIG, REPO
 
 pytestmark = pytest.mark.processes
 
-SCENARIOS = sorted([*CONFIG.glob('*.yaml'), *CONFIG.glob('suite/*.yaml')])
+SCENARIOS = sorted([*CONFIG.glob('*.yaml'), *CONFIG.glob('suite/*.yaml'),
+                    *CONFIG.glob('suite_lugre/*.yaml')])
 STUDIES = sorted((CONFIG / 'studies').glob('*.yaml'))
 
 
@@ -50,14 +52,11 @@ def assert_bit_for_bit(got: dict[str, np.ndarray], want: dict[str, np.ndarray]) 
 
 @pytest.mark.parametrize('path', SCENARIOS, ids=lambda p: p.name)
 def test_every_shipped_scenario_compiled_equals_the_general_path_bit_for_bit(path: Path) -> None:
-    """Every scenario file and suite row, its whole duration: the plant's stick-slip, the
-    estimator, the law, the reference, the load and the encoder (noise and counts included)
-    run the same arithmetic compiled. A LuGre plant is refused, by name."""
+    """Every scenario file and suite row, its whole duration: the plant's stick-slip or LuGre
+    friction (its bristle deflection ``z`` a column of both), the estimator, the law, the
+    reference, the load and the encoder (noise and counts included) run the same arithmetic
+    compiled."""
     scenario = Scenario.from_file(path)
-    if scenario.values['plant']['friction_dynamics'] == 'lugre':
-        with pytest.raises(ValueError, match='no record of its friction with memory'):
-            simulate(scenario, engine='compiled')
-        return
     assert_bit_for_bit(simulate(scenario, engine='compiled'),
                        simulate(scenario, method='general'))
 
@@ -205,6 +204,75 @@ def test_a_controller_run_compiled_ends_in_the_state_the_python_engine_leaves() 
     for a, b in ((ran[0].memory, ran[1].memory),
                  (ran[0].estimator.memory, ran[1].estimator.memory)):
         assert np.array_equal(a, b, equal_nan=True)
+
+
+def test_a_lugre_plant_compiled_equals_the_python_engine_on_a_table_load_and_a_step() -> None:
+    """A LuGre stage on a table load (the load's own function, its slope by a central
+    difference) under a sine and a step of the load: 10 s, ``z`` included, bit for bit."""
+    scenario = Scenario.from_file(CONFIG / 'lugre_stage.yaml')
+    objects = scenario.plant_parameters()
+    table = PiecewiseLinearLoad([-0.5, 0.0, 0.4], [0.6, 1.0, 1.7])
+    params = replace(objects, friction=replace(objects.friction, load=table))
+    scenario.plant_parameters = lambda: params  # type: ignore[method-assign]
+    scenario.external_force = lambda: SineForce(0.3, 0.5) + StepForce(4.0, 0.2)  # type: ignore
+    got = simulate(scenario, 10.0, engine='compiled')
+    assert_bit_for_bit(got, simulate(scenario, 10.0, method='general'))
+    assert np.ptp(got['z']) > 0.0
+
+
+def test_a_lugre_study_and_compare_run_compiled_with_the_python_engines_numbers() -> None:
+    """A study over the bristles' stiffness and a compare run of a LuGre plant: on the
+    compiled engine (no note, no fallback), the same metrics as on the Python engine."""
+    from friction_control.commands.compare import run_one
+    results = {}
+    for engine in ('python', 'compiled'):
+        study = Study.from_dict({
+            'name': 'lugre_sigma0', 'scenario': str(CONFIG / 'lugre_stage.yaml'),
+            'engine': engine, 'window_start_s': 1.0, 'set': {'shared.duration_s': 2.0},
+            'axes': [{'parameter': 'plant.lugre.sigma0_n_per_m', 'values': [1e4, 1e6]}],
+            'metrics': ['rms_tracking_error_m']})
+        rows = [run_point(study.task(point, code_version())) for point in study.points()]
+        assert [row['status'] for row in rows] == ['ok', 'ok'], rows
+        results[engine] = [row['rms_tracking_error_m'] for row in rows]
+    assert results['python'] == results['compiled']
+    scenario = Scenario.from_file(CONFIG / 'lugre_stage.yaml')
+    runs = {engine: run_one(scenario, scenario.controller(), 2.0, 1.0, engine=engine)[1]
+            for engine in ('python', 'compiled')}
+    assert runs['compiled']['engine'] == 'compiled' and 'engine_note' not in runs['compiled']
+    assert ({k: v for k, v in runs['compiled'].items() if k != 'engine'}
+            == {k: v for k, v in runs['python'].items() if k != 'engine'})
+
+
+def test_a_lugre_run_compiled_leaves_the_stage_as_the_python_engine_does() -> None:
+    """Neither engine keeps a plant between runs (each builds the scenario's stage afresh), so
+    no bristle state is copied back: the memory a run leaves is its last ``z``, the same on
+    both engines, and a longer run passes through the same samples."""
+    scenario = Scenario.from_file(CONFIG / 'lugre_stage.yaml')
+    got = simulate(scenario, 3.0, engine='compiled')
+    want = simulate(scenario, 3.0, method='general')
+    assert got['z'][-1] == want['z'][-1] and got['z'][-1] != 0.0
+    longer = simulate(scenario, 4.0, engine='compiled')
+    assert_bit_for_bit({k: v[:len(got['t'])] for k, v in longer.items()}, got)
+
+
+def test_a_lugre_interval_that_overflows_is_refused_with_the_stages_message() -> None:
+    """The compiled LuGre stage: 1 N for 10 ms, then 1e308 N leaves the float range; the
+    record keeps its state and the message is the Python stage's, word for word."""
+    scenario = Scenario.from_file(CONFIG / 'lugre_stage.yaml')
+    plant, _, _, _ = compiled.records(scenario, 3.0)
+    stages = compiled._compile()
+    assert stages['advance_lugre'](plant, 10_000_000, 1.0)
+    kept = plant.state.copy()
+    assert not stages['advance_lugre'](plant, 1_000_000_000, 1e308)
+    assert np.array_equal(plant.state, kept)
+    from friction_control.physics.lugre import diverged_message
+    from friction_control.sim.simulation import SampledPlant
+    python = SampledPlant.from_scenario(scenario).plant
+    python.advance(0.01, 1.0)
+    assert np.array_equal(kept[:4], [python.t, python.x, python.v, python.z])
+    with np.errstate(all='ignore'), pytest.raises(PlantDivergedError) as caught:
+        python.advance(1.0, 1e308)
+    assert diverged_message(*plant.diverged) == str(caught.value)
 
 
 def test_a_diverging_loop_raises_what_simulate_raises() -> None:

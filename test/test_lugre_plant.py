@@ -110,10 +110,25 @@ def test_a_lugre_plant_the_static_law_cannot_give_is_refused(shared: dict[str, f
         scenario.validate()
 
 
-def test_the_compiled_engine_says_it_has_no_record_of_lugre() -> None:
-    from friction_control.sim.compiled import records
-    with pytest.raises(ValueError, match='no record of its friction with memory'):
-        records(Scenario.from_file(scenario_path('lugre_stage')), 1.0, None, None)
+def test_the_compiled_engine_records_the_stage_and_refuses_a_force_of_its_own() -> None:
+    """The record of a LuGre plant holds the stage's own numbers and state (the bristles
+    relaxed); a force class of a user's has no record, and the compiled engine names it."""
+    from friction_control.physics.forces import ExternalForce
+    from friction_control.sim.compiled import LuGreRecord, records
+    scenario = Scenario.from_file(scenario_path('lugre_stage'))
+    plant = records(scenario, 1.0, None, None)[0]
+    stage = SampledPlant.from_scenario(scenario).plant
+    assert isinstance(plant, LuGreRecord) and isinstance(stage, LuGreStage)
+    assert plant.model.p == stage.model.p and plant.model.force.sine == stage.model.force
+    assert plant.state.tolist() == [stage.t, stage.x, stage.v, stage.z, stage.direction,
+                                    stage.h, stage.reversals, stage.steps]
+
+    class Own(ExternalForce):
+        def __call__(self, t: float) -> float:
+            return 0.1 * t
+    scenario.external_force = lambda: Own()  # type: ignore[method-assign]
+    with pytest.raises(ValueError, match=r'no record of its external force \(a Own\)'):
+        records(scenario, 1.0, None, None)
 
 
 def test_the_actuator_limit_saturates_a_lugre_plant() -> None:
@@ -123,44 +138,39 @@ def test_the_actuator_limit_saturates_a_lugre_plant() -> None:
     assert report.applied_force == 2.0 and stage.saturate(-7.0) == -2.0
 
 
-def test_a_study_axis_over_the_bristles_runs_on_the_python_engine_and_says_so() -> None:
-    """A study over ``plant.lugre.sigma0_n_per_m`` on the compiled engine: its points run on
-    the Python engine (the compiled one has no LuGre plant), with the same metrics as a study
-    on the Python engine, and ``sweep`` says so before it starts."""
+def test_a_study_axis_over_the_bristles_runs_and_sweep_says_nothing_of_the_engine() -> None:
+    """A study over ``plant.lugre.sigma0_n_per_m``: its points run, the bristles change the
+    metric, and on the compiled engine ``sweep`` has no note (a LuGre plant is compiled like
+    any other; test_compiled.py holds the engines equal on it)."""
     from friction_control.commands.sweep import plugin_note
     from friction_control.sim.study import Study, code_version
     from friction_control.sim.study.points import run_point
-    results = {}
-    for engine in ('python', 'compiled'):
-        study = Study.from_dict({
+
+    def study(engine: str) -> Study:
+        return Study.from_dict({
             'name': 'lugre_sigma0', 'scenario': str(scenario_path('lugre_stage')),
             'engine': engine, 'window_start_s': 1.0, 'set': {'shared.duration_s': 2.0},
             'axes': [{'parameter': 'plant.lugre.sigma0_n_per_m', 'values': [1e4, 1e6]}],
             'metrics': ['rms_tracking_error_m']})
-        rows = [run_point(study.task(point, code_version())) for point in study.points()]
-        assert [row['status'] for row in rows] == ['ok', 'ok'], rows
-        results[engine] = [row['rms_tracking_error_m'] for row in rows]
-        note = plugin_note(study)
-        assert ('LuGre' in note) == (engine == 'compiled'), note
-    assert results['python'] == results['compiled']
-    assert results['python'][0] != results['python'][1]
+    python = study('python')
+    rows = [run_point(python.task(point, code_version())) for point in python.points()]
+    assert [row['status'] for row in rows] == ['ok', 'ok'], rows
+    assert rows[0]['rms_tracking_error_m'] != rows[1]['rms_tracking_error_m']
+    assert plugin_note(study('compiled')) == ''
 
 
-def test_simulate_and_compare_run_a_lugre_plant_on_the_python_engine_and_say_so() -> None:
-    from friction_control.commands.compare import run_one
+def test_a_lugre_plant_keeps_the_engine_asked_for() -> None:
+    """No fallback: the compiled engine has a record of the LuGre plant, so the commands run
+    it there and print no note."""
     from friction_control.sim.simulation import engine_for
     scenario = Scenario.from_file(scenario_path('lugre_stage'))
-    engine, why = engine_for(scenario.controller(), 'compiled', scenario)
-    assert engine == 'python' and 'LuGre' in why
-    _, result = run_one(scenario, scenario.controller(), 2.0, 1.0, engine='compiled')
-    assert result['status'] == 'ok' and result['engine'] == 'python', result
-    assert 'no plant with friction memory' in result['engine_note']
+    assert engine_for(scenario.controller(), 'compiled') == ('compiled', '')
+    assert engine_for(scenario.controller(), 'python') == ('python', '')
 
 
 def test_a_reason_shared_by_every_run_is_said_once() -> None:
-    """compare's notes: a LuGre plant's reason concerns every run and is one line; a
-    plugin's names its run."""
+    """compare's notes: a reason every run shares is one line; a plugin's names its run."""
     from friction_control.commands.compare import note_lines
-    assert note_lines({'eq10': 'lugre', 'eso': 'lugre'}, 2) == ['- every run: lugre']
-    assert note_lines({'dob1': 'plugin', 'eq10': 'lugre', 'eso': 'lugre'}, 4) == [
-        '- dob1: plugin', '- eq10, eso: lugre']
+    assert note_lines({'eq10': 'shared', 'eso': 'shared'}, 2) == ['- every run: shared']
+    assert note_lines({'dob1': 'plugin', 'eq10': 'shared', 'eso': 'shared'}, 4) == [
+        '- dob1: plugin', '- eq10, eso: shared']

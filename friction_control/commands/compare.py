@@ -262,7 +262,7 @@ def run_one(scenario: Scenario, controller: Controller, duration: float | None,
     """One run's trajectory and metrics (``status`` ``ok``), or None and :func:`not_run`'s
     ``unstable`` with the reason where the loop diverged (see the module docstring), on
     ``engine`` (default the fast one installed)."""
-    engine, why = engine_for(controller, engine or fast_engine(), scenario)
+    engine, why = engine_for(controller, engine or fast_engine())
     with np.errstate(over='ignore', invalid='ignore'):
         try:
             cols = run_offline(scenario, duration, controller=controller, engine=engine)
@@ -321,7 +321,7 @@ def format_table(comparison: Comparison, reference: str = 'ideal') -> str:
 
 def note_lines(notes: dict[str, str], runs: int) -> list[str]:
     """One line per reason: the runs it concerns (``every run`` when all ``runs`` share it,
-    a LuGre plant's), then why."""
+    as a reason of the plant's would be), then why."""
     by_reason: dict[str, list[str]] = {}
     for name, why in notes.items():
         by_reason.setdefault(why, []).append(name)

@@ -42,7 +42,7 @@ def execute(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2
-    engine, why = engine_for(controller, engine, scenario)
+    engine, why = engine_for(controller, engine)
     if why:
         print(f'note: {why}', file=sys.stderr)
     started = time.perf_counter()

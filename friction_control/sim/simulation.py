@@ -34,8 +34,8 @@ failed with the message; the command line prints it)."""
 
 ENGINES = ('compiled', 'python')
 """What runs :func:`simulate`'s loop: ``compiled`` (:mod:`friction_control.sim.compiled`: the
-sample's functions compiled with numba, on the plant's Dormand-Prince path) or ``python``
-(the objects the nodes run, any scenario and any controller)."""
+sample's functions compiled with numba, on the plant's Dormand-Prince path or LuGre's Radau
+IIA) or ``python`` (the objects the nodes run, any scenario and any controller)."""
 
 
 def fast_engine() -> str:
@@ -53,26 +53,13 @@ PLUGIN_ENGINE_NOTE = ('runs on the Python engine: the compiled engine compiles t
 """Why a run of a plugin estimator is not compiled (the commands print it)."""
 
 
-MEMORY_ENGINE_NOTE = ('runs on the Python engine: the compiled engine has no plant with '
-                      'friction memory yet')
-"""Why a run of a LuGre plant (``friction_dynamics: lugre``) is not compiled."""
-
-
-def has_memory(scenario: Scenario) -> bool:
-    """Whether the scenario's plant has friction with a state (LuGre)."""
-    return scenario.values['plant']['friction_dynamics'] == 'lugre'
-
-
-def engine_for(controller: Controller | None, engine: str,
-               scenario: Scenario | None = None) -> tuple[str, str]:
-    """The engine that runs ``controller`` (on ``scenario``'s plant) when ``engine`` is asked
-    for, and why, when it is another: an estimator of another package (a plugin) and a LuGre
-    plant run on the Python engine."""
+def engine_for(controller: Controller | None, engine: str) -> tuple[str, str]:
+    """The engine that runs ``controller`` when ``engine`` is asked for, and why, when it is
+    another: an estimator of another package (a plugin) runs on the Python engine (every
+    plant the scenario files make, LuGre's too, has a record)."""
     estimator = getattr(controller, 'estimator', None)
     if engine == 'compiled' and isinstance(estimator, CheckedEstimator):
         return 'python', f'estimator {estimator.name} is a plugin: it {PLUGIN_ENGINE_NOTE}'
-    if engine == 'compiled' and scenario is not None and has_memory(scenario):
-        return 'python', f'the plant is LuGre (friction_dynamics lugre): it {MEMORY_ENGINE_NOTE}'
     return engine, ''
 
 
@@ -81,12 +68,12 @@ def run_offline(scenario: Scenario, duration: float | None = None,
                 *, engine: str) -> dict[str, np.ndarray]:
     """What the commands (``simulate``, ``compare``, ``sweep``) run: :func:`simulate` on
     ``engine``, on the plant path the two engines share (Dormand-Prince,
-    ``method='general'``), so that the choice of engine changes no number. A plugin
-    estimator and a LuGre plant run on the Python engine (:func:`engine_for`; the commands
-    say so)."""
+    ``method='general'``; a LuGre plant its own Radau IIA integrator), so that the choice of
+    engine changes no number. A plugin estimator runs on the Python engine
+    (:func:`engine_for`; the commands say so)."""
     controller = controller if controller is not None else scenario.controller()
     return simulate(scenario, duration, controller, reference, method='general',
-                    engine=engine_for(controller, engine, scenario)[0])
+                    engine=engine_for(controller, engine)[0])
 
 
 class GroundTruth(NamedTuple):
@@ -207,7 +194,8 @@ def simulate(scenario: Scenario, duration: float | None = None,
     (``tau2 = 0``). ``method`` selects the plant's slip integration (see
     :class:`~friction_control.physics.plant.StickSlipPlant`; default ``'auto'``).
     ``engine='compiled'`` runs the loop compiled, on the Dormand-Prince path (``method`` must
-    be ``'general'`` or left out): equal to ``engine='python', method='general'`` bit for bit;
+    be ``'general'`` or left out; a LuGre plant on its Radau IIA integrator, ``z`` included):
+    equal to ``engine='python', method='general'`` bit for bit;
     it raises ValueError for a part it has no record of
     (:func:`friction_control.sim.compiled.records`).
 

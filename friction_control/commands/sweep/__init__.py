@@ -44,7 +44,7 @@ from friction_control.commands.sweep.outputs import (FORMATS, SUMMARY, label_tex
 from friction_control.commands.sweep.progress import Progress, duration_text
 from friction_control.sim.study import REPLICATE, Study, StudyError, scenario_document, summarise
 from friction_control.control.plugins import registry
-from friction_control.sim.simulation import MEMORY_ENGINE_NOTE, PLUGIN_ENGINE_NOTE
+from friction_control.sim.simulation import PLUGIN_ENGINE_NOTE
 
 __all__ = [
     'BATCHES_PER_SLOT', 'DEFAULT_OUT', 'EXIT_INCOMPLETE', 'EXIT_INTERRUPTED', 'FORMATS',
@@ -108,23 +108,17 @@ def show_point(study: Study, which: str) -> int:
 
 def plugin_note(study: Study) -> str:
     """What a study on the compiled engine runs on the Python engine: the points of
-    estimators other packages register and of LuGre plants (empty when none)."""
+    estimators other packages register (empty when none)."""
     if study.engine != 'compiled':
         return ''
     found = registry()
     base = study.base.values['controller']['estimator']
     names = sorted({found.resolve(p.assignments.get('controller.estimator', base)) or ''
                     for p in study.points()} & set(found.external))
-    notes = []
-    if names:
-        notes.append(f'the points of {", ".join(names)} (a plugin estimator) run on the Python '
-                     f'engine: {PLUGIN_ENGINE_NOTE.split(": ", 1)[1]}')
-    dynamics = study.base.values['plant']['friction_dynamics']
-    if any(p.assignments.get('plant.friction_dynamics', dynamics) == 'lugre'
-           for p in study.points()):
-        notes.append(f'the points of a LuGre plant (friction_dynamics lugre) run on the Python '
-                     f'engine: {MEMORY_ENGINE_NOTE.split(": ", 1)[1]}')
-    return '; '.join(notes)
+    if not names:
+        return ''
+    return (f'the points of {", ".join(names)} (a plugin estimator) run on the Python '
+            f'engine: {PLUGIN_ENGINE_NOTE.split(": ", 1)[1]}')
 
 
 def dry_run(study: Study, out: Path) -> int:
