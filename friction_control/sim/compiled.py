@@ -3,14 +3,17 @@
 :func:`~friction_control.sim.sample.run_samples` runs here compiled, its stages on records:
 the plant in its standard form (:class:`~friction_control.physics.stickslip.StandardPlant`)
 with its state, its last interval and the encoder's draws read ahead from the encoder's own
-generator (:class:`PlantRecord`), the reference's plan, the controller's law and estimator with
+generator (:class:`PlantRecord`; a stage with LuGre friction, its model and bristle state:
+:class:`LuGreRecord`), the reference's plan, the controller's law and estimator with
 their memories (:class:`ControllerRecord`, :class:`EstimatorRecord`). :func:`records` derives
 them from the very objects the Python engine runs (their parameters, memories, matrices per
 interval), and the stages call the functions those objects call, compiled; numba keeps IEEE
 arithmetic in the order written (no fast-math), so every column equals the Python engine's on
 the same plant path bit for bit. The plant takes the Dormand-Prince path (the closed form's
 matrix products stay Python): equal to ``simulate(method='general')``, and to the default path
-to the closed form's agreement with it (about 1e-11 m on the paper's scenario).
+to the closed form's agreement with it (about 1e-11 m on the paper's scenario). A LuGre stage
+takes its own Radau IIA integrator, the functions of :mod:`~friction_control.physics.lugre`,
+and its record is a type of its own: the loop compiles for it apart, only when one runs.
 
 The records hold data only: where a step calls a function of another part's handle
 (:data:`~friction_control.sim.sample.HANDLES` and the like: the plant's model, the estimator,
