@@ -22,7 +22,8 @@ from friction_control.physics.friction import (ConstantLoad, CoulombFriction, Fr
                                                StribeckFriction, ViscousFriction)
 from friction_control.physics.plant import METHODS, PlantParameters, StickSlipPlant
 from friction_control.sim.scenario import Scenario
-from friction_control.sim.simulation import SampledPlant, simulate
+from friction_control.sim.sampled_plant import SampledPlant
+from friction_control.sim.simulation import simulate
 
 from conftest import external_forces
 

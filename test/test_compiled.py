@@ -266,7 +266,7 @@ def test_a_lugre_interval_that_overflows_is_refused_with_the_stages_message() ->
     assert not stages['advance_lugre'](plant, 1_000_000_000, 1e308)
     assert np.array_equal(plant.state, kept)
     from friction_control.physics.lugre import diverged_message
-    from friction_control.sim.simulation import SampledPlant
+    from friction_control.sim.sampled_plant import SampledPlant
     python = SampledPlant.from_scenario(scenario).plant
     python.advance(0.01, 1.0)
     assert np.array_equal(kept[:4], [python.t, python.x, python.v, python.z])

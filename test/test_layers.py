@@ -97,6 +97,81 @@ def violations(root: Path) -> list[str]:
     return problems
 
 
+def module_imports(root: Path) -> dict[str, set[str]]:
+    """Each module of the package under ``root`` and the package's modules it imports when it
+    runs (inside functions too; not under ``if TYPE_CHECKING:``, which never runs): ``from
+    a.b import c`` counts as importing ``a.b.c`` where that is a module, else ``a.b``."""
+    files = {module_name(p, root): p for p in (root / PACKAGE).rglob('*.py')}
+    graph: dict[str, set[str]] = {}
+    for module, path in files.items():
+        tree = ast.parse(path.read_text(), str(path))
+        hidden = {id(n) for node in ast.walk(tree) if isinstance(node, ast.If)
+                  and 'TYPE_CHECKING' in ast.unparse(node.test)
+                  for stmt in node.body for n in ast.walk(stmt)}
+        package = module.split('.') if path.name == '__init__.py' else module.split('.')[:-1]
+        graph[module] = set()
+        for node in ast.walk(tree):
+            if id(node) in hidden:
+                continue
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = ('.'.join(package[:len(package) - node.level + 1]
+                                 + ([node.module] if node.module else []))
+                        if node.level else node.module or '')
+                targets = [f'{base}.{a.name}' if f'{base}.{a.name}' in files else base
+                           for a in node.names]
+            else:
+                continue
+            graph[module] |= {t for t in targets if t in files and t != module}
+    return graph
+
+
+def import_cycles(root: Path) -> list[list[str]]:
+    """The package's modules that import one another, round a circle (each circle once)."""
+    graph = module_imports(root)
+    cycles: list[list[str]] = []
+    for start in sorted(graph):
+        seen, path = {start}, [start]
+
+        def walk(module: str) -> bool:
+            for nxt in sorted(graph[module]):
+                if nxt == start:
+                    return True
+                if nxt not in seen and nxt > start:  # each circle from its smallest module
+                    seen.add(nxt)
+                    path.append(nxt)
+                    if walk(nxt):
+                        return True
+                    path.pop()
+            return False
+        if walk(start):
+            cycles.append(list(path))
+    return cycles
+
+
+def test_no_two_modules_import_each_other_even_inside_functions():
+    """One direction between any two modules: a circle (such as the compiled engine and
+    ``simulate`` once were) means neither can be read, tested or moved without the other."""
+    cycles = import_cycles(REPO)
+    assert not cycles, '\n'.join(' -> '.join(c + c[:1]) for c in cycles)
+
+
+def test_the_cycle_check_catches_a_lazy_import_and_skips_type_checking(tmp_path: Path):
+    pkg = tmp_path / PACKAGE / 'sim'
+    pkg.mkdir(parents=True)
+    (pkg.parent / '__init__.py').write_text('')
+    (pkg / '__init__.py').write_text('')
+    (pkg / 'a.py').write_text('from friction_control.sim import b\n')
+    (pkg / 'b.py').write_text('def f():\n    from friction_control.sim.a import x\n')
+    (pkg / 'c.py').write_text('from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n'
+                              '    from friction_control.sim.a import y\n')
+    (pkg / 'd.py').write_text('from friction_control.sim import c\n')
+    assert import_cycles(tmp_path) == [['friction_control.sim.a', 'friction_control.sim.b']]
+    (pkg / 'c.py').write_text('from friction_control.sim.d import z\n')
+    assert ['friction_control.sim.c', 'friction_control.sim.d'] in import_cycles(tmp_path)
+
+
 def test_every_layer_exists_and_is_documented():
     doc = (REPO / PACKAGE / '__init__.py').read_text()
     for layer in LAYERS:

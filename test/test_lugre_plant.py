@@ -14,7 +14,8 @@ import pytest
 
 from friction_control.physics.lugre import LuGreFriction, LuGreStage
 from friction_control.sim.scenario import Scenario, ScenarioError
-from friction_control.sim.simulation import SampledPlant, simulate
+from friction_control.sim.sampled_plant import SampledPlant
+from friction_control.sim.simulation import simulate
 
 from conftest import scenario_path
 

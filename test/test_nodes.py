@@ -46,7 +46,8 @@ from friction_control.sim.parameters import SPECS
 from friction_control.physics.reference import ReferenceSample
 from friction_control.sim.scenario import Scenario, ScenarioError
 from friction_control.sim.clock import s_to_ns
-from friction_control.sim.simulation import SampledPlant, simulate
+from friction_control.sim.sampled_plant import SampledPlant
+from friction_control.sim.simulation import simulate
 from friction_control.testing.harness import Harness, scenario_overrides
 
 from conftest import node_process, REPO, scenario_path, spin_until, wait_for_log, WAIT_S

@@ -15,7 +15,8 @@ import pytest
 
 from friction_control.sim.metrics import compute_metrics
 from friction_control.sim.scenario import Scenario
-from friction_control.sim.simulation import SampledPlant, simulate
+from friction_control.sim.sampled_plant import SampledPlant
+from friction_control.sim.simulation import simulate
 
 from conftest import scenario_path
 

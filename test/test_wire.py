@@ -27,7 +27,7 @@ from friction_control.nodes.messages import (command_cdr, command_msg, encoder_c
                                              parse_reference, reference_cdr, reference_msg)
 from friction_control.physics.encoder import Measurement
 from friction_control.physics.reference import ReferenceSample
-from friction_control.sim.simulation import GroundTruth
+from friction_control.sim.sampled_plant import GroundTruth
 
 pytestmark = pytest.mark.nodes
 

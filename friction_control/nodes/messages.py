@@ -22,7 +22,7 @@ from friction_control.interface import GROUND_TRUTH_NAMES, JOINT
 from friction_control.nodes.wire import JointStateCdr, JointTrajectoryCdr
 from friction_control.physics.encoder import Measurement
 from friction_control.physics.reference import ReferenceSample
-from friction_control.sim.simulation import GroundTruth
+from friction_control.sim.sampled_plant import GroundTruth
 
 
 # -- time --------------------------------------------------------------------------------------

@@ -1,6 +1,6 @@
 """Node ``plant``: the stage with exact stick-slip, its encoder, and (lockstep) the clock.
 
-It runs :class:`~friction_control.sim.simulation.SampledPlant` and only wires it to ROS:
+It runs :class:`~friction_control.sim.sampled_plant.SampledPlant` and only wires it to ROS:
 
 * publishes ``/encoder`` every sample period, first (it is on the lockstep critical path),
   then in lockstep ``/clock``, then ``/plant/ground_truth``, all stamped t_k. No reader
@@ -68,7 +68,7 @@ from std_msgs.msg import Float64MultiArray
 
 from friction_control.sim.scenario import ScenarioError
 from friction_control.sim.clock import SampleClock, s_to_ns
-from friction_control.sim.simulation import SampledPlant
+from friction_control.sim.sampled_plant import SampledPlant
 from friction_control.nodes.timing import (SETUP_MESSAGE, LatenessStats, Scheduling,
                                            realtime_setup, set_realtime_priority,
                                            set_thread_name, thread_scheduling,

@@ -755,7 +755,7 @@ def lugre_model(mass: float, stiffness: float, friction: LuGreFriction,
 class LuGreStage:
     """The stage ``m x'' = -alpha x + tau1 + tau2 - F`` with LuGre friction, advanced over hold
     intervals of a constant command: a plant as
-    :class:`~friction_control.sim.simulation.SampledPlant` takes one, like
+    :class:`~friction_control.sim.sampled_plant.SampledPlant` takes one, like
     :class:`~friction_control.physics.plant.StickSlipPlant` (the same ``advance``, ``state``,
     ``friction_now``, ``saturate``), with the bristle deflection ``z`` besides.
 

@@ -67,7 +67,7 @@ class PlantParameters:
     :param friction: the friction law F(x, x'); a
         :class:`~friction_control.physics.lugre.LuGreFriction` (friction with memory) makes
         the plant a :class:`~friction_control.physics.lugre.LuGreStage` instead of a
-        :class:`StickSlipPlant` (:class:`~friction_control.sim.simulation.SampledPlant`).
+        :class:`StickSlipPlant` (:class:`~friction_control.sim.sampled_plant.SampledPlant`).
     :param force_limit: actuator saturation (N); ``inf`` for none.
     """
 

@@ -59,6 +59,7 @@ from friction_control.sim import sample
 from friction_control.sim.metrics import COLUMNS
 from friction_control.sim.sample import (COMMAND_DIVERGED, OK, CommandDivergedError, Reading,
                                          columns, command_diverged_message)
+from friction_control.sim.sampled_plant import SampledPlant
 from friction_control.sim.scenario import Scenario
 
 NO_LAW, FORCE_BALANCE, PD, IDEAL, HOLD_IDEAL = range(5)
@@ -197,7 +198,7 @@ class LuGreRecord(NamedTuple):
 
 # -- the stages on the records -----------------------------------------------------------------
 def read_record(p: PlantRecord) -> Reading:
-    """:meth:`~friction_control.sim.simulation.SampledPlant.read` on the record."""
+    """:meth:`~friction_control.sim.sampled_plant.SampledPlant.read` on the record."""
     rep, s = p.report, p.state
     r, draw = sample.reading(rep[0], rep[1], rep[2], rep[3], rep[4], rep[5], rep[6], rep[7],
                              p.encoder, p.normals, p.draw[0], p.t_ns[0] / 1e9, s[1], s[2])
@@ -206,7 +207,7 @@ def read_record(p: PlantRecord) -> Reading:
 
 
 def advance_record(p: PlantRecord, t_ns: int, tau2: float) -> bool:
-    """:meth:`~friction_control.sim.simulation.SampledPlant.advance_to` on the record; False
+    """:meth:`~friction_control.sim.sampled_plant.SampledPlant.advance_to` on the record; False
     (the state kept) when the interval diverged."""
     if t_ns <= p.t_ns[0]:
         return True
@@ -232,7 +233,7 @@ def advance_record(p: PlantRecord, t_ns: int, tau2: float) -> bool:
 
 
 def read_lugre_record(p: LuGreRecord) -> Reading:
-    """:meth:`~friction_control.sim.simulation.SampledPlant.read` on a LuGre record, the
+    """:meth:`~friction_control.sim.sampled_plant.SampledPlant.read` on a LuGre record, the
     bristle deflection noted as ``simulate`` notes it."""
     rep, s = p.report, p.state
     r, draw = sample.reading(rep[0], rep[1], rep[2], rep[3], rep[4], rep[5], rep[6], rep[7],
@@ -244,7 +245,7 @@ def read_lugre_record(p: LuGreRecord) -> Reading:
 
 
 def advance_lugre_record(p: LuGreRecord, t_ns: int, tau2: float) -> bool:
-    """:meth:`~friction_control.sim.simulation.SampledPlant.advance_to` on a LuGre record
+    """:meth:`~friction_control.sim.sampled_plant.SampledPlant.advance_to` on a LuGre record
     (:meth:`~friction_control.physics.lugre.LuGreStage.advance`'s functions); False (the
     state kept) when the interval diverged."""
     if t_ns <= p.t_ns[0]:
@@ -650,7 +651,7 @@ def controller_record(controller: Any, interval: float,
 
 def lugre_record(sampled: Any, n: int) -> LuGreRecord:
     """The record of a sampled plant with LuGre friction (a
-    :class:`~friction_control.sim.simulation.SampledPlant` of a
+    :class:`~friction_control.sim.sampled_plant.SampledPlant` of a
     :class:`~friction_control.physics.lugre.LuGreStage`), with ``n + 1`` readings' draws of
     the encoder's generator and room for as many deflections."""
     stage: LuGreStage = sampled.plant
@@ -688,7 +689,6 @@ def lugre_record(sampled: Any, n: int) -> LuGreRecord:
 def plant_record(scenario: Scenario, n: int) -> PlantRecord | LuGreRecord:
     """The scenario's sampled plant, on the Dormand-Prince path (LuGre: its own integrator),
     with ``n + 1`` readings' draws of the encoder's generator."""
-    from friction_control.sim.simulation import SampledPlant
     sampled = SampledPlant.from_scenario(scenario, method='general')
     if sampled.has_memory:
         return lugre_record(sampled, n)

@@ -16,6 +16,7 @@ from dataclasses import dataclass, replace
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
 from friction_control.control.registered import BUILTIN_ENTRY_POINTS
+from friction_control.sim.friction_values import friction_of
 
 SECTIONS = ('shared', 'plant', 'controller', 'reference', 'recorder')
 NODE_NAMES = ('plant', 'controller', 'reference', 'recorder')
@@ -219,13 +220,11 @@ def _periods(n: int) -> Callable[[Mapping[str, Any]], float]:
 def _breakaway_force(values: Mapping[str, Any]) -> float | None:
     """phi(0) (beta1 + beta2): the largest force sticking holds at the spring's rest position,
     from the scenario's friction model (None where the shared values build none)."""
-    from friction_control.sim.scenario import Scenario, ScenarioError
-    scenario = Scenario()
-    scenario.values['shared'].update({n: v for n, v in values.items()
-                                      if n in scenario.values['shared']})
+    shared = defaults('shared')
+    shared.update({n: v for n, v in values.items() if n in shared})
     try:
-        return scenario.friction().static_limit(0.0)
-    except (ScenarioError, ValueError):
+        return friction_of(shared).static_limit(0.0)
+    except ValueError:
         return None
 
 

@@ -4,7 +4,7 @@
 :func:`reading`), the reference at the sample's time, the controller, the divergence check, the
 row (:func:`store_row`), then the hold interval to the next sample. Its stages come in as a
 handle and a function of it: :func:`friction_control.sim.simulation.simulate` passes the objects
-the nodes run (:class:`~friction_control.sim.simulation.SampledPlant`, the controllers, the
+the nodes run (:class:`~friction_control.sim.sampled_plant.SampledPlant`, the controllers, the
 references) and functions calling their methods; the compiled engine
 (:mod:`friction_control.sim.compiled`) passes their records and the same steps compiled. So
 the order of a sample, the encoder's draws, the row's layout and the checks exist once, and

@@ -23,10 +23,9 @@ from friction_control.control.settings import ControllerSettings
 from friction_control.physics.encoder import Encoder
 from friction_control.physics.forces import (BandLimitedNoise, ExternalForce, PiecewiseLinearForce,
                                              SineForce, SumForce, ZeroForce)
-from friction_control.physics.friction import (CoulombFriction, ConstantLoad, FrictionModel,
-                                               LinearLoad, NormalLoad, PiecewiseLinearLoad,
-                                               StribeckFriction, ViscousFriction)
+from friction_control.physics.friction import FrictionModel, NormalLoad
 from friction_control.sim.clock import SampleClock
+from friction_control.sim.friction_values import friction_of, normal_load_of
 from friction_control.sim.parameter_yaml import ParameterFileError, load
 from friction_control.sim.parameters import (NODE_NAMES, SECTIONS, SPECS, bound_errors,
                                              defaults, spec)
@@ -278,31 +277,14 @@ class Scenario:
                               else duration)
 
     def normal_load(self) -> NormalLoad:
-        sh = self.values['shared']
-        shape = sh['normal_load.shape']
-        if shape == 'constant':
-            return ConstantLoad(sh['normal_load.value'])
-        if shape == 'linear':
-            return LinearLoad(sh['normal_load.k_per_m'])
-        xs, ys = sh['normal_load.table_x_m'], sh['normal_load.table_values']
-        if not xs:
-            raise ScenarioError(f'{self.source}: normal_load.shape is table but '
-                                f'normal_load.table_x_m is empty')
-        if len(xs) != len(ys):
-            raise ScenarioError(f'{self.source}: normal_load.table_x_m has {len(xs)} entries '
-                                f'but normal_load.table_values has {len(ys)}')
         try:
-            return PiecewiseLinearLoad(xs, ys)
+            return normal_load_of(self.values['shared'])
         except ValueError as exc:
-            raise ScenarioError(f'{self.source}: normal_load.table_*: {exc}') from None
+            raise ScenarioError(f'{self.source}: {exc}') from None
 
     def friction(self) -> FrictionModel:
-        sh = self.values['shared']
-        return FrictionModel(coulomb=CoulombFriction(sh['friction.beta1_n']),
-                             stribeck=StribeckFriction(sh['friction.beta2_n'],
-                                                       sh['friction.mu_s_per_m']),
-                             viscous=ViscousFriction(sh['friction.beta3_n_s_per_m']),
-                             load=self.normal_load())
+        self.normal_load()  # its errors name this scenario
+        return friction_of(self.values['shared'])
 
     def plant_friction(self) -> FrictionModel | LuGreFriction:
         """The plant's own friction: :meth:`friction` (the static law, which the controller

@@ -28,7 +28,8 @@ def offline_methods(scenario_path: str, *, duration: float | None = None,
     ratio fast / general. Also checks that both gave the same trajectory (max |dx|)."""
     from friction_control.physics.plant import StickSlipPlant
     from friction_control.sim.scenario import Scenario
-    from friction_control.sim.simulation import SampledPlant, simulate
+    from friction_control.sim.sampled_plant import SampledPlant
+    from friction_control.sim.simulation import simulate
     scenario = Scenario.from_file(scenario_path)
     duration = scenario.duration if duration is None else duration
     columns = simulate(scenario, duration)
