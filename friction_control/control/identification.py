@@ -320,11 +320,20 @@ class _Regression:
 
     The profile search solves the linear least squares for some hundreds of (mu, k); most
     columns (the constant and the load sinusoids, and for a constant load also Coulomb and
-    viscous) do not depend on them. Those are integrated and factored (``A0 = Q0 R0``) once;
-    each solve integrates only the varying columns, orthogonalises them against ``Q0`` and
-    solves every active set of the nonnegativity constraint on the small triangular factor:
-    the same least squares as on the whole design, without re-factoring it.
+    viscous) do not depend on them. Those are integrated and factored (``A0 = Q0 R0``) once,
+    and the part of the target orthogonal to them kept; each solve integrates only the
+    varying columns, orthogonalises them against ``Q0`` and factors them beside that target
+    part, which gives the small triangular factor of the whole design and, exactly, the
+    residual norm the factor cannot reach. Every active set of the nonnegativity constraint
+    is then solved on that small factor: the same least squares as on the whole design,
+    without re-factoring it or forming an N-long residual. Many (mu, k) at once (the grid)
+    are solved side by side, so that each pass over the windows serves all of them.
     """
+
+    BATCH_ELEMENTS = 200_000
+    """Largest number of integrated window values held at once in a batched solve (1.6 MB):
+    the grid is solved in chunks of points of this size, which stay in the cache (larger
+    ones are slower)."""
 
     def __init__(self, data: BalanceData, shape: str, stribeck: bool, viscous: bool,
                  frequencies: Sequence[float]) -> None:
@@ -349,41 +358,60 @@ class _Regression:
         self.varying = [i for i, n in enumerate(self.linear_names) if n in varying]
         self.fixed = [i for i in range(len(self.linear_names)) if i not in self.varying]
         anywhere = np.ones(len(self.nonlinear_names))  # the fixed columns do not depend on it
+        # per point of the windows an array over the windows, shaped to broadcast against
+        # the nonlinear values along the middle axis: (point, 1, window)
+        self._by_point = {name: np.ascontiguousarray(a.T)[:, None, :] for name, a in (
+            ('x', data.x), ('ends', data.ends), ('weights', data.weights), ('v', data.v),
+            ('sign', self.sign), ('speed', self.speed))}
+        self._ends_are_x = np.array_equal(data.x, data.ends)
         self.fixed_columns = self.transform.apply(
             self.columns(anywhere, [self.linear_names[i] for i in self.fixed]))
         self.q0, self.r0 = np.linalg.qr(self.fixed_columns)
         self.q0_target = self.q0.T @ self.target
+        # the target's part the fixed columns cannot reach, by Gram-Schmidt twice
+        perp = self.target - self.q0 @ self.q0_target
+        self.target_perp = perp - self.q0 @ (self.q0.T @ perp)
+        # the factor's columns, as linear_names indices, and back
+        self.unpermute = np.argsort(self.fixed + self.varying)
 
     def columns(self, nonlinear: np.ndarray, names: Sequence[str] | None = None
                 ) -> np.ndarray:
         """The design's columns (window means of the regressors) for ``nonlinear``: all of
         ``linear_names``, or only ``names`` in that order."""
+        return self._columns(np.asarray(nonlinear, dtype=float).reshape(1, -1), names)[0].T
+
+    def _columns(self, points: np.ndarray, names: Sequence[str] | None = None) -> np.ndarray:
+        """:meth:`columns` at each row of ``points`` (nonlinear values), shape
+        ``(points, names, windows)``: the windows along the last axis, so that every
+        elementwise operation runs along them (a short axis there is several times slower)."""
         d = self.data
         names = self.linear_names if names is None else list(names)
-        values = dict(zip(self.nonlinear_names, nonlinear))
+        values = dict(zip(self.nonlinear_names, points.T))
+        n = len(d.psi)
         cols = []
         if set(names) & {'beta1', 'beta2', 'beta3'}:
             if self.shape == 'linear':
-                k = values['k']
-                phi = np.maximum(0.0, 1.0 + k * d.x)
-                u = 1.0 + k * d.ends
+                k = values['k'][:, None]
+                u = 1.0 + k * self._by_point['ends']
+                # full state: the load's points are the window's samples themselves
+                phi = np.maximum(0.0, u if self._ends_are_x else 1.0 + k * self._by_point['x'])
                 lo, hi = _row_reduce(np.minimum, u), _row_reduce(np.maximum, u)
                 phi_bar = np.where(lo >= 0.0, 1.0 + k * d.xbar, 0.0)
                 straddle = (lo < 0.0) & (hi > 0.0)
                 if np.any(straddle):
-                    phi_bar[straddle] = _clipped_kernel_mean(u[straddle])
-                weighted = d.weights * phi
+                    phi_bar[straddle] = _clipped_kernel_mean(u[:, straddle].T)
+                weighted = self._by_point['weights'] * phi
             else:
-                phi_bar, weighted = np.ones_like(d.xbar), d.weights
+                phi_bar, weighted = np.ones(n), self._by_point['weights']
         if 'beta1' in names:
-            cols.append(-phi_bar * self.sign[:, 0])
+            cols.append(-phi_bar * self._by_point['sign'][0, 0])
         if 'beta2' in names:
-            decay = np.exp(-min(values['mu'], 1e6) * self.speed)
-            cols.append(-_row_reduce(np.add, weighted * self.sign * decay))
+            decay = np.exp(-np.minimum(values['mu'], 1e6)[:, None] * self._by_point['speed'])
+            cols.append(-_row_reduce(np.add, weighted * self._by_point['sign'] * decay))
         if 'beta3' in names:
-            cols.append(-_row_reduce(np.add, weighted * d.v))
+            cols.append(-_row_reduce(np.add, weighted * self._by_point['v']))
         if 'c0' in names:
-            cols.append(np.ones(len(d.psi)))
+            cols.append(np.ones(n))
         order = max((c.shape[1] - 1 for c in d.noise.values()), default=1)
         for w in self.frequencies:
             if f'a_{w:g}' not in names:
@@ -392,29 +420,54 @@ class _Regression:
             mean = np.where(half != 0.0, np.sin(half) / np.where(half != 0.0, half, 1.0),
                             1.0) ** order
             cols += [mean * np.sin(w * d.t), mean * np.cos(w * d.t)]
-        return np.column_stack(cols) if cols else np.zeros((len(d.psi), 0))
+        out = np.empty((len(points), len(cols), n))
+        for j, col in enumerate(cols):
+            out[:, j] = col
+        return out
 
     def solve_linear(self, nonlinear: np.ndarray) -> tuple[np.ndarray, float]:
         """Nonnegative least squares in the betas on the integrated balance (exact: the
-        best feasible active set)."""
-        varying = self.transform.apply(
-            self.columns(nonlinear, [self.linear_names[i] for i in self.varying]))
+        best feasible active set): the linear parameters and the residual sum of squares."""
+        theta, rss = self.solve_linear_at(np.asarray(nonlinear, dtype=float).reshape(1, -1))
+        return theta[0], float(rss[0])
+
+    def solve_linear_at(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`solve_linear` at each row of ``points``, in chunks of
+        :attr:`BATCH_ELEMENTS`: the linear parameters ``(points, linear)`` and the residual
+        sums of squares ``(points,)``."""
+        n, m = len(self.target), len(self.varying)
+        chunk = max(1, self.BATCH_ELEMENTS // max(1, n * (m + 1)))
+        parts = [self._solve_chunk(points[i:i + chunk]) for i in range(0, len(points), chunk)]
+        return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]))
+
+    def _solve_chunk(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        g, f, m = len(points), len(self.fixed), len(self.varying)
+        names = [self.linear_names[i] for i in self.varying]
+        cols = self._columns(points, names).reshape(g * m, len(self.data.psi))
+        varying = self.transform.apply(cols.T).T  # (points * varying, integrated windows)
+        n = varying.shape[1]
         # [A0 V] = [Q0 Q1] [[R0 C], [0 R1]], by Gram-Schmidt against Q0 twice (to rounding)
-        c = self.q0.T @ varying
-        rest = varying - self.q0 @ c
-        again = self.q0.T @ rest
-        rest -= self.q0 @ again
-        q1, r1 = np.linalg.qr(rest)
-        f, m = len(self.fixed), len(self.varying)
-        r = np.zeros((f + m, f + m))
-        r[:f, :f], r[:f, f:], r[f:, f:] = self.r0, c + again, r1
-        order = self.fixed + self.varying  # the factor's columns, as linear_names indices
-        design = np.hstack([self.fixed_columns, varying])
-        x, _ = _nonnegative_lstsq(
-            r[:, np.argsort(order)], np.concatenate([self.q0_target, q1.T @ self.target]),
-            self.nonneg, rcond=np.finfo(float).eps * max(design.shape))
-        residual = self.target - design @ x[order]
-        return x, float(residual @ residual)
+        c = varying @ self.q0
+        rest = varying - c @ self.q0.T
+        again = rest @ self.q0
+        rest -= again @ self.q0.T
+        c += again
+        # QR of [V_perp t_perp] per point: R1, Q1^T t and, last, the norm of what is left
+        stack = np.empty((g, m + 1, n))
+        stack[:, :m] = rest.reshape(g, m, n)
+        stack[:, m] = self.target_perp
+        factors = np.linalg.qr(stack.transpose(0, 2, 1), mode='r')
+        r = np.zeros((g, f + m, f + m))
+        r[:, :f, :f] = self.r0
+        r[:, :f, f:] = c.reshape(g, m, f).transpose(0, 2, 1)
+        r[:, f:, f:] = factors[:, :m, :m]
+        rhs = np.concatenate([np.broadcast_to(self.q0_target, (g, f)), factors[:, :m, m]],
+                             axis=1)
+        rcond = np.finfo(float).eps * max(n, f + m)
+        solved = [_nonnegative_lstsq(a, b, self.nonneg, rcond=rcond)
+                  for a, b in zip(r[:, :, self.unpermute], rhs)]
+        thetas = np.array([x for x, _ in solved])
+        return thetas, np.array([small for _, small in solved]) + factors[:, m, m] ** 2
 
     def model(self, params: np.ndarray) -> np.ndarray:
         n_lin = len(self.linear_names)
@@ -446,16 +499,32 @@ class _Integrator:
                 basis = np.vander(np.linspace(-1.0, 1.0, b - a), order, increasing=True)
                 q, _ = np.linalg.qr(basis) if order else (np.zeros((b - a, 0)), None)
                 self.runs.append((int(a), int(b), q))
+        # the runs side by side, for apply: the rows kept, where each run starts among
+        # them, their lengths, and each row's row of its run's basis
+        self.lengths = np.array([b - a for a, b, _ in self.runs], dtype=int)
+        self.kept = np.concatenate([np.arange(a, b) for a, b, _ in self.runs]
+                                   or [np.zeros(0, dtype=int)])
+        self.starts = np.r_[0, np.cumsum(self.lengths)[:-1]].astype(int)
+        self.basis = (np.concatenate([q for _, _, q in self.runs]).T if self.runs
+                      else np.zeros((order, 0)))
 
     def apply(self, m: np.ndarray) -> np.ndarray:
-        """Rows of ``m`` (one per window) to the integrated, start-free rows of every run."""
-        out = []
-        for a, b, q in self.runs:
-            y = m[a:b]
-            for _ in range(self.order):
-                y = np.cumsum(y, axis=0)
-            out.append(y - q @ (q.T @ y))
-        return np.concatenate(out) if out else m[:0]
+        """Rows of ``m`` (one per window) to the integrated, start-free rows of every run.
+
+        All runs at once, along the last axis of ``m``'s transpose: each run's total is taken
+        off at the next run's start before one cumulative sum over all kept rows, and each
+        run's basis coefficients are summed segment by segment."""
+        y = np.array(m.T[..., self.kept])
+        if not self.runs:
+            return y.T
+        for _ in range(self.order):
+            totals = np.add.reduceat(y, self.starts, axis=-1)
+            y[..., self.starts[1:]] -= totals[..., :-1]
+            np.cumsum(y, axis=-1, out=y)
+        coefs = [np.add.reduceat(y * q, self.starts, axis=-1) for q in self.basis]
+        for q, coef in zip(self.basis, coefs):
+            y -= q * np.repeat(coef, self.lengths, axis=-1)
+        return y.T
 
     def adjoint(self, m: np.ndarray) -> np.ndarray:
         """The transpose of :meth:`apply`: integrated rows back onto the windows."""
@@ -475,12 +544,11 @@ _NODES = (np.arange(64) + 0.5) / 64.0
 
 
 def _row_reduce(op: np.ufunc, a: np.ndarray) -> np.ndarray:
-    """``op`` over each row of ``a``, from the left, column by column: the rows here are two
-    or three points wide, where numpy's reduction along the short axis is several times
-    slower than this."""
-    out = a[:, 0]
-    for j in range(1, a.shape[1]):
-        out = op(out, a[:, j])
+    """``op`` over the first axis of ``a`` (a window's two or three points), from the left,
+    point by point: numpy's reduction along so short an axis is several times slower."""
+    out = a[0]
+    for j in range(1, a.shape[0]):
+        out = op(out, a[j])
     return out
 
 
@@ -593,12 +661,20 @@ def _fit(data: BalanceData, shape: str, stribeck: bool, viscous: bool,
             q[0] = math.exp(q[0])
         return q
 
+    known: dict[tuple[float, ...], float] = {}
+
     def profile(p: np.ndarray) -> float:
-        return reg.solve_linear(natural(p))[1]
+        # the simplex comes back to points (clipped to the box, shrunk onto), solved once
+        key = tuple(p.tolist())
+        if key not in known:
+            known[key] = reg.solve_linear(natural(p))[1]
+        return known[key]
 
     if n_nl:
         points = np.array(np.meshgrid(*grids)).reshape(n_nl, -1).T
-        best = min(points, key=profile)
+        # the whole grid in one batched solve; its first best point starts the simplex
+        rss = reg.solve_linear_at(np.array([natural(p) for p in points]))[1]
+        best = points[int(np.argmin(rss))]
         lo_a, hi_a = np.array(lo), np.array(hi)
         start = _bounded_simplex(profile, best, lo_a, hi_a, (hi_a - lo_a) / 40.0)
         nonlinear = natural(start)
