@@ -432,34 +432,65 @@ class _Regression:
         return theta[0], float(rss[0])
 
     def solve_linear_at(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`solve_linear` at each row of ``points``, in chunks of
-        :attr:`BATCH_ELEMENTS`: the linear parameters ``(points, linear)`` and the residual
-        sums of squares ``(points,)``."""
+        """:meth:`solve_linear` at each row of ``points``: the linear parameters ``(points,
+        linear)`` and the residual sums of squares ``(points,)``.
+
+        With a Stribeck term on a linear load the Coulomb and viscous columns depend on ``k``
+        alone: they are built, integrated and orthogonalised once per distinct ``k`` (the
+        grid has 11 for 187 points). The points are then solved in chunks of
+        :attr:`BATCH_ELEMENTS`."""
+        names = [self.linear_names[i] for i in self.varying]
+        by_k = ([n for n in names if n != 'beta2']
+                if self.stribeck and 'k' in self.nonlinear_names else [])
+        shared, which = None, np.zeros(len(points), dtype=int)
+        if by_k:
+            _, first, which = np.unique(points[:, -1], return_index=True, return_inverse=True)
+            shared = self._orthogonal(points[first], by_k)
         n, m = len(self.target), len(self.varying)
         chunk = max(1, self.BATCH_ELEMENTS // max(1, n * (m + 1)))
-        parts = [self._solve_chunk(points[i:i + chunk]) for i in range(0, len(points), chunk)]
+        parts = [self._solve_chunk(points[i:i + chunk], by_k, shared, which[i:i + chunk])
+                 for i in range(0, len(points), chunk)]
         return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]))
 
-    def _solve_chunk(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        g, f, m = len(points), len(self.fixed), len(self.varying)
-        names = [self.linear_names[i] for i in self.varying]
+    def _orthogonal(self, points: np.ndarray, names: Sequence[str]
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """The columns ``names`` at each point, integrated, as ``Q0^T v`` ``(points, names,
+        fixed)`` and the rest orthogonal to ``Q0`` ``(points, names, integrated windows)``,
+        by Gram-Schmidt against ``Q0`` twice (to rounding)."""
+        g, m, f = len(points), len(names), len(self.fixed)
         cols = self._columns(points, names).reshape(g * m, len(self.data.psi))
-        varying = self.transform.apply(cols.T).T  # (points * varying, integrated windows)
-        n = varying.shape[1]
-        # [A0 V] = [Q0 Q1] [[R0 C], [0 R1]], by Gram-Schmidt against Q0 twice (to rounding)
+        varying = self.transform.apply(cols.T).T
         c = varying @ self.q0
         rest = varying - c @ self.q0.T
         again = rest @ self.q0
         rest -= again @ self.q0.T
         c += again
-        # QR of [V_perp t_perp] per point: R1, Q1^T t and, last, the norm of what is left
-        stack = np.empty((g, m + 1, n))
-        stack[:, :m] = rest.reshape(g, m, n)
+        return c.reshape(g, m, f), rest.reshape(g, m, len(self.target_perp))
+
+    def _solve_chunk(self, points: np.ndarray, by_k: Sequence[str],
+                     shared: tuple[np.ndarray, np.ndarray] | None, which: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """The points' solves; the columns ``by_k`` taken from ``shared`` (of
+        :meth:`_orthogonal`, at the points' distinct ``k``, row ``which``)."""
+        g, f, m = len(points), len(self.fixed), len(self.varying)
+        names = [self.linear_names[i] for i in self.varying]
+        own = [n for n in names if n not in by_k]
+        c_own, rest_own = self._orthogonal(points, own)
+        n = len(self.target_perp)
+        # [A0 V] = [Q0 Q1] [[R0 C], [0 R1]]: QR of [V_perp t_perp] per point gives R1,
+        # Q1^T t and, last, the norm of what is left
+        stack, c = np.empty((g, m + 1, n)), np.empty((g, m, f))
+        for j, name in enumerate(names):
+            if name in by_k:
+                c[:, j], stack[:, j] = shared[0][which, by_k.index(name)], \
+                    shared[1][which, by_k.index(name)]
+            else:
+                c[:, j], stack[:, j] = c_own[:, own.index(name)], rest_own[:, own.index(name)]
         stack[:, m] = self.target_perp
         factors = np.linalg.qr(stack.transpose(0, 2, 1), mode='r')
         r = np.zeros((g, f + m, f + m))
         r[:, :f, :f] = self.r0
-        r[:, :f, f:] = c.reshape(g, m, f).transpose(0, 2, 1)
+        r[:, :f, f:] = c.transpose(0, 2, 1)
         r[:, f:, f:] = factors[:, :m, :m]
         rhs = np.concatenate([np.broadcast_to(self.q0_target, (g, f)), factors[:, :m, m]],
                              axis=1)
