@@ -58,6 +58,7 @@ columns with the same names): ``t``, ``x_meas``, ``v_meas`` (NaN without a veloc
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import math
 from dataclasses import dataclass, field
@@ -361,8 +362,8 @@ class _Regression:
         # per point of the windows an array over the windows, shaped to broadcast against
         # the nonlinear values along the middle axis: (point, 1, window)
         self._by_point = {name: np.ascontiguousarray(a.T)[:, None, :] for name, a in (
-            ('x', data.x), ('ends', data.ends), ('weights', data.weights), ('v', data.v),
-            ('sign', self.sign), ('speed', self.speed))}
+            ('x', data.x), ('ends', data.ends), ('weights', data.weights), ('-v', -data.v),
+            ('-sign', -self.sign), ('speed', self.speed))}
         self._ends_are_x = np.array_equal(data.x, data.ends)
         self.fixed_columns = self.transform.apply(
             self.columns(anywhere, [self.linear_names[i] for i in self.fixed]))
@@ -388,30 +389,40 @@ class _Regression:
         names = self.linear_names if names is None else list(names)
         values = dict(zip(self.nonlinear_names, points.T))
         n = len(d.psi)
-        cols = []
+        out = np.empty((len(points), len(names), n))
+        at = {name: j for j, name in enumerate(names)}
+        by = self._by_point
         if set(names) & {'beta1', 'beta2', 'beta3'}:
             if self.shape == 'linear':
                 k = values['k'][:, None]
-                u = 1.0 + k * self._by_point['ends']
-                # full state: the load's points are the window's samples themselves
-                phi = np.maximum(0.0, u if self._ends_are_x else 1.0 + k * self._by_point['x'])
-                lo, hi = _row_reduce(np.minimum, u), _row_reduce(np.maximum, u)
-                phi_bar = np.where(lo >= 0.0, 1.0 + k * d.xbar, 0.0)
-                straddle = (lo < 0.0) & (hi > 0.0)
-                if np.any(straddle):
-                    phi_bar[straddle] = _clipped_kernel_mean(u[:, straddle].T)
-                weighted = self._by_point['weights'] * phi
+                u = 1.0 + k * by['ends']
+                lo = _row_reduce(np.minimum, u)
+                cut = not np.all(lo >= 0.0)  # the load reaches 0 somewhere
+                # full state: the load's points are the window's samples themselves, where
+                # max(0, u) is u unless the load is cut off
+                phi = u if self._ends_are_x else 1.0 + k * by['x']
+                if cut or not self._ends_are_x:
+                    phi = np.maximum(0.0, phi)
+                weighted = by['weights'] * phi
+                if 'beta1' in names and not cut:
+                    phi_bar = 1.0 + k * d.xbar
+                elif 'beta1' in names:
+                    phi_bar = np.where(lo >= 0.0, 1.0 + k * d.xbar, 0.0)
+                    straddle = (lo < 0.0) & (_row_reduce(np.maximum, u) > 0.0)
+                    if np.any(straddle):
+                        phi_bar[straddle] = _clipped_kernel_mean(u[:, straddle].T)
             else:
-                phi_bar, weighted = np.ones(n), self._by_point['weights']
+                phi_bar, weighted = np.ones(n), by['weights']
+        # the columns are minus the friction regressors: the signs are negated beforehand
         if 'beta1' in names:
-            cols.append(-phi_bar * self._by_point['sign'][0, 0])
+            np.multiply(phi_bar, by['-sign'][0, 0], out=out[:, at['beta1']])
         if 'beta2' in names:
-            decay = np.exp(-np.minimum(values['mu'], 1e6)[:, None] * self._by_point['speed'])
-            cols.append(-_row_reduce(np.add, weighted * self._by_point['sign'] * decay))
+            decay = np.exp(-np.minimum(values['mu'], 1e6)[:, None] * by['speed'])
+            _row_reduce(np.add, weighted * by['-sign'] * decay, out=out[:, at['beta2']])
         if 'beta3' in names:
-            cols.append(-_row_reduce(np.add, weighted * self._by_point['v']))
+            _row_reduce(np.add, weighted * by['-v'], out=out[:, at['beta3']])
         if 'c0' in names:
-            cols.append(np.ones(n))
+            out[:, at['c0']] = 1.0
         order = max((c.shape[1] - 1 for c in d.noise.values()), default=1)
         for w in self.frequencies:
             if f'a_{w:g}' not in names:
@@ -419,10 +430,8 @@ class _Regression:
             half = 0.5 * w * d.span
             mean = np.where(half != 0.0, np.sin(half) / np.where(half != 0.0, half, 1.0),
                             1.0) ** order
-            cols += [mean * np.sin(w * d.t), mean * np.cos(w * d.t)]
-        out = np.empty((len(points), len(cols), n))
-        for j, col in enumerate(cols):
-            out[:, j] = col
+            out[:, at[f'a_{w:g}']] = mean * np.sin(w * d.t)
+            out[:, at[f'b_{w:g}']] = mean * np.cos(w * d.t)
         return out
 
     def solve_linear(self, nonlinear: np.ndarray) -> tuple[np.ndarray, float]:
@@ -536,6 +545,7 @@ class _Integrator:
         self.kept = np.concatenate([np.arange(a, b) for a, b, _ in self.runs]
                                    or [np.zeros(0, dtype=int)])
         self.starts = np.r_[0, np.cumsum(self.lengths)[:-1]].astype(int)
+        self.block = bool(self.runs) and self.kept[-1] - self.kept[0] + 1 == len(self.kept)
         self.basis = (np.concatenate([q for _, _, q in self.runs]).T if self.runs
                       else np.zeros((order, 0)))
 
@@ -545,7 +555,8 @@ class _Integrator:
         All runs at once, along the last axis of ``m``'s transpose: each run's total is taken
         off at the next run's start before one cumulative sum over all kept rows, and each
         run's basis coefficients are summed segment by segment."""
-        y = np.array(m.T[..., self.kept])
+        y = np.array(m.T[..., self.kept[0]:self.kept[-1] + 1] if self.block
+                     else m.T[..., self.kept])
         if not self.runs:
             return y.T
         for _ in range(self.order):
@@ -574,12 +585,13 @@ class _Integrator:
 _NODES = (np.arange(64) + 0.5) / 64.0
 
 
-def _row_reduce(op: np.ufunc, a: np.ndarray) -> np.ndarray:
+def _row_reduce(op: np.ufunc, a: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """``op`` over the first axis of ``a`` (a window's two or three points), from the left,
-    point by point: numpy's reduction along so short an axis is several times slower."""
-    out = a[0]
-    for j in range(1, a.shape[0]):
-        out = op(out, a[j])
+    point by point (into ``out`` if given): numpy's reduction along so short an axis is
+    several times slower."""
+    out = op(a[0], a[1], out=out)
+    for j in range(2, a.shape[0]):
+        out = op(out, a[j], out=out)
     return out
 
 
@@ -605,11 +617,10 @@ def _nonnegative_lstsq(a: np.ndarray, b: np.ndarray, nonneg: Sequence[int],
     ``rcond`` is numpy's cut-off for small singular values (its default where None).
     """
     best_x, best_rss = np.zeros(a.shape[1]), math.inf
-    for k in range(len(nonneg) + 1):
-        for fixed in itertools.combinations(nonneg, k):
-            free = [i for i in range(a.shape[1]) if i not in fixed]
+    for k, sets in enumerate(_active_sets(a.shape[1], tuple(nonneg))):
+        for free, signed in sets:
             sol, *_ = np.linalg.lstsq(a[:, free], b, rcond=rcond)
-            if any(sol[free.index(i)] < 0.0 for i in nonneg if i in free):
+            if np.any(sol[signed] < 0.0):
                 continue
             x = np.zeros(a.shape[1])
             x[free] = sol
@@ -620,6 +631,22 @@ def _nonnegative_lstsq(a: np.ndarray, b: np.ndarray, nonneg: Sequence[int],
         if math.isfinite(best_rss) and k == 0:
             break  # the unconstrained solution is feasible: it is the optimum
     return best_x, best_rss
+
+
+@functools.lru_cache(maxsize=None)
+def _active_sets(n: int, nonneg: tuple[int, ...]
+                 ) -> list[list[tuple[np.ndarray, np.ndarray]]]:
+    """The free variables of every active set of :func:`_nonnegative_lstsq`, by number held
+    at 0, each with the positions among them of the constrained ones (prepared once)."""
+    levels = []
+    for k in range(len(nonneg) + 1):
+        level = []
+        for fixed in itertools.combinations(nonneg, k):
+            free = [i for i in range(n) if i not in fixed]
+            signed = [free.index(i) for i in nonneg if i in free]
+            level.append((np.array(free), np.array(signed, dtype=int)))
+        levels.append(level)
+    return levels
 
 
 def _bounded_simplex(fun: Callable[[np.ndarray], float], x0: np.ndarray, lo: np.ndarray,
