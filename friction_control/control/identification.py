@@ -539,8 +539,8 @@ class _Integrator:
                 basis = np.vander(np.linspace(-1.0, 1.0, b - a), order, increasing=True)
                 q, _ = np.linalg.qr(basis) if order else (np.zeros((b - a, 0)), None)
                 self.runs.append((int(a), int(b), q))
-        # the runs side by side, for apply: the rows kept, where each run starts among
-        # them, their lengths, and each row's row of its run's basis
+        # the runs side by side, for apply: the rows kept (one block or not), where each run
+        # starts among them, their lengths, and the runs' bases end to end (order, rows)
         self.lengths = np.array([b - a for a, b, _ in self.runs], dtype=int)
         self.kept = np.concatenate([np.arange(a, b) for a, b, _ in self.runs]
                                    or [np.zeros(0, dtype=int)])
