@@ -58,6 +58,7 @@ columns with the same names): ``t``, ``x_meas``, ``v_meas`` (NaN without a veloc
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import math
 from dataclasses import dataclass, field
@@ -320,11 +321,20 @@ class _Regression:
 
     The profile search solves the linear least squares for some hundreds of (mu, k); most
     columns (the constant and the load sinusoids, and for a constant load also Coulomb and
-    viscous) do not depend on them. Those are integrated and factored (``A0 = Q0 R0``) once;
-    each solve integrates only the varying columns, orthogonalises them against ``Q0`` and
-    solves every active set of the nonnegativity constraint on the small triangular factor:
-    the same least squares as on the whole design, without re-factoring it.
+    viscous) do not depend on them. Those are integrated and factored (``A0 = Q0 R0``) once,
+    and the part of the target orthogonal to them kept; each solve integrates only the
+    varying columns, orthogonalises them against ``Q0`` and factors them beside that target
+    part, which gives the small triangular factor of the whole design and, exactly, the
+    residual norm the factor cannot reach. Every active set of the nonnegativity constraint
+    is then solved on that small factor: the same least squares as on the whole design,
+    without re-factoring it or forming an N-long residual. Many (mu, k) at once (the grid)
+    are solved side by side, so that each pass over the windows serves all of them.
     """
+
+    BATCH_ELEMENTS = 200_000
+    """Largest number of integrated window values held at once in a batched solve (1.6 MB):
+    the grid is solved in chunks of points of this size, which stay in the cache (larger
+    ones are slower)."""
 
     def __init__(self, data: BalanceData, shape: str, stribeck: bool, viscous: bool,
                  frequencies: Sequence[float]) -> None:
@@ -349,41 +359,70 @@ class _Regression:
         self.varying = [i for i, n in enumerate(self.linear_names) if n in varying]
         self.fixed = [i for i in range(len(self.linear_names)) if i not in self.varying]
         anywhere = np.ones(len(self.nonlinear_names))  # the fixed columns do not depend on it
+        # per point of the windows an array over the windows, shaped to broadcast against
+        # the nonlinear values along the middle axis: (point, 1, window)
+        self._by_point = {name: np.ascontiguousarray(a.T)[:, None, :] for name, a in (
+            ('x', data.x), ('ends', data.ends), ('weights', data.weights), ('-v', -data.v),
+            ('-sign', -self.sign), ('speed', self.speed))}
+        self._ends_are_x = np.array_equal(data.x, data.ends)
         self.fixed_columns = self.transform.apply(
             self.columns(anywhere, [self.linear_names[i] for i in self.fixed]))
         self.q0, self.r0 = np.linalg.qr(self.fixed_columns)
         self.q0_target = self.q0.T @ self.target
+        # the target's part the fixed columns cannot reach, by Gram-Schmidt twice
+        perp = self.target - self.q0 @ self.q0_target
+        self.target_perp = perp - self.q0 @ (self.q0.T @ perp)
+        # the factor's columns, as linear_names indices, and back
+        self.unpermute = np.argsort(self.fixed + self.varying)
 
     def columns(self, nonlinear: np.ndarray, names: Sequence[str] | None = None
                 ) -> np.ndarray:
         """The design's columns (window means of the regressors) for ``nonlinear``: all of
         ``linear_names``, or only ``names`` in that order."""
+        return self._columns(np.asarray(nonlinear, dtype=float).reshape(1, -1), names)[0].T
+
+    def _columns(self, points: np.ndarray, names: Sequence[str] | None = None) -> np.ndarray:
+        """:meth:`columns` at each row of ``points`` (nonlinear values), shape
+        ``(points, names, windows)``: the windows along the last axis, so that every
+        elementwise operation runs along them (a short axis there is several times slower)."""
         d = self.data
         names = self.linear_names if names is None else list(names)
-        values = dict(zip(self.nonlinear_names, nonlinear))
-        cols = []
+        values = dict(zip(self.nonlinear_names, points.T))
+        n = len(d.psi)
+        out = np.empty((len(points), len(names), n))
+        at = {name: j for j, name in enumerate(names)}
+        by = self._by_point
         if set(names) & {'beta1', 'beta2', 'beta3'}:
             if self.shape == 'linear':
-                k = values['k']
-                phi = np.maximum(0.0, 1.0 + k * d.x)
-                u = 1.0 + k * d.ends
-                lo, hi = _row_reduce(np.minimum, u), _row_reduce(np.maximum, u)
-                phi_bar = np.where(lo >= 0.0, 1.0 + k * d.xbar, 0.0)
-                straddle = (lo < 0.0) & (hi > 0.0)
-                if np.any(straddle):
-                    phi_bar[straddle] = _clipped_kernel_mean(u[straddle])
-                weighted = d.weights * phi
+                k = values['k'][:, None]
+                u = 1.0 + k * by['ends']
+                lo = _row_reduce(np.minimum, u)
+                cut = not np.all(lo >= 0.0)  # the load reaches 0 somewhere
+                # full state: the load's points are the window's samples themselves, where
+                # max(0, u) is u unless the load is cut off
+                phi = u if self._ends_are_x else 1.0 + k * by['x']
+                if cut or not self._ends_are_x:
+                    phi = np.maximum(0.0, phi)
+                weighted = by['weights'] * phi
+                if 'beta1' in names and not cut:
+                    phi_bar = 1.0 + k * d.xbar
+                elif 'beta1' in names:
+                    phi_bar = np.where(lo >= 0.0, 1.0 + k * d.xbar, 0.0)
+                    straddle = (lo < 0.0) & (_row_reduce(np.maximum, u) > 0.0)
+                    if np.any(straddle):
+                        phi_bar[straddle] = _clipped_kernel_mean(u[:, straddle].T)
             else:
-                phi_bar, weighted = np.ones_like(d.xbar), d.weights
+                phi_bar, weighted = np.ones(n), by['weights']
+        # the columns are minus the friction regressors: the signs are negated beforehand
         if 'beta1' in names:
-            cols.append(-phi_bar * self.sign[:, 0])
+            np.multiply(phi_bar, by['-sign'][0, 0], out=out[:, at['beta1']])
         if 'beta2' in names:
-            decay = np.exp(-min(values['mu'], 1e6) * self.speed)
-            cols.append(-_row_reduce(np.add, weighted * self.sign * decay))
+            decay = np.exp(-np.minimum(values['mu'], 1e6)[:, None] * by['speed'])
+            _row_reduce(np.add, weighted * by['-sign'] * decay, out=out[:, at['beta2']])
         if 'beta3' in names:
-            cols.append(-_row_reduce(np.add, weighted * d.v))
+            _row_reduce(np.add, weighted * by['-v'], out=out[:, at['beta3']])
         if 'c0' in names:
-            cols.append(np.ones(len(d.psi)))
+            out[:, at['c0']] = 1.0
         order = max((c.shape[1] - 1 for c in d.noise.values()), default=1)
         for w in self.frequencies:
             if f'a_{w:g}' not in names:
@@ -391,30 +430,84 @@ class _Regression:
             half = 0.5 * w * d.span
             mean = np.where(half != 0.0, np.sin(half) / np.where(half != 0.0, half, 1.0),
                             1.0) ** order
-            cols += [mean * np.sin(w * d.t), mean * np.cos(w * d.t)]
-        return np.column_stack(cols) if cols else np.zeros((len(d.psi), 0))
+            out[:, at[f'a_{w:g}']] = mean * np.sin(w * d.t)
+            out[:, at[f'b_{w:g}']] = mean * np.cos(w * d.t)
+        return out
 
     def solve_linear(self, nonlinear: np.ndarray) -> tuple[np.ndarray, float]:
         """Nonnegative least squares in the betas on the integrated balance (exact: the
-        best feasible active set)."""
-        varying = self.transform.apply(
-            self.columns(nonlinear, [self.linear_names[i] for i in self.varying]))
-        # [A0 V] = [Q0 Q1] [[R0 C], [0 R1]], by Gram-Schmidt against Q0 twice (to rounding)
-        c = self.q0.T @ varying
-        rest = varying - self.q0 @ c
-        again = self.q0.T @ rest
-        rest -= self.q0 @ again
-        q1, r1 = np.linalg.qr(rest)
-        f, m = len(self.fixed), len(self.varying)
-        r = np.zeros((f + m, f + m))
-        r[:f, :f], r[:f, f:], r[f:, f:] = self.r0, c + again, r1
-        order = self.fixed + self.varying  # the factor's columns, as linear_names indices
-        design = np.hstack([self.fixed_columns, varying])
-        x, _ = _nonnegative_lstsq(
-            r[:, np.argsort(order)], np.concatenate([self.q0_target, q1.T @ self.target]),
-            self.nonneg, rcond=np.finfo(float).eps * max(design.shape))
-        residual = self.target - design @ x[order]
-        return x, float(residual @ residual)
+        best feasible active set): the linear parameters and the residual sum of squares."""
+        theta, rss = self.solve_linear_at(np.asarray(nonlinear, dtype=float).reshape(1, -1))
+        return theta[0], float(rss[0])
+
+    def solve_linear_at(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`solve_linear` at each row of ``points``: the linear parameters ``(points,
+        linear)`` and the residual sums of squares ``(points,)``.
+
+        With a Stribeck term on a linear load the Coulomb and viscous columns depend on ``k``
+        alone: they are built, integrated and orthogonalised once per distinct ``k`` (the
+        grid has 11 for 187 points). The points are then solved in chunks of
+        :attr:`BATCH_ELEMENTS`."""
+        names = [self.linear_names[i] for i in self.varying]
+        by_k = ([n for n in names if n != 'beta2']
+                if self.stribeck and 'k' in self.nonlinear_names else [])
+        shared, which = None, np.zeros(len(points), dtype=int)
+        if by_k:
+            _, first, which = np.unique(points[:, -1], return_index=True, return_inverse=True)
+            shared = self._orthogonal(points[first], by_k)
+        n, m = len(self.target), len(self.varying)
+        chunk = max(1, self.BATCH_ELEMENTS // max(1, n * (m + 1)))
+        parts = [self._solve_chunk(points[i:i + chunk], by_k, shared, which[i:i + chunk])
+                 for i in range(0, len(points), chunk)]
+        return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]))
+
+    def _orthogonal(self, points: np.ndarray, names: Sequence[str]
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """The columns ``names`` at each point, integrated, as ``Q0^T v`` ``(points, names,
+        fixed)`` and the rest orthogonal to ``Q0`` ``(points, names, integrated windows)``,
+        by Gram-Schmidt against ``Q0`` twice (to rounding)."""
+        g, m, f = len(points), len(names), len(self.fixed)
+        cols = self._columns(points, names).reshape(g * m, len(self.data.psi))
+        varying = self.transform.apply(cols.T).T
+        c = varying @ self.q0
+        rest = varying - c @ self.q0.T
+        again = rest @ self.q0
+        rest -= again @ self.q0.T
+        c += again
+        return c.reshape(g, m, f), rest.reshape(g, m, len(self.target_perp))
+
+    def _solve_chunk(self, points: np.ndarray, by_k: Sequence[str],
+                     shared: tuple[np.ndarray, np.ndarray] | None, which: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """The points' solves; the columns ``by_k`` taken from ``shared`` (of
+        :meth:`_orthogonal`, at the points' distinct ``k``, row ``which``)."""
+        g, f, m = len(points), len(self.fixed), len(self.varying)
+        names = [self.linear_names[i] for i in self.varying]
+        own = [n for n in names if n not in by_k]
+        c_own, rest_own = self._orthogonal(points, own)
+        n = len(self.target_perp)
+        # [A0 V] = [Q0 Q1] [[R0 C], [0 R1]]: QR of [V_perp t_perp] per point gives R1,
+        # Q1^T t and, last, the norm of what is left
+        stack, c = np.empty((g, m + 1, n)), np.empty((g, m, f))
+        for j, name in enumerate(names):
+            if name in by_k:
+                c[:, j], stack[:, j] = shared[0][which, by_k.index(name)], \
+                    shared[1][which, by_k.index(name)]
+            else:
+                c[:, j], stack[:, j] = c_own[:, own.index(name)], rest_own[:, own.index(name)]
+        stack[:, m] = self.target_perp
+        factors = np.linalg.qr(stack.transpose(0, 2, 1), mode='r')
+        r = np.zeros((g, f + m, f + m))
+        r[:, :f, :f] = self.r0
+        r[:, :f, f:] = c.transpose(0, 2, 1)
+        r[:, f:, f:] = factors[:, :m, :m]
+        rhs = np.concatenate([np.broadcast_to(self.q0_target, (g, f)), factors[:, :m, m]],
+                             axis=1)
+        rcond = np.finfo(float).eps * max(n, f + m)
+        solved = [_nonnegative_lstsq(a, b, self.nonneg, rcond=rcond)
+                  for a, b in zip(r[:, :, self.unpermute], rhs)]
+        thetas = np.array([x for x, _ in solved])
+        return thetas, np.array([small for _, small in solved]) + factors[:, m, m] ** 2
 
     def model(self, params: np.ndarray) -> np.ndarray:
         n_lin = len(self.linear_names)
@@ -446,16 +539,34 @@ class _Integrator:
                 basis = np.vander(np.linspace(-1.0, 1.0, b - a), order, increasing=True)
                 q, _ = np.linalg.qr(basis) if order else (np.zeros((b - a, 0)), None)
                 self.runs.append((int(a), int(b), q))
+        # the runs side by side, for apply: the rows kept (one block or not), where each run
+        # starts among them, their lengths, and the runs' bases end to end (order, rows)
+        self.lengths = np.array([b - a for a, b, _ in self.runs], dtype=int)
+        self.kept = np.concatenate([np.arange(a, b) for a, b, _ in self.runs]
+                                   or [np.zeros(0, dtype=int)])
+        self.starts = np.r_[0, np.cumsum(self.lengths)[:-1]].astype(int)
+        self.block = bool(self.runs) and self.kept[-1] - self.kept[0] + 1 == len(self.kept)
+        self.basis = (np.concatenate([q for _, _, q in self.runs]).T if self.runs
+                      else np.zeros((order, 0)))
 
     def apply(self, m: np.ndarray) -> np.ndarray:
-        """Rows of ``m`` (one per window) to the integrated, start-free rows of every run."""
-        out = []
-        for a, b, q in self.runs:
-            y = m[a:b]
-            for _ in range(self.order):
-                y = np.cumsum(y, axis=0)
-            out.append(y - q @ (q.T @ y))
-        return np.concatenate(out) if out else m[:0]
+        """Rows of ``m`` (one per window) to the integrated, start-free rows of every run.
+
+        All runs at once, along the last axis of ``m``'s transpose: each run's total is taken
+        off at the next run's start before one cumulative sum over all kept rows, and each
+        run's basis coefficients are summed segment by segment."""
+        y = np.array(m.T[..., self.kept[0]:self.kept[-1] + 1] if self.block
+                     else m.T[..., self.kept])
+        if not self.runs:
+            return y.T
+        for _ in range(self.order):
+            totals = np.add.reduceat(y, self.starts, axis=-1)
+            y[..., self.starts[1:]] -= totals[..., :-1]
+            np.cumsum(y, axis=-1, out=y)
+        coefs = [np.add.reduceat(y * q, self.starts, axis=-1) for q in self.basis]
+        for q, coef in zip(self.basis, coefs):
+            y -= q * np.repeat(coef, self.lengths, axis=-1)
+        return y.T
 
     def adjoint(self, m: np.ndarray) -> np.ndarray:
         """The transpose of :meth:`apply`: integrated rows back onto the windows."""
@@ -474,13 +585,13 @@ class _Integrator:
 _NODES = (np.arange(64) + 0.5) / 64.0
 
 
-def _row_reduce(op: np.ufunc, a: np.ndarray) -> np.ndarray:
-    """``op`` over each row of ``a``, from the left, column by column: the rows here are two
-    or three points wide, where numpy's reduction along the short axis is several times
-    slower than this."""
-    out = a[:, 0]
-    for j in range(1, a.shape[1]):
-        out = op(out, a[:, j])
+def _row_reduce(op: np.ufunc, a: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """``op`` over the first axis of ``a`` (a window's two or three points), from the left,
+    point by point (into ``out`` if given): numpy's reduction along so short an axis is
+    several times slower."""
+    out = op(a[0], a[1], out=out)
+    for j in range(2, a.shape[0]):
+        out = op(out, a[j], out=out)
     return out
 
 
@@ -506,11 +617,10 @@ def _nonnegative_lstsq(a: np.ndarray, b: np.ndarray, nonneg: Sequence[int],
     ``rcond`` is numpy's cut-off for small singular values (its default where None).
     """
     best_x, best_rss = np.zeros(a.shape[1]), math.inf
-    for k in range(len(nonneg) + 1):
-        for fixed in itertools.combinations(nonneg, k):
-            free = [i for i in range(a.shape[1]) if i not in fixed]
+    for k, sets in enumerate(_active_sets(a.shape[1], tuple(nonneg))):
+        for free, signed in sets:
             sol, *_ = np.linalg.lstsq(a[:, free], b, rcond=rcond)
-            if any(sol[free.index(i)] < 0.0 for i in nonneg if i in free):
+            if np.any(sol[signed] < 0.0):
                 continue
             x = np.zeros(a.shape[1])
             x[free] = sol
@@ -521,6 +631,22 @@ def _nonnegative_lstsq(a: np.ndarray, b: np.ndarray, nonneg: Sequence[int],
         if math.isfinite(best_rss) and k == 0:
             break  # the unconstrained solution is feasible: it is the optimum
     return best_x, best_rss
+
+
+@functools.lru_cache(maxsize=None)
+def _active_sets(n: int, nonneg: tuple[int, ...]
+                 ) -> list[list[tuple[np.ndarray, np.ndarray]]]:
+    """The free variables of every active set of :func:`_nonnegative_lstsq`, by number held
+    at 0, each with the positions among them of the constrained ones (prepared once)."""
+    levels = []
+    for k in range(len(nonneg) + 1):
+        level = []
+        for fixed in itertools.combinations(nonneg, k):
+            free = [i for i in range(n) if i not in fixed]
+            signed = [free.index(i) for i in nonneg if i in free]
+            level.append((np.array(free), np.array(signed, dtype=int)))
+        levels.append(level)
+    return levels
 
 
 def _bounded_simplex(fun: Callable[[np.ndarray], float], x0: np.ndarray, lo: np.ndarray,
@@ -593,12 +719,20 @@ def _fit(data: BalanceData, shape: str, stribeck: bool, viscous: bool,
             q[0] = math.exp(q[0])
         return q
 
+    known: dict[tuple[float, ...], float] = {}
+
     def profile(p: np.ndarray) -> float:
-        return reg.solve_linear(natural(p))[1]
+        # the simplex comes back to points (clipped to the box, shrunk onto), solved once
+        key = tuple(p.tolist())
+        if key not in known:
+            known[key] = reg.solve_linear(natural(p))[1]
+        return known[key]
 
     if n_nl:
         points = np.array(np.meshgrid(*grids)).reshape(n_nl, -1).T
-        best = min(points, key=profile)
+        # the whole grid in one batched solve; its first best point starts the simplex
+        rss = reg.solve_linear_at(np.array([natural(p) for p in points]))[1]
+        best = points[int(np.argmin(rss))]
         lo_a, hi_a = np.array(lo), np.array(hi)
         start = _bounded_simplex(profile, best, lo_a, hi_a, (hi_a - lo_a) / 40.0)
         nonlinear = natural(start)
