@@ -487,6 +487,24 @@ def test_workers_warm_up_on_the_studys_engine_before_any_point(engine: str) -> N
     assert study_points.warm_up(broken) >= 0  # the point's own row says what is wrong
 
 
+def trim_threshold() -> str | None:
+    return os.environ.get('MALLOC_TRIM_THRESHOLD_')
+
+
+def test_local_workers_start_without_the_nannys_malloc_trim_threshold() -> None:
+    """Dask's nanny would start each worker with MALLOC_TRIM_THRESHOLD_=65536, which makes
+    glibc map and fault in every large array afresh (points 10-20 % slower); the local
+    cluster's workers start without it, and with Dask's other settings of theirs."""
+    import dask
+    assert dask.config.get(f'{sweep.cluster.PRE_SPAWN_ENVIRON}.MALLOC_TRIM_THRESHOLD_')
+    with sweep.dask_client(None, 1) as client:
+        client.wait_for_workers(1, timeout=WAIT_S)
+        seen = client.run(trim_threshold)
+        threads = client.run(lambda: os.environ.get('OMP_NUM_THREADS'))
+    assert list(seen.values()) == [os.environ.get('MALLOC_TRIM_THRESHOLD_')], seen
+    assert list(threads.values()) == ['1'], threads
+
+
 def test_scheduler_and_two_workers_give_the_serial_table(
         tmp_path: Path, serial: dict[str, dict[str, Any]]) -> None:
     with swept_on_a_cluster(tmp_path) as (out, address, _, proc):

@@ -19,6 +19,14 @@ with the median parallel efficiency is reported (as the lockstep rounds, for the
 DASK = Path(sys.executable).parent / 'dask'
 """Dask's command line, beside this interpreter: the external cluster's processes."""
 EXTERNAL_WAIT_S = 60.0
+WORKER_CONFIG = """\
+# no MALLOC_TRIM_THRESHOLD_ for the workers (docs/studies.md, On a cluster)
+distributed:
+  nanny:
+    pre-spawn-environ:
+      MALLOC_TRIM_THRESHOLD_: null
+"""
+"""The Dask configuration file docs/studies.md gives for the workers of a cluster."""
 
 
 def run_points(tasks: list[Any]) -> tuple[float, float, float]:
@@ -53,7 +61,8 @@ def plain_parallel(tasks: list[Any], processes: int) -> dict[str, Any]:
 def external_cluster(workers: int, log_dir: Path) -> Iterator[str]:
     """A ``dask scheduler`` and ``workers`` single-threaded ``dask worker`` processes on
     127.0.0.1 (no dashboard), started as a user starts them; the scheduler's address once
-    every worker has joined. Dask's own settings: none of the local cluster's."""
+    every worker has joined. Dask's own settings but the one docs/studies.md recommends for
+    a cluster of one's own (:data:`WORKER_CONFIG`, in a file ``DASK_CONFIG`` names)."""
     from dask.distributed import Client
     if not DASK.exists():
         raise RuntimeError(f'sweep bench: no {DASK} for the external cluster')
@@ -62,11 +71,15 @@ def external_cluster(workers: int, log_dir: Path) -> Iterator[str]:
     info.unlink(missing_ok=True)
     loopback = ['--host', '127.0.0.1', '--no-dashboard', '--dashboard-address', '127.0.0.1:0']
     procs: list[subprocess.Popen[bytes]] = []
+    config = log_dir / 'dask-config'
+    config.mkdir(exist_ok=True)
+    (config / 'friction_control.yaml').write_text(WORKER_CONFIG)
+    env = dict(os.environ, DASK_CONFIG=str(config))
 
     def start(name: str, *argv: str) -> None:
         with open(log_dir / f'{name}.log', 'wb') as log:
             procs.append(subprocess.Popen([str(DASK), *argv], stdout=log,
-                                          stderr=subprocess.STDOUT))
+                                          stderr=subprocess.STDOUT, env=env))
     try:
         start('scheduler', 'scheduler', '--port', '0', '--scheduler-file', str(info),
               *loopback)

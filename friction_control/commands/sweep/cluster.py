@@ -21,6 +21,7 @@ CONNECT_TIMEOUT_S = 30.0
 """Bound on reaching a scheduler and on its first worker joining."""
 CLOSE_TIMEOUT_S = 20.0
 LOOPBACK = '127.0.0.1'
+PRE_SPAWN_ENVIRON = 'distributed.nanny.pre-spawn-environ'
 LOCAL_CLUSTER_CONFIG = {
     # no dashboard to show them: no statistical profiler (it samples the workers' stacks every
     # 10 ms), the system monitor's history every 5 s instead of 0.5 s
@@ -32,6 +33,11 @@ LOCAL_CLUSTER_CONFIG = {
     'distributed.worker.memory.monitor-interval': '1s',
     # Ctrl-C reaches the workers too (one process group): dask_setup below
     'distributed.worker.preload': ['friction_control.commands.sweep.cluster'],
+    # glibc's own trimming, not the 64 KiB Dask's nanny sets: MALLOC_TRIM_THRESHOLD_ also
+    # turns off glibc's adaptive mmap threshold, so every array above 128 KiB (a point's
+    # rows) is mapped and its pages faulted in afresh; points ran 10-20 % slower in a worker
+    # than in a plain process (docs/studies.md: the same for a cluster of one's own)
+    f'{PRE_SPAWN_ENVIRON}.MALLOC_TRIM_THRESHOLD_': None,
 }
 """Dask settings of the local cluster: its periodic housekeeping cost 32 ms of CPU per second
 in the driver and 19 in each worker on this machine (12 and 5 with these), CPU the points
