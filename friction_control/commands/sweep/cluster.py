@@ -126,9 +126,10 @@ def check_workers(client: Any, code: str) -> int:
 def warm_workers(client: Any, task: PointTask) -> float:
     """Every worker runs :func:`~friction_control.sim.study.warm_up` on ``task`` (a point of
     the study) at once, before any batch: on the compiled engine each loads the loop (or
-    compiles it) now, not inside its first point. The wall seconds it took."""
+    compiles it) now, not inside its first point. The wall seconds it took. A worker that
+    cannot (gone meanwhile) is left to the batches, which say what becomes of its points."""
     started = time.perf_counter()
-    client.run(warm_up, task)
+    client.run(warm_up, task, on_error='ignore')
     return time.perf_counter() - started
 
 
