@@ -1076,7 +1076,8 @@ flush beyond the period: DDS delivery on this host takes milliseconds, and the m
 for up to about 240 ms at times; this covers two such stalls."""
 
 
-def test_sigkilled_recorder_leaves_a_readable_prefix_that_salvage_finishes(tmp_path, domain_id):
+def test_sigkilled_recorder_leaves_a_readable_prefix_that_salvage_finishes(
+        tmp_path, domain_id, capfd):
     """A recorder killed with SIGKILL loses at most its last ``flush_period_s`` (and what was
     still on its way): it writes every message as it arrives and flushes at least every period
     (a steady timer, and a write once a period has passed), so every message published more
@@ -1124,10 +1125,19 @@ def test_sigkilled_recorder_leaves_a_readable_prefix_that_salvage_finishes(tmp_p
         check_joint_state(decoded, index)
         assert set(channel.metadata) == {'offered_qos_profiles', 'topic_type_hash'}
     assert [joint_state_index(m[2]) for m in read_with_rosbags(path)['/encoder']] == prefix
-    # rosbag2 (after salvage; before it, its MCAP plugin scanned the unfinished file alike).
+    # rosbag2, after salvage: exactly the prefix
     salvaged_data = [(m[2].log_time, m[2].data) for m in salvaged]
     assert read_with_rosbag2(path, 'the mcap and rosbags checks')['/encoder'] == salvaged_data
-    assert read_with_rosbag2(unfinished)['/encoder'] == salvaged_data
+    # Before salvage its MCAP plugin scans the unfinished file itself. Where the kill fell in
+    # a flush's write, the file ends inside a chunk, and libmcap once read past the cut (a
+    # message's bytes from elsewhere in the file, 17 messages short) but said so ("record
+    # type 0x39 at offset 107 has length ... but only 1954 bytes remaining"): alike, or a
+    # reported misread, never a silent one. docs/recording.md: salvage first.
+    capfd.readouterr()
+    direct = read_with_rosbag2(unfinished)['/encoder']
+    said = capfd.readouterr().err
+    assert direct == salvaged_data or ('[rosbag2_storage_mcap]' in said and 'ERROR' in said), (
+        len(direct), len(salvaged_data), said)
     assert bag_info(path).topics == {'/encoder': (JOINT_STATE, len(prefix))}
 
 
