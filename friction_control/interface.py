@@ -19,6 +19,9 @@ DIAGNOSTICS_TOPIC = '/diagnostics'
 RECORDED_TOPICS = (ENCODER_TOPIC, COMMAND_TOPIC, REFERENCE_TOPIC, GROUND_TRUTH_TOPIC,
                    CONTROLLER_STATE_TOPIC, CLOCK_TOPIC)
 """The topics a run's metrics and figures are made from, as recorded."""
+RECORDING_DEPTH = 100_000
+"""Queue depth of every recording reader of :data:`RECORDED_TOPICS` (the reasons:
+``friction_control/nodes/qos.py``)."""
 
 GROUND_TRUTH_NAMES = ('x', 'v', 'friction', 'tau1', 'psi', 'applied_force', 'psi_mean',
                       'stuck_time')

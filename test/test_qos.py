@@ -93,3 +93,65 @@ def test_a_stalled_reader_catches_up_with_1000_samples(ros_context: Any) -> None
         reader_executor.shutdown()
         reader.destroy_node()
         writer.destroy_node()
+
+
+RECORDING_SAMPLES = 12_000
+"""More than Fast DDS's default reader limit (5000 samples), which capped a KEEP_LAST reader
+of any depth at about 6000 (measured), and than the control readers' 1000."""
+STALLED_RECORDER = '''
+import sys, rclpy
+from sensor_msgs.msg import JointState
+from friction_control.nodes.messages import stamp_to_ns
+from friction_control.nodes.qos import COLLECTOR_QOS, use_package_middleware_profiles
+use_package_middleware_profiles()
+rclpy.init()
+node = rclpy.create_node('stalled_recorder')
+got = []
+node.create_subscription(JointState, sys.argv[1],
+                         lambda m: got.append(stamp_to_ns(m.header.stamp)), COLLECTOR_QOS)
+while node.count_publishers(sys.argv[1]) < 1:
+    rclpy.spin_once(node, timeout_sec=0.05)
+print('ready', flush=True)
+sys.stdin.readline()  # stalled: nothing is taken until the writer says go
+while len(got) < int(sys.argv[2]):
+    rclpy.spin_once(node, timeout_sec=5.0)
+    if not node.count_publishers(sys.argv[1]):
+        break
+print(len(got), got == list(range(len(got))), flush=True)
+'''
+
+
+def test_a_recording_reader_that_takes_nothing_for_12000_samples_loses_none(
+        ros_context: Any, node_env: dict[str, str]) -> None:
+    """A recording reader (:data:`COLLECTOR_QOS`, the nodes' Fast DDS profiles, its own
+    process) whose executor takes nothing while 12 000 samples go out, at about the rate of a
+    lockstep loop: then it takes every one, in order. Before, 1000 deep, it kept the last
+    1000; 100 000 deep under Fast DDS's default limits, about 6000."""
+    import subprocess
+    import sys
+    reader = subprocess.Popen(
+        [sys.executable, '-c', STALLED_RECORDER, TOPIC, str(RECORDING_SAMPLES)], env=node_env,
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    writer = Node('qos_burst', context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(writer)
+    publisher = writer.create_publisher(JointState, TOPIC, QOS)
+    try:
+        assert reader.stdout is not None and reader.stdin is not None
+        assert spin_until(executor, lambda: publisher.get_subscription_count() == 1)
+        assert reader.stdout.readline().strip() == 'ready', reader.stderr.read()
+        for k in range(RECORDING_SAMPLES):
+            publisher.publish(sample(k))
+            if k % 100 == 99:
+                time.sleep(0.05)  # about 2000 samples a second, as a lockstep loop
+        assert publisher.wait_for_all_acked(Duration(seconds=WAIT_S)), 'never all held'
+        reader.stdin.write('go\n')
+        reader.stdin.flush()
+        out, err = reader.communicate(timeout=WAIT_S + 30)
+        assert out.split() == [str(RECORDING_SAMPLES), 'True'], (out, err[-2000:])
+    finally:
+        if reader.poll() is None:
+            reader.kill()
+            reader.communicate()
+        executor.shutdown()
+        writer.destroy_node()

@@ -22,7 +22,7 @@ from friction_control.interface import (CLOCK_TOPIC, COMMAND_TOPIC, CONTROLLER_S
                                         DIAGNOSTICS_TOPIC, ENCODER_TOPIC, GROUND_TRUTH_TOPIC,
                                         REFERENCE_TOPIC)
 from friction_control.nodes.messages import stamp_to_ns
-from friction_control.nodes.plant_node import STARTUP_GRACE_S
+from friction_control.sim.parameters import defaults
 from friction_control.nodes.qos import COLLECTOR_QOS
 from friction_control.testing.harness import Harness
 
@@ -128,7 +128,8 @@ def test_plant_waits_until_each_recording_reader_reads_every_topic(domain_id: in
                     what in m for m in plant._peers()
                     for what in ('a controller', 'a reference', 'recording readers of'))
             assert harness.spin_until(all_seen, WAIT_S), plant._peers()
-            harness.spin_until(lambda: plant.started, STARTUP_GRACE_S + 3.0)
+            harness.spin_until(lambda: plant.started,
+                               defaults('plant')['startup_grace_s'] + 3.0)
             assert not plant.started, 'stepped with a recording reader of ground truth only'
             waiting = ' '.join(plant._peers())
             assert f'partial_recorder not to {ENCODER_TOPIC}' in waiting, waiting

@@ -297,6 +297,10 @@ def state_listener(node: Any, topic: str, into: dict[int, float]) -> Any:
     return node.create_subscription(State, topic, on_state, QOS)
 
 
+RECORDER_GRACE_S = 5.0
+"""The plant's ``startup_grace_s`` for the fixture's ``ros2 bag record`` started beside it."""
+
+
 @pytest.fixture(scope='module')
 def lockstep_run(run_env: dict[str, str], tmp_path_factory: pytest.TempPathFactory
                  ) -> Iterator[LockstepRun]:
@@ -321,6 +325,10 @@ def lockstep_run(run_env: dict[str, str], tmp_path_factory: pytest.TempPathFacto
     where = tmp_path_factory.mktemp('lockstep')
     values = yaml.safe_load(scenario_path('paper_fig3_full_state').read_text())
     values['controller']['ros__parameters'].update(IN_CHARGE)
+    # rosbag2 subscribed beside the pipeline: the plant sees its own side of the match only,
+    # and rosbag2's side came more than the default second later under load (the first 0.2
+    # to 2.2 s of /encoder missing from its bag in two of fourteen clean-clone suite runs).
+    values['plant']['ros__parameters']['startup_grace_s'] = RECORDER_GRACE_S
     scenario = where / 'fig3_kalman.yaml'
     scenario.write_text(yaml.safe_dump(values))
     overrides = where / 'qos.yaml'

@@ -504,6 +504,55 @@ def stop_controller_until_the_plant_times_out(proc: subprocess.Popen, log_dir: P
             os.kill(controller, signal.SIGCONT)
 
 
+RECORDER_STOP_S = 4.0
+"""How long the recorder is stopped (SIGSTOP): more lockstep samples than a publisher keeps."""
+
+
+def test_a_bag_short_of_what_the_pipeline_published_fails_the_run(
+        tmp_path: Path, node_env: dict[str, str]) -> None:
+    """The recorder stopped (SIGSTOP) for 4 s from the plant's first sample of a lockstep run
+    of 3001 samples: its DDS readers acknowledge nothing meanwhile, so the publishers'
+    1000-deep histories overwrite what it never got; the bag it finishes is valid but short.
+    ``run`` counts the bag against what the pipeline published and fails (exit 1) with one
+    ``recording_gaps`` event naming the topics; ``recording_missing`` is the bag's shortfall
+    (before: exit 0, ok, the loss said only in the recorder's log)."""
+    from friction_control.recording.reader import topic_counts
+    out, logs = tmp_path / 'short.mcap', tmp_path / 'logs'
+    proc = subprocess.Popen(
+        [sys.executable, '-m', 'friction_control', 'run',
+         str(scenario_path('paper_fig3_full_state')), '--duration', '30', '--out', str(out),
+         '--json', '--log-dir', str(logs)], env=node_env, cwd=REPO, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True)
+    try:
+        plant_log, deadline = logs / 'plant.log', time.monotonic() + RUN_TIMEOUT_S
+        while not (plant_log.exists() and STEPPING_MESSAGE in plant_log.read_text(
+                errors='replace')):
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+            time.sleep(0.002)
+        recorder = node_pid(proc.pid, 'recorder')
+        os.kill(recorder, signal.SIGSTOP)
+        try:
+            time.sleep(RECORDER_STOP_S)
+        finally:
+            os.kill(recorder, signal.SIGCONT)
+        stdout, err = proc.communicate(timeout=RUN_TIMEOUT_S)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 1, err[-4000:]
+    metrics = json.loads(stdout)
+    counts = topic_counts(out)
+    missing = metrics['recording_missing']
+    assert missing.get('/encoder', 0) > 0, (missing, counts, err[-4000:])
+    assert missing['/encoder'] == 3001 - counts['/encoder']
+    assert {t for t, n in missing.items() if n} == set(missing)
+    gaps = [e for e in metrics['health']['events'] if e['kind'] == 'recording_gaps']
+    assert len(gaps) == 1 and gaps[0]['severity'] == 'failure', metrics['health']
+    assert f'{missing["/encoder"]} of 3001 /encoder messages' in gaps[0]['detail']
+    assert 'recording_gaps' in err
+
+
 def test_lockstep_timeouts_fail_the_run_unless_allowed(tmp_path: Path,
                                                        node_env: dict[str, str]) -> None:
     """A lockstep run whose plant timed out waiting for a command does not reproduce

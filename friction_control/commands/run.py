@@ -388,6 +388,7 @@ def run_in_domain(args: argparse.Namespace, scenario: Scenario, mode: str, durat
                     'wall_time_s': elapsed, 'exit_codes': exits.codes,
                     'lockstep_timeouts': exits.lockstep_timeouts,
                     'recording_failure': exits.recording_failure,
+                    'recording_missing': exits.recording_missing,
                     'stopped_by_signal': exits.signalled,
                     'verdict': {'code': verdict.code, 'summary': verdict.summary,
                                 'accepted': verdict.accepted},

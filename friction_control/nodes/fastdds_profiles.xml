@@ -12,6 +12,11 @@
   ASYNCHRONOUS here cut the lockstep rate to about half, measured), and data sharing stays
   off, as rmw_fastrtps sets it. ROS QoS (reliability, history, depth, durability) still come
   from the code.
+
+  The readers' resource limits are unlimited, so that a reader's ROS depth is its bound: Fast
+  DDS's default (5000 samples) capped the recording readers' KEEP_LAST 100000
+  (friction_control/nodes/qos.py, RECORDING_DEPTH) at about 6000 samples, measured, and a
+  recorder that fell further behind a lockstep loop lost messages.
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <data_writer profile_name="friction_control_writer" is_default_profile="true">
@@ -26,6 +31,13 @@
     <historyMemoryPolicy>DYNAMIC</historyMemoryPolicy>
   </data_writer>
   <data_reader profile_name="friction_control_reader" is_default_profile="true">
+    <topic>
+      <resourceLimitsQos>
+        <max_samples>0</max_samples>
+        <max_instances>0</max_instances>
+        <max_samples_per_instance>0</max_samples_per_instance>
+      </resourceLimitsQos>
+    </topic>
     <qos>
       <data_sharing>
         <kind>OFF</kind>

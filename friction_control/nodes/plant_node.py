@@ -31,7 +31,10 @@ controller (a node publishing ``/force_command`` and subscribed to ``/encoder``)
 reference (publishing ``/reference``, in lockstep subscribed to ``/clock``) are matched, and
 ``wait_for_recorders`` recording readers are subscribed to every topic of the run
 (:data:`RUN_TOPICS`; ``run`` sets it for its collector and recorder), then
-``STARTUP_GRACE_S`` more with all of this holding. The publishers are volatile (see
+``startup_grace_s`` more with all of this holding (the controller's and reference's
+participants learn of a recording reader from the same discovery announcement the plant's
+does, and each reader matches the publishers on its side within it; the plant sees only its
+own side of each match). The publishers are volatile (see
 :mod:`~friction_control.nodes.qos`), so this wait, not a stored history, is what makes a
 recording complete.
 
@@ -99,10 +102,6 @@ LOCKSTEP_CHECKS = 4
 timeout is noticed between 1 and 1.25 timeouts after the sample went out."""
 CONFLICT_HOLD_S = 1.0
 """How long after the last conflicting command the force stays held at zero (steady, s)."""
-STARTUP_GRACE_S = 1.0
-"""Steady wait with everything :meth:`PlantNode._peers` checks holding before sample 0: the
-controller's and reference's participants learn of a recording reader from the same
-discovery announcement the plant's does, and their publishers match it within this."""
 RUN_TOPICS = (ENCODER_TOPIC, GROUND_TRUTH_TOPIC, CLOCK_TOPIC, COMMAND_TOPIC, REFERENCE_TOPIC,
               CONTROLLER_STATE_TOPIC, DIAGNOSTICS_TOPIC)
 """Every topic of the run (``/clock`` in lockstep only): a recording reader counts for
@@ -369,7 +368,8 @@ class PlantNode(ConfiguredNode):
         if not missing:
             if self._ready_since is None:
                 self._ready_since = now
-            if (now - self._ready_since).nanoseconds / 1e9 < STARTUP_GRACE_S:
+            if (now - self._ready_since).nanoseconds / 1e9 < self.params.values[
+                    'startup_grace_s']:
                 return
         elif waited < self.params.values['startup_timeout_s']:
             self._ready_since = None

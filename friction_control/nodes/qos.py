@@ -1,8 +1,9 @@
 """The QoS profile of the package's topics, with the reason for each policy.
 
-One profile serves every publisher and subscription of the package: reliable, KEEP_LAST 1000,
-volatile. It carries three names for the three roles (publishers, the control loop's readers,
-the recording readers), so that a role whose needs change is changed in one place.
+One profile serves every publisher and the control loop's subscriptions: reliable, KEEP_LAST
+1000, volatile; the recording readers are the same but deeper (:data:`RECORDING_DEPTH`). Three
+names for the three roles (publishers, the control loop's readers, the recording readers), so
+that a role whose needs change is changed in one place.
 """
 from __future__ import annotations
 
@@ -11,6 +12,8 @@ from pathlib import Path
 from typing import MutableMapping
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from friction_control.interface import RECORDING_DEPTH
 
 QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                  reliability=ReliabilityPolicy.RELIABLE,
@@ -41,10 +44,29 @@ restarted plant would otherwise apply a second of old commands); deep, so that a
 queue absorbs a burst instead of dropping samples.
 """
 
-COLLECTOR_QOS = QOS
-"""Recording readers (run's collector; the recorder adapts to the publishers and so requests
-the same): volatile, since a transient-local reader never matches a volatile publisher; what
-was published before it matched is covered by the plant's start-up wait, not by history."""
+RECORDING_DEPTH = RECORDING_DEPTH
+"""Queue depth of the recording readers on the loop's topics (run's collector, the recorder,
+a rosbag2 that ``run`` starts), from :mod:`friction_control.interface`.
+
+A lockstep loop steps as fast as the controller answers (about 1000 samples a second), and
+nothing paces it to its recorders: a recorder that takes fewer messages a second than the
+loop's six topics carry (a loaded machine) falls behind, and a KEEP_LAST reader overwrites the
+oldest message it has not taken yet. With 1000 a recorder sharing two cores with a test
+session lost 160 messages of each topic in a 25 s lockstep run (the backlog passed 1000 after
+about a second); 100 000 holds 100 s of lockstep backlog, 1000 s at 100 Hz. Only what is held
+costs memory (the DYNAMIC history memory policy of the package's Fast DDS profiles, whose
+reader resource limits are unlimited so that the depth, not Fast DDS's default of 5000
+samples, is the bound): at most about 30 MB a topic for the package's messages. Not for
+``/diagnostics``, whose messages a stranger may make large (:data:`QOS` there)."""
+
+COLLECTOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=RECORDING_DEPTH,
+                           reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.VOLATILE)
+"""Recording readers of the loop's topics (run's collector; the recorder adapts to the
+publishers and so requests the same): volatile, since a transient-local reader never matches
+a volatile publisher; what was published before it matched is covered by the plant's
+start-up wait, not by history; :data:`RECORDING_DEPTH` deep, so that a recorder slower than a
+lockstep loop falls behind without losing a message."""
 
 
 FASTDDS_PROFILES = Path(__file__).with_name('fastdds_profiles.xml')

@@ -30,6 +30,7 @@ from friction_control.nodes.configured_node import (apply_cpu_affinity,
 from friction_control.nodes.node_parameters import (ConfigurationError, declare_from_table,
                                                     warn_unknown_overrides)
 from friction_control.nodes.process import QuietStopNode, WithMessageInfo, main_for
+from friction_control.interface import RECORDED_TOPICS, RECORDING_DEPTH
 from friction_control.sim.parameters import SPECS, spec
 
 #: Topics recorded by default and their types (``/rosout`` is left out on purpose).
@@ -44,8 +45,9 @@ DEFAULT_TOPIC_TYPES: dict[str, str] = {
 }
 DEFAULT_TOPICS: list[str] = list(DEFAULT_TOPIC_TYPES)
 
-#: Subscription queue depth. Publishers keep 100; a deeper reader queue absorbs bursts while the
-#: executor is busy writing a chunk, so reliable delivery does not turn into overwritten samples.
+#: Subscription queue depth of a topic outside the loop's (``/diagnostics``, a user's): as deep as
+#: the publishers' history; the loop's topics get :data:`~friction_control.interface.
+#: RECORDING_DEPTH`, so that a recorder slower than a lockstep loop falls behind losing nothing.
 SUBSCRIPTION_DEPTH = 1000
 #: Starts the line logged when a topic is subscribed (rosbag2 logs "Subscribed to topic").
 SUBSCRIBED_MESSAGE = 'subscribed to '
@@ -119,7 +121,8 @@ def offered_qos_from_endpoint(info: TopicEndpointInfo) -> OfferedQos:
     )
 
 
-def subscription_qos(publishers: Sequence[TopicEndpointInfo] = ()) -> QoSProfile:
+def subscription_qos(publishers: Sequence[TopicEndpointInfo] = (),
+                     depth: int = SUBSCRIPTION_DEPTH) -> QoSProfile:
     """Choose the recording QoS: reliable and volatile unless every publisher says otherwise.
 
     Reliable loses nothing from reliable publishers but never matches a best-effort one, so a
@@ -131,6 +134,7 @@ def subscription_qos(publishers: Sequence[TopicEndpointInfo] = ()) -> QoSProfile
         and volatile (``nodes.qos.QOS``), so their topics are recorded reliable and volatile
         (a transient-local reader would match none of them); the plant's start-up wait
         (``wait_for_recorders``), not a stored history, makes the recording complete.
+    :param depth: The queue depth (KEEP_LAST).
     """
     reliability = ReliabilityPolicy.RELIABLE
     durability = DurabilityPolicy.VOLATILE
@@ -140,7 +144,7 @@ def subscription_qos(publishers: Sequence[TopicEndpointInfo] = ()) -> QoSProfile
             reliability = ReliabilityPolicy.BEST_EFFORT
         if all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in profiles):
             durability = DurabilityPolicy.TRANSIENT_LOCAL
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=SUBSCRIPTION_DEPTH,
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                       reliability=reliability, durability=durability)
 
 
@@ -302,7 +306,8 @@ class RecorderNode(QuietStopNode):
         publishers = [info for info in self.get_publishers_info_by_topic(topic)
                       if info.topic_type == type_name]
         self._types[topic] = type_name
-        qos = subscription_qos(publishers)
+        qos = subscription_qos(publishers, RECORDING_DEPTH if topic in RECORDED_TOPICS
+                               else SUBSCRIPTION_DEPTH)
         self._subscriptions_by_topic[topic] = self.create_subscription(
             msg_type, topic, WithMessageInfo(functools.partial(self._on_message, topic)),
             qos, raw=True)

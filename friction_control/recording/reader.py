@@ -366,6 +366,30 @@ def read_messages(path: str | Path, topics: Sequence[str] = TOPICS,
     return out
 
 
+def topic_counts(path: str | Path) -> dict[str, int]:
+    """Messages per topic of a finished recording, from its files' summary statistics (no
+    message is read): what ``run`` holds against what the pipeline published.
+
+    :raises RecordingError: for a file without a summary (an unfinished one: salvage it).
+    """
+    from mcap.exceptions import McapError
+    from mcap.reader import SeekingReader
+
+    counts: dict[str, int] = {}
+    for file in mcap_files(path):
+        with open(file, 'rb') as stream:
+            try:
+                summary = SeekingReader(stream).get_summary()
+            except (McapError, EOFError, ValueError, OSError, struct.error) as exc:
+                raise RecordingError(f'{file}: no summary ({exc}): not finished') from None
+            if summary is None or summary.statistics is None:
+                raise RecordingError(f'{file}: no summary statistics: not finished')
+            for channel_id, count in summary.statistics.channel_message_counts.items():
+                topic = summary.channels[channel_id].topic
+                counts[topic] = counts.get(topic, 0) + count
+    return counts
+
+
 def _stamp_ns(msg: Any) -> int:
     """Header stamp in integer nanoseconds."""
     stamp = msg.header.stamp

@@ -7,8 +7,8 @@ it, stopped with SIGINT (Ctrl-C), on which it finishes the MCAP file and writes
 
 * **Nothing lost before sample 0**: rosbag2 subscribes to a topic once a publisher of it shows
   in the graph (polling every ``polling_interval_ms``), with QoS adapted to the publishers
-  (here overridden: reliable, volatile, :data:`SUBSCRIPTION_DEPTH` deep, as the recorder
-  node); the plant starts only once ``wait_for_recorders`` readers are subscribed to every
+  (here overridden: reliable, volatile, as deep as the recorder node's, and given the nodes'
+  Fast DDS profiles by ``run``, whose environment it inherits); the plant starts only once ``wait_for_recorders`` readers are subscribed to every
   topic of the run, and rosbag2's node is such a reader (it reads ``/plant/ground_truth``
   and publishes no command), so it misses no first message.
 * **Log time**: the DDS reception time. Not sim time in lockstep: ``--use-sim-time`` makes
@@ -33,6 +33,8 @@ from typing import IO, Mapping, Sequence
 
 import yaml
 
+from friction_control.interface import RECORDED_TOPICS, RECORDING_DEPTH
+
 __all__ = [
     'ROSBAG2_NODE',
     'Rosbag2Record',
@@ -47,7 +49,7 @@ __all__ = [
 ROSBAG2_NODE = 'rosbag2_recorder'
 """rosbag2's recorder node name (``ros2 bag record --node-name``'s default)."""
 SUBSCRIPTION_DEPTH = 1000
-"""Depth of rosbag2's subscriptions, as the recorder node's: a busy moment loses nothing."""
+"""Depth of rosbag2's subscriptions of topics outside the loop's, as the recorder node's."""
 SUBSCRIBED = re.compile(r"Subscribed to topic '([^']+)'")
 """What rosbag2 logs once it subscribed to a topic (rosbag2_transport's recorder.cpp)."""
 STOP_S = 20.0
@@ -99,10 +101,16 @@ def rosbag2_missing(ros2: str | None = None,
     return None
 
 
-def qos_overrides(topics: Sequence[str], depth: int = SUBSCRIPTION_DEPTH) -> str:
-    """``--qos-profile-overrides-path`` YAML: every topic reliable, volatile, ``depth`` deep
-    (the package's publishers are reliable and volatile; rosbag2's own default is 10 deep)."""
-    return yaml.safe_dump({topic: {'history': 'keep_last', 'depth': depth,
+def qos_overrides(topics: Sequence[str], depth: int = SUBSCRIPTION_DEPTH,
+                  loop_depth: int | None = None) -> str:
+    """``--qos-profile-overrides-path`` YAML: every topic reliable, volatile, ``depth`` deep,
+    the loop's (:data:`~friction_control.interface.RECORDED_TOPICS`) ``loop_depth`` deep when
+    given (the package's publishers are reliable and volatile; rosbag2's own default is 10
+    deep). A recording gives :data:`~friction_control.interface.RECORDING_DEPTH`, as the
+    recorder node's readers; a playback's publishers keep the nodes' 1000."""
+    return yaml.safe_dump({topic: {'history': 'keep_last',
+                                   'depth': loop_depth if loop_depth is not None
+                                   and topic in RECORDED_TOPICS else depth,
                                    'reliability': 'reliable', 'durability': 'volatile'}
                            for topic in topics}, sort_keys=False)
 
@@ -147,7 +155,7 @@ class Rosbag2Record:
         if self.output.exists():
             raise FileExistsError(f'{self.output} exists: rosbag2 records into a new '
                                   f'directory')
-        self.qos_path.write_text(qos_overrides(self.topics))
+        self.qos_path.write_text(qos_overrides(self.topics, loop_depth=RECORDING_DEPTH))
         return self.command()
 
     def start(self) -> 'Rosbag2Record':

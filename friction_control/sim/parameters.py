@@ -379,6 +379,12 @@ SPECS: dict[str, tuple[ParameterSpec, ...]] = {
         _p('startup_timeout_s', 30.0, 'Wall-clock wait, in both timing modes, for the '
            'controller, the reference and wait_for_recorders readers to be discovered before '
            'stepping anyway (s)', 0.0, 1e4),
+        _p('startup_grace_s', 1.0, 'Wall-clock wait before sample 0 once everything '
+           'startup_timeout_s waits for holds (it starts again whenever something is missing '
+           'again): the readers match the plant\'s publishers on their side within it. The '
+           'plant sees only its own side of a match; raise it for a recorder that subscribed '
+           'beside the pipeline (ros2 bag record started by hand) on a loaded machine (s)',
+           0.0, 60.0),
         _p('wakeup_spin_s', 0.0, 'Realtime: the sampler sleeps until this long before each '
            'sample time, then polls the clock until it comes (holding the GIL), so that its '
            'wake-up waits neither for the OS timer nor for the executor thread; costs this '

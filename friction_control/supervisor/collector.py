@@ -201,7 +201,7 @@ def make_collector(context: Any, recording: Recording | None = None,
     from friction_control.nodes.messages import (parse_command, parse_encoder,
                                                  parse_named_values, parse_reference)
     from friction_control.nodes.process import WithMessageInfo
-    from friction_control.nodes.qos import COLLECTOR_QOS
+    from friction_control.nodes.qos import COLLECTOR_QOS, QOS
 
     topics = {
         GROUND_TRUTH_TOPIC: (JointState, parse_named_values, 'truth'),
@@ -246,7 +246,7 @@ def make_collector(context: Any, recording: Recording | None = None,
                 self.subscriptions_by_topic[topic] = self.create_subscription(
                     kind, topic, self._counter(topic), COLLECTOR_QOS, raw=True)
             self.subscriptions_by_topic[DIAGNOSTICS_TOPIC] = self.create_subscription(
-                DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, COLLECTOR_QOS,
+                DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, QOS,
                 raw=True)
             self.create_subscription(ParameterEvent, PARAMETER_EVENTS_TOPIC,
                                      self._on_parameter_event, events_qos)

@@ -141,6 +141,9 @@ class NodeExits:
     """The plant's lockstep timeouts (its done line; None: not found)."""
     recording_failure: str | None = None
     """Why the recorder stopped early (a full disk), from its log; None: it did not."""
+    recording_missing: dict[str, int] | None = None
+    """Per topic, how many messages the pipeline published that the finished bag lacks (only
+    topics that lack some); None: not checked (no bag, a failed recorder, an interruption)."""
     exit_wait_s: float = 0.0
     """Wall time the nodes were given to exit by themselves after the run (measured)."""
     failed: str | None = None
@@ -288,6 +291,11 @@ class Launcher(abc.ABC):
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
         import rclpy
         from rclpy.signals import SignalHandlerOptions
+
+        from friction_control.nodes.qos import use_package_middleware_profiles
+        # The nodes' Fast DDS profiles for the collector too (its deep recording queues need
+        # their unlimited reader resource limits), and for a rosbag2 recorder started later.
+        use_package_middleware_profiles()
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=self.domain_id,
                    signal_handler_options=SignalHandlerOptions.NO)
@@ -399,6 +407,35 @@ class Launcher(abc.ABC):
     def started(self) -> list[str]:
         """The names of the nodes started so far; the subclass's."""
         return []
+
+    def check_recording(self) -> None:
+        """Hold the finished bag against what the pipeline published: every message of the
+        loop's topics this collector took, and every sample of the plant's done line. What it
+        lacks is a ``recording_gaps`` failure: a recorder that fell behind and overwrote what
+        it had not written, or one that matched a publisher late, loses data silently, and a
+        run whose recording is short must not say ok."""
+        from friction_control.interface import (CLOCK_TOPIC, ENCODER_TOPIC, GROUND_TRUTH_TOPIC,
+                                                RECORDED_TOPICS)
+        from friction_control.recording.reader import RecordingError, topic_counts
+        try:
+            counts = topic_counts(self.out)
+        except (RecordingError, OSError) as exc:
+            self.watch.add('recording_gaps', '/recorder', f'the bag cannot be counted: {exc}')
+            return
+        expected = {topic: self.collector.arrived.get(topic, 0) for topic in RECORDED_TOPICS}
+        plant = self.processes.get('plant')
+        if plant is not None and node_logs.plant_done(plant.text()):
+            samples = node_logs.plant_rate(plant.text())[0]
+            for topic in (ENCODER_TOPIC, GROUND_TRUTH_TOPIC) + (
+                    (CLOCK_TOPIC,) if self.mode == 'lockstep' else ()):
+                expected[topic] = max(expected[topic], samples)
+        missing = {topic: n - counts.get(topic, 0) for topic, n in expected.items()
+                   if counts.get(topic, 0) < n}
+        self.exits.recording_missing = missing
+        if missing:
+            self.watch.add('recording_gaps', '/recorder', 'the bag lacks ' + ', '.join(
+                f'{n} of {expected[t]} {t} messages' for t, n in missing.items())
+                + f' the pipeline published; see {self.log_dir}/recorder.log')
 
     def plant_wakeups(self) -> dict[str, float]:
         """The plant's final wake-up figures (empty when not known)."""
@@ -674,6 +711,8 @@ class ProcessLauncher(Launcher):
         """The base's reconciliation, then what the stop says: nodes that did not end
         cleanly, and those that had to be stopped, with the wait measured."""
         super().finish()
+        if self.out and self.interrupted is None and self.exits.recording_failure is None:
+            self.check_recording()
         unclean = {name: code for name, code in self.exits.codes.items()
                    if code not in CLEAN_EXITS
                    and not node_logs.teardown_hang(code, self.processes[name].text())}
@@ -692,6 +731,35 @@ class ProcessLauncher(Launcher):
                    'as they had not exited by themselves')
             print(f'warning: {names} stopped with SIGINT {waited:.1f} s after the run, {why}; '
                   f'see {self.log_dir}', file=sys.stderr)
+
+    def check_recording(self) -> None:
+        """Hold the finished bag against what the pipeline published: every message of the
+        loop's topics this collector took, and every sample of the plant's done line. What it
+        lacks is a ``recording_gaps`` failure: a recorder that fell behind and overwrote what
+        it had not written, or one that matched a publisher late, loses data silently, and a
+        run whose recording is short must not say ok."""
+        from friction_control.interface import (CLOCK_TOPIC, ENCODER_TOPIC, GROUND_TRUTH_TOPIC,
+                                                RECORDED_TOPICS)
+        from friction_control.recording.reader import RecordingError, topic_counts
+        try:
+            counts = topic_counts(self.out)
+        except (RecordingError, OSError) as exc:
+            self.watch.add('recording_gaps', '/recorder', f'the bag cannot be counted: {exc}')
+            return
+        expected = {topic: self.collector.arrived.get(topic, 0) for topic in RECORDED_TOPICS}
+        plant = self.processes.get('plant')
+        if plant is not None and node_logs.plant_done(plant.text()):
+            samples = node_logs.plant_rate(plant.text())[0]
+            for topic in (ENCODER_TOPIC, GROUND_TRUTH_TOPIC) + (
+                    (CLOCK_TOPIC,) if self.mode == 'lockstep' else ()):
+                expected[topic] = max(expected[topic], samples)
+        missing = {topic: n - counts.get(topic, 0) for topic, n in expected.items()
+                   if counts.get(topic, 0) < n}
+        self.exits.recording_missing = missing
+        if missing:
+            self.watch.add('recording_gaps', '/recorder', 'the bag lacks ' + ', '.join(
+                f'{n} of {expected[t]} {t} messages' for t, n in missing.items())
+                + f' the pipeline published; see {self.log_dir}/recorder.log')
 
     def plant_wakeups(self) -> dict[str, float]:
         """The wake-up figures of the plant's done line (empty when it has none)."""

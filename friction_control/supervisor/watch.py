@@ -44,6 +44,8 @@ KINDS: dict[str, Kind] = {k.name: k for k in (
     Kind('stall', 'abort', 'the plant published nothing for too long'),
     Kind('recording_failure', 'failure', 'the recorder stopped on a failed write: the bag is '
          'incomplete'),
+    Kind('recording_gaps', 'failure', 'the finished bag lacks messages the pipeline '
+         'published (a recorder that fell behind, or matched a publisher late)'),
     Kind('foreign_diagnostics', 'degrading', 'another node publishes /diagnostics: its '
          'messages go into the bag'),
     Kind('parameter_change', 'degrading', 'a parameter of a pipeline node changed during the '

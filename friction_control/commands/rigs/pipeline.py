@@ -108,8 +108,9 @@ class Rig:
 
             from friction_control.interface import GROUND_TRUTH_TOPIC
             from friction_control.nodes.messages import stamp_to_ns
-            from friction_control.nodes.qos import COLLECTOR_QOS
+            from friction_control.nodes.qos import COLLECTOR_QOS, use_package_middleware_profiles
             from friction_control.supervisor.collector import make_collector
+            use_package_middleware_profiles()  # as the nodes: the collector's deep queues
             self._context = rclpy.Context()
             rclpy.init(context=self._context, domain_id=self.domain_id,
                        signal_handler_options=SignalHandlerOptions.NO)
