@@ -98,7 +98,7 @@ def test_a_stalled_reader_catches_up_with_1000_samples(ros_context: Any) -> None
 RECORDING_SAMPLES = 12_000
 """More than Fast DDS's default reader limit (5000 samples), which capped a KEEP_LAST reader
 of any depth at about 6000 (measured), and than the control readers' 1000."""
-STALLED_RECORDER = '''
+STALLED_RECORDER = """
 import sys, rclpy
 from sensor_msgs.msg import JointState
 from friction_control.nodes.messages import stamp_to_ns
@@ -118,7 +118,7 @@ while len(got) < int(sys.argv[2]):
     if not node.count_publishers(sys.argv[1]):
         break
 print(len(got), got == list(range(len(got))), flush=True)
-'''
+"""
 
 
 def test_a_recording_reader_that_takes_nothing_for_12000_samples_loses_none(

@@ -8,9 +8,10 @@ it, stopped with SIGINT (Ctrl-C), on which it finishes the MCAP file and writes
 * **Nothing lost before sample 0**: rosbag2 subscribes to a topic once a publisher of it shows
   in the graph (polling every ``polling_interval_ms``), with QoS adapted to the publishers
   (here overridden: reliable, volatile, as deep as the recorder node's, and given the nodes'
-  Fast DDS profiles by ``run``, whose environment it inherits); the plant starts only once ``wait_for_recorders`` readers are subscribed to every
-  topic of the run, and rosbag2's node is such a reader (it reads ``/plant/ground_truth``
-  and publishes no command), so it misses no first message.
+  Fast DDS profiles by ``run``, whose environment it inherits); the plant starts only once
+  ``wait_for_recorders`` readers are subscribed to every topic of the run, and rosbag2's node
+  is such a reader (it reads ``/plant/ground_truth`` and publishes no command), so it misses
+  no first message.
 * **Log time**: the DDS reception time. Not sim time in lockstep: ``--use-sim-time`` makes
   rosbag2 subscribe to nothing before the first ``/clock``, which the plant publishes only
   with sample 0, after it waited for the recorders.

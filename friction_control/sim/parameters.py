@@ -381,7 +381,7 @@ SPECS: dict[str, tuple[ParameterSpec, ...]] = {
            'stepping anyway (s)', 0.0, 1e4),
         _p('startup_grace_s', 1.0, 'Wall-clock wait before sample 0 once everything '
            'startup_timeout_s waits for holds (it starts again whenever something is missing '
-           'again): the readers match the plant\'s publishers on their side within it. The '
+           'again): the readers match the publishers of the plant on their side within it. The '
            'plant sees only its own side of a match; raise it for a recorder that subscribed '
            'beside the pipeline (ros2 bag record started by hand) on a loaded machine (s)',
            0.0, 60.0),

@@ -17,7 +17,8 @@ from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 
-from friction_control.interface import (COMMAND_TOPIC, CONTROLLER_STATE_TOPIC, MEMORY_NAMES,
+from friction_control.interface import (CLOCK_TOPIC, COMMAND_TOPIC, CONTROLLER_STATE_TOPIC,
+                                        ENCODER_TOPIC, GROUND_TRUTH_TOPIC, MEMORY_NAMES,
                                         REFERENCE_TOPIC)
 from friction_control.physics.reference import ReferenceSample
 from friction_control.sim.metrics import COLUMNS
@@ -33,6 +34,8 @@ PEER_TOPICS = {'controller': (COMMAND_TOPIC, CONTROLLER_STATE_TOPIC),
 """Per peer of the plant, the topics on which the collector hears it: the plant steps as soon
 as it sees its peers, so it starts only once the collector hears a publisher on each (what
 they publish before that would go unrecorded)."""
+PLANT_SAMPLE_TOPICS = frozenset((ENCODER_TOPIC, GROUND_TRUTH_TOPIC, CLOCK_TOPIC))
+"""The topics of the plant's samples: the first message on one marks sample 0."""
 PRIMARY_STATES_BELOW = 10
 """lifecycle_msgs/State: the primary states have ids 1 to 4, the transition states 10 to 15."""
 
@@ -233,6 +236,10 @@ def make_collector(context: Any, recording: Recording | None = None,
             """Messages taken so far per loop topic: data on a topic before this run's own
             publisher of it started comes from another pipeline, whether or not the graph
             lists that publisher yet."""
+            self.arrived_since_sample0: dict[str, int] = {}
+            """Messages taken per loop topic from the plant's first sample on: what a
+            recording must hold (a realtime reference publishes y(0) before the plant
+            starts, which a recorder matched later never gets, and need not)."""
             self.raw: dict[str, list[Any]] = {topic: [] for topic in topics}
             self.news = News()
             self._diagnostics: list[bytes] = []
@@ -264,6 +271,8 @@ def make_collector(context: Any, recording: Recording | None = None,
             """Count a message of ``topic``, whatever is kept of it."""
             self.received += 1
             self.arrived[topic] = self.arrived.get(topic, 0) + 1
+            if self.arrived_since_sample0 or topic in PLANT_SAMPLE_TOPICS:
+                self.arrived_since_sample0[topic] = self.arrived_since_sample0.get(topic, 0) + 1
 
         def _store(self, topic: str) -> Any:
             def on_message(data: bytes) -> None:

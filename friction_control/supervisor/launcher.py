@@ -410,7 +410,8 @@ class Launcher(abc.ABC):
 
     def check_recording(self) -> None:
         """Hold the finished bag against what the pipeline published: every message of the
-        loop's topics this collector took, and every sample of the plant's done line. What it
+        loop's topics this collector took from sample 0 on (the plant's wait for its
+        recorders covers no earlier one), and every sample of the plant's done line. What it
         lacks is a ``recording_gaps`` failure: a recorder that fell behind and overwrote what
         it had not written, or one that matched a publisher late, loses data silently, and a
         run whose recording is short must not say ok."""
@@ -422,7 +423,8 @@ class Launcher(abc.ABC):
         except (RecordingError, OSError) as exc:
             self.watch.add('recording_gaps', '/recorder', f'the bag cannot be counted: {exc}')
             return
-        expected = {topic: self.collector.arrived.get(topic, 0) for topic in RECORDED_TOPICS}
+        taken = self.collector.arrived_since_sample0
+        expected = {topic: taken.get(topic, 0) for topic in RECORDED_TOPICS}
         plant = self.processes.get('plant')
         if plant is not None and node_logs.plant_done(plant.text()):
             samples = node_logs.plant_rate(plant.text())[0]
@@ -734,7 +736,8 @@ class ProcessLauncher(Launcher):
 
     def check_recording(self) -> None:
         """Hold the finished bag against what the pipeline published: every message of the
-        loop's topics this collector took, and every sample of the plant's done line. What it
+        loop's topics this collector took from sample 0 on (the plant's wait for its
+        recorders covers no earlier one), and every sample of the plant's done line. What it
         lacks is a ``recording_gaps`` failure: a recorder that fell behind and overwrote what
         it had not written, or one that matched a publisher late, loses data silently, and a
         run whose recording is short must not say ok."""
@@ -746,7 +749,8 @@ class ProcessLauncher(Launcher):
         except (RecordingError, OSError) as exc:
             self.watch.add('recording_gaps', '/recorder', f'the bag cannot be counted: {exc}')
             return
-        expected = {topic: self.collector.arrived.get(topic, 0) for topic in RECORDED_TOPICS}
+        taken = self.collector.arrived_since_sample0
+        expected = {topic: taken.get(topic, 0) for topic in RECORDED_TOPICS}
         plant = self.processes.get('plant')
         if plant is not None and node_logs.plant_done(plant.text()):
             samples = node_logs.plant_rate(plant.text())[0]
