@@ -177,7 +177,8 @@ def main(argv: list[str] | None = None) -> int:
     args.stops = [float(s) for s in args.stops.split(',') if s.strip()]
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     log_root = Path(args.log_dir or tempfile.mkdtemp(prefix='friction_control_validity_'))
-    domain, _claim = domain_for_run(BENCH_DOMAINS)
+    claim = domain_for_run(BENCH_DOMAINS)
+    domain = claim.domain_id
     rows: list[dict[str, Any]] = []
     for r in range(args.rounds):
         for i, (name, kwargs) in enumerate(conditions(args)):

@@ -75,7 +75,8 @@ def main(argv: list[str] | None = None) -> int:
     duration = 60.0 * args.minutes
     log_dir = Path(args.log_dir or tempfile.mkdtemp(prefix='friction_control_soak_'))
     # Held until this returns, so no run or test session on this host shares it.
-    domain, _claim = domain_for_run(BENCH_DOMAINS)
+    claim = domain_for_run(BENCH_DOMAINS)
+    domain = claim.domain_id
     out = log_dir / 'soak.mcap'
     series: dict[str, list[tuple[float, float, float]]] = {n: [] for n in NODES}
     taken = {'next': 0.0, 'start': 0.0}

@@ -111,14 +111,16 @@ def test_run_as_processes_equals_simulate(tmp_path: Path, node_env: dict[str, st
 def test_a_temporary_log_directory_goes_after_a_passing_run(tmp_path: Path,
                                                             node_env: dict[str, str]) -> None:
     """Without --out and --log-dir the logs go to a temporary directory: gone after a
-    passing run, so that runs leave no litter in the temporary folder."""
+    passing run, so that runs leave no litter in the temporary folder (but for the domain
+    lock files every run and test session on the host shares, which stay)."""
+    from friction_control.supervisor.domains import LOCK_DIR
     tmp = tmp_path / 'tmp'
     tmp.mkdir()
     proc = run([str(scenario_path('paper_fig3_full_state')), '--duration', '0.5'],
                {**node_env, 'TMPDIR': str(tmp)})
     assert proc.returncode == 0, proc.stderr
     assert f'node logs in {tmp}/friction_control_run_' in proc.stderr
-    assert list(tmp.iterdir()) == [], proc.stderr
+    assert [p.name for p in tmp.iterdir()] == [LOCK_DIR.name], proc.stderr
 
 
 def test_a_node_that_dies_fails_the_run(tmp_path: Path, node_env: dict[str, str]) -> None:
@@ -344,19 +346,36 @@ def test_domain_claims_exclude_each_other_across_processes(tmp_path: Path) -> No
         claim_domain(range(230, 240), lock_dir=tmp_path)
 
 
-def test_domain_for_run_takes_the_callers_id_or_claims_one() -> None:
+def test_domain_for_run_takes_the_callers_id_or_claims_one(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     """``run``, ``bench`` and the soak script take the caller's ``ROS_DOMAIN_ID`` as given
-    (checked), else hold a claimed one: nobody else on this host gets it meanwhile."""
-    from friction_control.supervisor.domains import BENCH_DOMAINS, domain_for_run
-    assert domain_for_run(BENCH_DOMAINS, {'ROS_DOMAIN_ID': '7'}) == (7, None)
+    (checked), else hold a claimed one: nobody else on this host gets it meanwhile. Either
+    way a pipeline holds the id's pipeline lock: a second pipeline on it is refused, naming
+    the holder; a test session's claim of the id is another lock, and ``bench`` (whose main
+    job is a ``run`` of its own) takes none."""
+    from friction_control.supervisor.domains import (BENCH_DOMAINS, claim_pipeline,
+                                                     domain_for_run)
+    monkeypatch.setattr(domains, 'LOCK_DIR', tmp_path / 'locks')
+    refused = rf'ROS domain 7: another pipeline on this host \(pid {os.getpid()}\) is using it'
+    with domain_for_run(BENCH_DOMAINS, {'ROS_DOMAIN_ID': '7'}) as given:
+        assert given.domain_id == 7
+        with pytest.raises(DomainError, match=refused):
+            domain_for_run(BENCH_DOMAINS, {'ROS_DOMAIN_ID': '7'})
+        claim_domain(range(7, 8)).release()
+        domain_for_run(BENCH_DOMAINS, {'ROS_DOMAIN_ID': '7'}, pipeline=False).release()
+    domain_for_run(BENCH_DOMAINS, {'ROS_DOMAIN_ID': '7'}).release()  # given back
     with pytest.raises(DomainError, match='outside 0..232'):
         domain_for_run(BENCH_DOMAINS, {'ROS_DOMAIN_ID': '300'})
-    domain_id, claim = domain_for_run(BENCH_DOMAINS, {})
-    assert claim is not None and domain_id in BENCH_DOMAINS
+    claim = domain_for_run(BENCH_DOMAINS, {})
+    domain_id = claim.domain_id
+    assert domain_id in BENCH_DOMAINS
     with claim:
         with pytest.raises(DomainError, match='no free ROS domain id'):
             claim_domain(range(domain_id, domain_id + 1))
+        with pytest.raises(DomainError, match='another pipeline on this host'):
+            claim_pipeline(domain_id)
     claim_domain(range(domain_id, domain_id + 1)).release()  # given back
+    claim_pipeline(domain_id).close()
 
 
 @pytest.mark.parametrize('kind', ['file', 'directory'])
@@ -413,16 +432,19 @@ def stepping_run(path: str, mode: str, duration: float, log_dir: Path,
 
 def test_a_second_pipeline_on_the_same_domain_is_refused(tmp_path: Path,
                                                          node_env: dict[str, str]) -> None:
-    """Two ``run`` commands with one exported ROS_DOMAIN_ID: the second hears the first's
-    publishers before it starts a node and exits 1 naming them; the first is not disturbed
-    and reports its own results."""
+    """Two ``run`` commands with one exported ROS_DOMAIN_ID: the second finds the first's
+    pipeline lock on the domain and is refused before it starts a node (exit 2, naming the
+    first's pid); the first is not disturbed and reports its own results. (It used to rely
+    on hearing the first's publishers: once in fifteen suite runs its collector heard none.
+    A pipeline not started by the package is still heard from the graph.)"""
     path = str(scenario_path('paper_fig3_full_state'))
     first = stepping_run(path, 'realtime', 8.0, tmp_path / 'first', node_env)
     try:
         second = run([path, '--mode', 'realtime', '--duration', '8', '--log-dir',
                       str(tmp_path / 'second')], node_env)
-        assert second.returncode == 1, second.stderr
-        assert f'ROS domain {node_env["ROS_DOMAIN_ID"]}: ' in second.stderr, second.stderr
+        assert second.returncode == 2, second.stderr
+        assert (f'ROS domain {node_env["ROS_DOMAIN_ID"]}: another pipeline on this host (pid '
+                f'{first.pid})') in second.stderr, second.stderr
         assert 'another pipeline or a stranger shares this domain' in second.stderr
         assert not (tmp_path / 'second' / 'plant.log').exists(), 'the second started nodes'
         out, err = first.communicate(timeout=RUN_TIMEOUT_S)

@@ -242,9 +242,11 @@ def execute(args: argparse.Namespace) -> int:
     mode = args.mode or scenario.values['shared']['timing_mode']
     # ROS_DOMAIN_ID set: the caller's domain (a test's is locked by its session). Unset: one
     # of RUN_DOMAINS locked for the whole run, retries included, so that no other run or test
-    # session on this host can take it meanwhile.
+    # session on this host can take it meanwhile. Either way no other pipeline of the package
+    # on this host may use it (its pipeline lock).
     try:
-        domain_id, claim = domain_for_run(RUN_DOMAINS)
+        claim = domain_for_run(RUN_DOMAINS)
+        domain_id = claim.domain_id
     except DomainError as exc:
         print(f'error: {exc}', file=sys.stderr)
         tidy_log_directory(log_dir, temporary, passed=False, made=made)
@@ -254,8 +256,7 @@ def execute(args: argparse.Namespace) -> int:
             code = run_in_domain(args, scenario, mode, duration, domain_id, log_dir, signals)
             return code
     finally:
-        if claim is not None:
-            claim.release()
+        claim.release()
         tidy_log_directory(log_dir, temporary, passed=code == 0, made=made)
 
 

@@ -5,7 +5,9 @@ claimant lives (the kernel releases it when the process ends, however it ends, s
 run never leaks a domain). ``run`` claims from :data:`RUN_DOMAINS` and the test suite (its
 ``conftest.py``) from :data:`TEST_DOMAINS`, both through :func:`claim_domain` and the same lock
 directory, so two ``run`` commands, a ``run`` and a test session, or two test sessions on one
-host never put their nodes in one domain. ROS-free.
+host never put their nodes in one domain. Every pipeline the package starts also holds
+``<id>.pipeline.lock`` (:func:`claim_pipeline`), also when the caller chose the id
+(``ROS_DOMAIN_ID``): two ``run`` commands given one id are refused at once. ROS-free.
 """
 from __future__ import annotations
 
@@ -35,21 +37,72 @@ class DomainError(RuntimeError):
 class DomainClaim:
     """A claimed domain id; held until :meth:`release` (or the process ends)."""
 
-    def __init__(self, domain_id: int, handle: IO[str]) -> None:
+    def __init__(self, domain_id: int, *handles: IO[str]) -> None:
         self.domain_id = domain_id
-        self._handle: IO[str] | None = handle
+        self._handles: list[IO[str]] = list(handles)
+
+    def hold(self, handle: IO[str]) -> 'DomainClaim':
+        """Hold ``handle``'s lock too, given back with the id."""
+        self._handles.append(handle)
+        return self
 
     def release(self) -> None:
         """Give the id back (idempotent)."""
-        if self._handle is not None:
-            self._handle.close()  # closing the file releases its flock
-            self._handle = None
+        for handle in self._handles:
+            handle.close()  # closing the file releases its flock
+        self._handles = []
 
     def __enter__(self) -> 'DomainClaim':
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.release()
+
+
+def _lock(path: Path) -> IO[str] | None:
+    """``path`` locked (exclusive ``flock``, this process's pid written in it), or None when
+    another holds it."""
+    handle = open(path, 'a+')  # 'w' would truncate a held one
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        handle.close()
+        return None
+    handle.seek(0)
+    handle.truncate()
+    handle.write(f'{os.getpid()}\n')  # who holds it, for whoever looks
+    handle.flush()
+    return handle
+
+
+def _holder(path: Path) -> str:
+    """The pid written in a held lock file, or ``?``."""
+    try:
+        return path.read_text().strip() or '?'
+    except OSError:
+        return '?'
+
+
+def claim_pipeline(domain_id: int, lock_dir: Path | None = None) -> IO[str]:
+    """Lock ``<lock_dir>/<id>.pipeline.lock``: one pipeline that the package starts (``run``,
+    ``bench``) per domain on this host, whoever chose the id (an exported ``ROS_DOMAIN_ID``
+    too). A second one is refused here at once, before its collector listens (the graph
+    told a second ``run`` of the first only as fast as discovery went, and once in fifteen
+    suite runs not at all). Apart from :func:`claim_domain`'s locks, which a test session
+    holds for the domain it gives its runs.
+
+    :raises DomainError: naming the holder's pid when another pipeline holds the domain.
+    """
+    lock_dir = LOCK_DIR if lock_dir is None else lock_dir
+    lock_dir.mkdir(parents=True, exist_ok=True)
+    path = lock_dir / f'{domain_id}.pipeline.lock'
+    handle = _lock(path)
+    if handle is None:
+        raise DomainError(f'ROS domain {domain_id}: another pipeline on this host (pid '
+                          f'{_holder(path)}) is using it: another pipeline or a stranger '
+                          f'shares this domain and would mix its samples and commands with '
+                          f'those of this run; stop it or unset/change ROS_DOMAIN_ID')
+    return handle
 
 
 def check_domain_id(value: int | str, where: str = 'ROS_DOMAIN_ID') -> int:
@@ -80,31 +133,34 @@ def claim_domain(ids: range, start: int = 0, lock_dir: Path | None = None) -> Do
     lock_dir.mkdir(parents=True, exist_ok=True)
     for i in range(len(ids)):
         domain_id = ids[(start + i) % len(ids)]
-        handle = open(lock_dir / f'{domain_id}.lock', 'a+')  # 'w' would truncate a held one
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            handle.close()
-            continue
-        handle.seek(0)
-        handle.truncate()
-        handle.write(f'{os.getpid()}\n')  # who holds it, for whoever looks
-        handle.flush()
-        return DomainClaim(domain_id, handle)
+        handle = _lock(lock_dir / f'{domain_id}.lock')
+        if handle is not None:
+            return DomainClaim(domain_id, handle)
     raise DomainError(f'no free ROS domain id in {ids.start}..{ids.stop - 1}: every one is '
                       f'locked in {lock_dir} by another run or test session')
 
 
-def domain_for_run(ids: range, environ: dict[str, str] | None = None
-                   ) -> tuple[int, DomainClaim | None]:
-    """The domain a command's nodes use: ``ROS_DOMAIN_ID`` if the caller set one (checked; the
-    caller's to keep apart), else one of ``ids`` claimed from a random place in the range and
-    held until the claim is released. Raises DomainError with the reason.
+def domain_for_run(ids: range, environ: dict[str, str] | None = None, *,
+                   pipeline: bool = True) -> DomainClaim:
+    """The domain a command's pipeline uses, claimed until the claim is released:
+    ``ROS_DOMAIN_ID`` if the caller set one (checked), else one of ``ids`` claimed from a
+    random place in the range; either way with its :func:`claim_pipeline` lock, so that no
+    other pipeline the package starts on this host uses it meanwhile. Raises DomainError
+    with the reason.
 
     :param environ: where ``ROS_DOMAIN_ID`` is looked up; default ``os.environ``.
+    :param pipeline: whether to take the pipeline lock (``bench`` does not: its main job is a
+        ``run`` of its own, which takes it).
     """
     env = os.environ if environ is None else environ
     if 'ROS_DOMAIN_ID' in env:
-        return check_domain_id(env['ROS_DOMAIN_ID']), None
+        domain_id = check_domain_id(env['ROS_DOMAIN_ID'])
+        return DomainClaim(domain_id, *([claim_pipeline(domain_id)] if pipeline else []))
     claim = claim_domain(ids, start=random.randrange(len(ids)))
-    return claim.domain_id, claim
+    if not pipeline:
+        return claim
+    try:
+        return claim.hold(claim_pipeline(claim.domain_id))
+    except DomainError:
+        claim.release()
+        raise

@@ -85,7 +85,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     log_dir = Path(args.log_dir or tempfile.mkdtemp(prefix='friction_control_bench_'))
     # Held until this returns, so no run or test session on this host shares it.
     from friction_control.supervisor.domains import BENCH_DOMAINS, domain_for_run
-    domain, _claim = domain_for_run(BENCH_DOMAINS)
+    claim = domain_for_run(BENCH_DOMAINS, pipeline=False)  # the main job is a run's own
+    domain = claim.domain_id
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     duration = 10.0 if args.quick else 60.0
     result: dict[str, Any] = {'machine': machine(), 'scenario': args.scenario,
