@@ -44,20 +44,19 @@ restarted plant would otherwise apply a second of old commands); deep, so that a
 queue absorbs a burst instead of dropping samples.
 """
 
-RECORDING_DEPTH = RECORDING_DEPTH
-"""Queue depth of the recording readers on the loop's topics (run's collector, the recorder,
-a rosbag2 that ``run`` starts), from :mod:`friction_control.interface`.
-
-A lockstep loop steps as fast as the controller answers (about 1000 samples a second), and
-nothing paces it to its recorders: a recorder that takes fewer messages a second than the
-loop's six topics carry (a loaded machine) falls behind, and a KEEP_LAST reader overwrites the
-oldest message it has not taken yet. With 1000 a recorder sharing two cores with a test
-session lost 160 messages of each topic in a 25 s lockstep run (the backlog passed 1000 after
-about a second); 100 000 holds 100 s of lockstep backlog, 1000 s at 100 Hz. Only what is held
-costs memory (the DYNAMIC history memory policy of the package's Fast DDS profiles, whose
-reader resource limits are unlimited so that the depth, not Fast DDS's default of 5000
-samples, is the bound): at most about 30 MB a topic for the package's messages. Not for
-``/diagnostics``, whose messages a stranger may make large (:data:`QOS` there)."""
+# RECORDING_DEPTH (friction_control.interface), the queue depth of the recording readers on the
+# loop's topics (run's collector, the recorder, a rosbag2 that run starts), and why.
+#
+# A lockstep loop steps as fast as the controller answers (about 1000 samples a second), and
+# nothing paces it to its recorders: a recorder that takes fewer messages a second than the
+# loop's six topics carry (a loaded machine) falls behind, and a KEEP_LAST reader overwrites the
+# oldest message it has not taken yet. With 1000 a recorder sharing two cores with a test
+# session lost 160 messages of each topic in a 25 s lockstep run (the backlog passed 1000 after
+# about a second); 100 000 holds 100 s of lockstep backlog, 1000 s at 100 Hz. Only what is held
+# costs memory (the DYNAMIC history memory policy of the package's Fast DDS profiles, whose
+# reader resource limits are unlimited so that the depth, not Fast DDS's default of 5000
+# samples, is the bound): at most about 30 MB a topic for the package's messages. Not for
+# ``/diagnostics``, whose messages a stranger may make large (:data:`QOS` there).
 
 COLLECTOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=RECORDING_DEPTH,
                            reliability=ReliabilityPolicy.RELIABLE,

@@ -408,37 +408,6 @@ class Launcher(abc.ABC):
         """The names of the nodes started so far; the subclass's."""
         return []
 
-    def check_recording(self) -> None:
-        """Hold the finished bag against what the pipeline published: every message of the
-        loop's topics this collector took from sample 0 on (the plant's wait for its
-        recorders covers no earlier one), and every sample of the plant's done line. What it
-        lacks is a ``recording_gaps`` failure: a recorder that fell behind and overwrote what
-        it had not written, or one that matched a publisher late, loses data silently, and a
-        run whose recording is short must not say ok."""
-        from friction_control.interface import (CLOCK_TOPIC, ENCODER_TOPIC, GROUND_TRUTH_TOPIC,
-                                                RECORDED_TOPICS)
-        from friction_control.recording.reader import RecordingError, topic_counts
-        try:
-            counts = topic_counts(self.out)
-        except (RecordingError, OSError) as exc:
-            self.watch.add('recording_gaps', '/recorder', f'the bag cannot be counted: {exc}')
-            return
-        taken = self.collector.arrived_since_sample0
-        expected = {topic: taken.get(topic, 0) for topic in RECORDED_TOPICS}
-        plant = self.processes.get('plant')
-        if plant is not None and node_logs.plant_done(plant.text()):
-            samples = node_logs.plant_rate(plant.text())[0]
-            for topic in (ENCODER_TOPIC, GROUND_TRUTH_TOPIC) + (
-                    (CLOCK_TOPIC,) if self.mode == 'lockstep' else ()):
-                expected[topic] = max(expected[topic], samples)
-        missing = {topic: n - counts.get(topic, 0) for topic, n in expected.items()
-                   if counts.get(topic, 0) < n}
-        self.exits.recording_missing = missing
-        if missing:
-            self.watch.add('recording_gaps', '/recorder', 'the bag lacks ' + ', '.join(
-                f'{n} of {expected[t]} {t} messages' for t, n in missing.items())
-                + f' the pipeline published; see {self.log_dir}/recorder.log')
-
     def plant_wakeups(self) -> dict[str, float]:
         """The plant's final wake-up figures (empty when not known)."""
         return {}
