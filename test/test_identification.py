@@ -1,13 +1,14 @@
 """Friction identification from the force balance, and the model-plus-residual compensator."""
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
 import pytest
 
 from friction_control.commands.compare import build_run, hold_error, identify_from_run
-from friction_control.control.identification import identify, true_parameters
+from friction_control.control.identification import _nonnegative_lstsq, identify, true_parameters
 from friction_control.sim.scenario import Scenario
 from friction_control.sim.simulation import simulate
 
@@ -214,3 +215,46 @@ def test_velocity_noise_that_swamps_the_friction_gives_a_fit_that_says_so() -> N
     assert any('k is not identifiable' in note for note in result.notes), result.notes
     model = result.model()
     assert model.coulomb.beta1 == 0.0 and math.isfinite(model.load.k)
+
+
+def _one_set_at_a_time(a: np.ndarray, b: np.ndarray, nonneg: tuple[int, ...], rcond: float
+                       ) -> tuple[np.ndarray, float]:
+    """The nonnegative least squares by its definition: numpy's lstsq on each active set's
+    free columns, the unconstrained solution if feasible, else the best feasible set."""
+    best_x, best_rss = np.zeros(a.shape[1]), math.inf
+    for k in range(len(nonneg) + 1):
+        for held in itertools.combinations(nonneg, k):
+            free = [i for i in range(a.shape[1]) if i not in held]
+            sol = np.linalg.lstsq(a[:, free], b, rcond=rcond)[0]
+            if any(sol[free.index(i)] < 0.0 for i in nonneg if i in free):
+                continue
+            x = np.zeros(a.shape[1])
+            x[free] = sol
+            rss = float((b - a @ x) @ (b - a @ x))
+            if rss < best_rss:
+                best_x, best_rss = x, rss
+        if k == 0 and math.isfinite(best_rss):
+            break
+    return best_x, best_rss
+
+
+def test_the_batched_nonnegative_least_squares_is_each_problems_own() -> None:
+    """Every active set of a stack of problems in one SVD: the same solutions as numpy's
+    lstsq set by set, held parameters exactly 0 (the fit's at-bound test), on problems whose
+    unconstrained optimum is feasible, infeasible, or rank deficient (a zero column)."""
+    rng = np.random.default_rng(7)
+    nonneg = (0, 1, 2)
+    a = np.triu(rng.normal(size=(300, 6, 6))) + 3.0 * np.eye(6)
+    b = rng.normal(size=(300, 6))
+    a[:40, :, 1] = 0.0  # a Stribeck column that is 0 everywhere
+    rcond = np.finfo(float).eps * 5000
+    x, rss = _nonnegative_lstsq(a, b, nonneg, rcond=rcond)
+    held = 0
+    for i in range(len(a)):
+        want_x, want_rss = _one_set_at_a_time(a[i], b[i], nonneg, rcond)
+        np.testing.assert_allclose(x[i], want_x, rtol=1e-9, atol=1e-12)
+        assert rss[i] == pytest.approx(want_rss, rel=1e-9, abs=1e-15)
+        zero = [j for j in nonneg if want_x[j] == 0.0]
+        assert all(x[i, j] == 0.0 for j in zero)
+        held += bool(zero)
+    assert 30 < held < 270  # both kinds of problem were there

@@ -504,10 +504,9 @@ class _Regression:
         rhs = np.concatenate([np.broadcast_to(self.q0_target, (g, f)), factors[:, :m, m]],
                              axis=1)
         rcond = np.finfo(float).eps * max(n, f + m)
-        solved = [_nonnegative_lstsq(a, b, self.nonneg, rcond=rcond)
-                  for a, b in zip(r[:, :, self.unpermute], rhs)]
-        thetas = np.array([x for x, _ in solved])
-        return thetas, np.array([small for _, small in solved]) + factors[:, m, m] ** 2
+        thetas, small = _nonnegative_lstsq(r[:, :, self.unpermute], rhs, self.nonneg,
+                                           rcond=rcond)
+        return thetas, small + factors[:, m, m] ** 2
 
     def model(self, params: np.ndarray) -> np.ndarray:
         n_lin = len(self.linear_names)
@@ -609,44 +608,55 @@ def _clipped_kernel_mean(u: np.ndarray) -> np.ndarray:
 
 
 def _nonnegative_lstsq(a: np.ndarray, b: np.ndarray, nonneg: Sequence[int],
-                       rcond: float | None = None) -> tuple[np.ndarray, float]:
-    """``min |a x - b|^2`` with ``x_i >= 0`` for ``i`` in ``nonneg`` (a few indices).
+                       rcond: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``min |a x - b|^2`` with ``x_i >= 0`` for ``i`` in ``nonneg`` (a few indices), for a
+    stack of problems (``a`` ``(problems, rows, cols)``, ``b`` ``(problems, rows)``).
 
     The optimum of this convex problem is the unconstrained solution on some set of free
-    variables with the others at 0; every such set is tried and the best feasible one kept.
-    ``rcond`` is numpy's cut-off for small singular values (its default where None).
-    """
-    best_x, best_rss = np.zeros(a.shape[1]), math.inf
-    for k, sets in enumerate(_active_sets(a.shape[1], tuple(nonneg))):
-        for free, signed in sets:
-            sol, *_ = np.linalg.lstsq(a[:, free], b, rcond=rcond)
-            if np.any(sol[signed] < 0.0):
-                continue
-            x = np.zeros(a.shape[1])
-            x[free] = sol
-            r = b - a @ x
-            rss = float(r @ r)
-            if rss < best_rss:
-                best_x, best_rss = x, rss
-        if math.isfinite(best_rss) and k == 0:
-            break  # the unconstrained solution is feasible: it is the optimum
-    return best_x, best_rss
+    variables with the others at 0; every such set is tried, every set of every problem in
+    one batched SVD, and the best feasible one kept. ``rcond`` is numpy's ``lstsq`` cut-off
+    for small singular values (its default where None).
+
+    Each set's least squares is that of ``a`` with its held columns zeroed: their singular
+    values are 0, below any cut-off, so the minimum-norm solution (numpy's ``lstsq``) is the
+    set's own with 0 for them. Per problem the unconstrained solution is kept when feasible
+    (it is the optimum), else the feasible set of the least residual, the first on a tie.
+    Solved one set at a time with ``lstsq``, these tiny problems cost a call each, a quarter
+    of an identification."""
+    cols = a.shape[-1]
+    free, signed = _active_set_masks(cols, tuple(nonneg))
+    if rcond is None:
+        rcond = np.finfo(float).eps * max(a.shape[-2:])
+    held = a[:, None, :, :] * free[None, :, None, :]  # (problems, sets, rows, cols)
+    u, sv, vt = np.linalg.svd(held, full_matrices=False)
+    keep = sv > rcond * sv[..., :1]
+    inverse = np.divide(1.0, sv, out=np.zeros_like(sv), where=keep)
+    coef = np.einsum('psri,pr->psi', u, b) * inverse
+    # held columns and columns of zeros take no part: exactly 0 (the fit's at-bound test)
+    x = np.einsum('psij,psi->psj', vt, coef) * np.any(held != 0.0, axis=-2)
+    residual = b[:, None, :] - np.einsum('psrc,psc->psr', held, x)
+    rss = np.einsum('psr,psr->ps', residual, residual)
+    feasible = ~np.any((x < 0.0) & signed[None], axis=-1)
+    rss_feasible = np.where(feasible, rss, np.inf)
+    best = np.where(feasible[:, 0], 0, np.argmin(rss_feasible, axis=1))
+    rows = np.arange(len(a))
+    return x[rows, best], rss_feasible[rows, best]
 
 
 @functools.lru_cache(maxsize=None)
-def _active_sets(n: int, nonneg: tuple[int, ...]
-                 ) -> list[list[tuple[np.ndarray, np.ndarray]]]:
-    """The free variables of every active set of :func:`_nonnegative_lstsq`, by number held
-    at 0, each with the positions among them of the constrained ones (prepared once)."""
-    levels = []
-    for k in range(len(nonneg) + 1):
-        level = []
-        for fixed in itertools.combinations(nonneg, k):
-            free = [i for i in range(n) if i not in fixed]
-            signed = [free.index(i) for i in nonneg if i in free]
-            level.append((np.array(free), np.array(signed, dtype=int)))
-        levels.append(level)
-    return levels
+def _active_set_masks(n: int, nonneg: tuple[int, ...]
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """The active sets of :func:`_nonnegative_lstsq` as masks ``(sets, n)``: the variables
+    each set leaves free, by number held at 0 (the unconstrained set first), and those of
+    them constrained (prepared once)."""
+    sets = [[i for i in range(n) if i not in held] for k in range(len(nonneg) + 1)
+            for held in itertools.combinations(nonneg, k)]
+    free = np.zeros((len(sets), n))
+    for i, chosen in enumerate(sets):
+        free[i, chosen] = 1.0
+    constrained = np.zeros(n, dtype=bool)
+    constrained[list(nonneg)] = True
+    return free, (free > 0.0) & constrained[None]
 
 
 def _bounded_simplex(fun: Callable[[np.ndarray], float], x0: np.ndarray, lo: np.ndarray,
