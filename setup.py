@@ -21,11 +21,13 @@ from setuptools import find_packages, setup
 
 package_name = 'friction_control'
 NODE_SCRIPTS = [
-    'plant = friction_control.nodes.plant_node:main',
-    'controller = friction_control.nodes.controller_node:main',
-    'reference = friction_control.nodes.reference_node:main',
-    'recorder = friction_control.nodes.recorder_node:main',
+    'plant = friction_control.nodes.entry:plant',
+    'controller = friction_control.nodes.entry:controller',
+    'reference = friction_control.nodes.entry:reference',
+    'recorder = friction_control.nodes.entry:recorder',
 ]
+"""The node executables: through the light ``entry`` module, so that a Ctrl-C while a node
+imports ends it quietly (friction_control/nodes/entry.py)."""
 NODES = tuple(script.split(' = ')[0] for script in NODE_SCRIPTS)
 CLI = 'friction-control = friction_control.commands.cli:main'
 ESTIMATORS = runpy.run_path(os.path.join(os.path.dirname(os.path.abspath(__file__)),
@@ -37,7 +39,7 @@ BUILT_BY_PIP = any(command in sys.argv for command in WHEEL_COMMANDS)
 LAUNCHER = """#!/bin/sh
 # ros2 run friction_control {node}: the node of the friction_control installed by pip into
 # this prefix (a venv), run by the prefix's own Python.
-exec "$(dirname "$0")/../../bin/python" -m friction_control.nodes.{node}_node "$@"
+exec "$(dirname "$0")/../../bin/python" -m friction_control.nodes.entry {node} "$@"
 """
 
 

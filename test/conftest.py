@@ -194,7 +194,8 @@ def children(pid: int) -> dict[int, str]:
 
 def node_pid(run_pid: int, node: str) -> int:
     """The pid of the process of node ``node`` among the children of ``run_pid`` (a ``run``)."""
-    pids = [p for p, cmd in children(run_pid).items() if f'nodes.{node}_node' in cmd]
+    pids = [p for p, cmd in children(run_pid).items()
+            if f'nodes.entry {node} ' in cmd or f'nodes.{node}_node' in cmd]
     assert len(pids) == 1, children(run_pid)
     return pids[0]
 

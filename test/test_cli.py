@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from friction_control.commands.cli import EXIT_BROKEN_PIPE, find_config
+from friction_control.commands.cli import EXIT_BROKEN_PIPE, EXIT_INTERRUPTED, find_config
 
 from conftest import REPO
 
@@ -98,6 +98,23 @@ def test_a_reader_that_leaves_ends_the_command_quietly(tmp_path: Path,
     code = proc.wait(timeout=TIMEOUT_S)
     assert code == EXIT_BROKEN_PIPE, (code, err)
     assert 'Traceback' not in err and 'BrokenPipeError' not in err, err
+
+
+def test_a_ctrl_c_ends_a_command_with_130_and_no_traceback() -> None:
+    """Ctrl-C in a command that has no handling of its own (a long ``simulate`` on the
+    Python engine): 128 + SIGINT, one word on stderr, no KeyboardInterrupt traceback."""
+    import signal
+    import time
+    proc = subprocess.Popen([sys.executable, '-m', 'friction_control', 'simulate',
+                             'paper_fig3_full_state', '--duration', '3000', '--engine',
+                             'python'], cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    time.sleep(3.0)
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=TIMEOUT_S)
+    assert proc.returncode == EXIT_INTERRUPTED, (proc.returncode, err)
+    assert err.strip().endswith('interrupted') and 'Traceback' not in err, err
 
 
 def test_compare_makes_the_folder_of_its_figure(tmp_path: Path) -> None:

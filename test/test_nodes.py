@@ -1393,3 +1393,36 @@ def test_a_node_the_os_refuses_realtime_does_not_start_and_says_why(
     assert 'Traceback' not in proc.stderr and reason.startswith('error: '), proc.stderr
     assert all(w in reason for w in words), proc.stderr
     assert 'stepping' not in proc.stderr
+
+
+def test_a_ctrl_c_while_a_node_imports_ends_it_quietly(node_env: dict[str, str]) -> None:
+    """The node executables (``ros2 run friction_control plant``, a pip install's launchers:
+    friction_control/nodes/entry.py) import the node inside: a Ctrl-C in the second the
+    imports take ends the process with 0 and no traceback, as one while it spins does.
+    Interrupted at several moments of its start-up; at least one lands in the imports (the
+    node has logged nothing yet)."""
+    import os
+    import signal
+    in_imports = 0
+    for delay in (0.2, 0.35, 0.5, 0.7, 1.0):
+        proc = subprocess.Popen(
+            [sys.executable, '-m', 'friction_control.nodes.entry', 'plant', '--ros-args',
+             '--params-file', str(scenario_path(FIG3))], env=node_env, cwd=REPO,
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        time.sleep(delay)
+        os.kill(proc.pid, signal.SIGINT)
+        out, _ = proc.communicate(timeout=60)
+        assert 'Traceback' not in out, (delay, out)
+        assert proc.returncode in (0, -signal.SIGINT), (delay, proc.returncode, out)
+        in_imports += proc.returncode == 0 and out.strip() == ''
+    assert in_imports >= 1
+
+
+def test_the_node_entry_names_the_nodes() -> None:
+    from friction_control.nodes.entry import NODE_MODULES, main
+    proc = subprocess.run([sys.executable, '-m', 'friction_control.nodes.entry', 'nope'],
+                          cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and 'plant,controller,reference,recorder' in proc.stderr
+    assert 'Traceback' not in proc.stderr
+    assert main([]) == 2 and set(NODE_MODULES) == {'plant', 'controller', 'reference',
+                                                   'recorder'}

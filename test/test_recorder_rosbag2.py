@@ -400,7 +400,7 @@ def test_rosbag2_killed_mid_run_fails_the_run_as_a_recorder_node_would(
     the plant steps, the run names it (``node_exit``), stops the loop's nodes and exits 1 with
     no metrics; rosbag2 left no ``metadata.yaml`` (it writes one only at its Ctrl-C)."""
     bag, logs = tmp_path / ('bag' if recorder == 'rosbag2' else 'bag.mcap'), tmp_path / 'logs'
-    mark = b'record' if recorder == 'rosbag2' else b'friction_control.nodes.recorder_node'
+    mark = b'record' if recorder == 'rosbag2' else b'recorder'  # the entry's argument
     proc = subprocess.Popen(
         [sys.executable, '-m', 'friction_control', 'run',
          str(scenario_path('paper_fig3_full_state')), '--duration', '600', '--json',

@@ -150,14 +150,16 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, object]]:
     return parser, modules
 
 
+EXIT_INTERRUPTED = 130
+"""The exit status of a command stopped by Ctrl-C (128 + SIGINT)."""
 EXIT_BROKEN_PIPE = 141
 """The exit status of a command whose output's reader left (128 + SIGPIPE, as a shell reports
 a Unix tool ended by it)."""
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser, modules = build_parser()
     try:
+        parser, modules = build_parser()
         args = parser.parse_args(argv)  # --help prints too
         code = int(modules[args.command].execute(args) or 0)  # type: ignore[attr-defined]
         sys.stdout.flush()
@@ -168,6 +170,11 @@ def main(argv: list[str] | None = None) -> int:
         os.dup2(devnull, sys.stdout.fileno())
         os.close(devnull)
         return EXIT_BROKEN_PIPE
+    except KeyboardInterrupt:
+        # Ctrl-C where a command does not handle it itself (simulate, compare, an import):
+        # the shell's status for it, without a traceback
+        print('interrupted', file=sys.stderr)
+        return EXIT_INTERRUPTED
     return code
 
 

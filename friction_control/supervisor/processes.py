@@ -143,7 +143,7 @@ class NodeSpec:
 
     def command(self, scenario_path: str) -> list[str]:
         """The command line: what ``ros2 run`` executes for the node (``python -m <module>
-        --ros-args --params-file <scenario> -p ...``), behind ``prefix``."""
+        <args> --ros-args --params-file <scenario> -p ...``), behind ``prefix``."""
         if self.profile:
             cmd = [sys.executable, '-m', 'cProfile', '-o', self.profile, '-m', self.module]
         else:
@@ -163,7 +163,10 @@ def node_spec(name: str, mode: str, duration: float, *, recorders: int = 0,
     overrides (:func:`run_overrides`) and then ``overrides``."""
     values = run_overrides(name, mode, duration, recorders=recorders, exit_at_end=exit_at_end)
     values.update(overrides or {})
-    return NodeSpec(module=f'friction_control.nodes.{name}_node', overrides=values, node=name)
+    # through the executables' entry, as ros2 run starts a node: a Ctrl-C while the node still
+    # imports (a run stopped at once) ends it quietly instead of with a traceback in its log
+    return NodeSpec(module='friction_control.nodes.entry', args=[name], overrides=values,
+                    node=name)
 
 
 def child_environment(domain_id: int, log_dir: Path) -> dict[str, str]:

@@ -76,7 +76,8 @@ class Rig:
         plus ``kwargs`` for :class:`~friction_control.supervisor.processes.NodeSpec`."""
         spec = node_spec(name, self.mode, self.duration, recorders=recorders,
                          exit_at_end=self.exit_at_end, overrides=kwargs.pop('overrides', {}))
-        spec.module = kwargs.pop('module', spec.module)
+        if 'module' in kwargs:  # another program in the node's place: its own arguments
+            spec.module, spec.args = kwargs.pop('module'), []
         for key, value in kwargs.items():
             setattr(spec, key, value)
         self.specs[name] = spec
