@@ -427,3 +427,43 @@ def test_rosbag2_killed_mid_run_fails_the_run_as_a_recorder_node_would(
     assert not out.strip(), 'metrics reported for a run whose recorder died'
     if recorder == 'rosbag2':
         assert not (bag / 'metadata.yaml').exists()
+
+
+def test_a_ctrl_c_of_run_with_rosbag2_finishes_its_bag_and_says_so(
+        tmp_path: Path, env: dict[str, str]) -> None:
+    """Ctrl-C in a terminal (SIGINT to the run's process group: rosbag2 and the nodes get it
+    too) mid-run with ``--recorder rosbag2``: exit 130, one line saying how far the run came
+    and that the recording is finished, no traceback, no metrics; rosbag2's bag has its
+    ``metadata.yaml`` and holds as many encoder samples as the run says it received, each
+    one sample interval after the one before."""
+    bag, logs = tmp_path / 'bag', tmp_path / 'logs'
+    proc = subprocess.Popen(
+        [sys.executable, '-m', 'friction_control', 'run',
+         str(scenario_path('paper_fig3_full_state')), '--mode', 'realtime', '--duration', '60',
+         '--json', '--recorder', 'rosbag2', '--out', str(bag), '--log-dir', str(logs)],
+        env=env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        stdin=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + WAIT_S
+        plant_log = logs / 'plant.log'
+        while not (plant_log.exists() and 'stepping' in plant_log.read_text(errors='replace')):
+            assert proc.poll() is None and time.monotonic() < deadline, 'run never stepped'
+            time.sleep(0.1)
+        time.sleep(2.0)
+        os.killpg(proc.pid, signal.SIGINT)
+        out, err = proc.communicate(timeout=RUN_TIMEOUT_S)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    assert proc.returncode == 130, err[-4000:]
+    lines = [line for line in err.splitlines() if line.startswith('run: interrupted by SIGINT')]
+    assert len(lines) == 1 and 'Traceback' not in err, err[-4000:]
+    assert f'the recording {bag} is finished, up to the stop' in lines[0], err[-4000:]
+    assert not out.strip()
+    assert (bag / 'metadata.yaml').exists()
+    received = int(lines[0].split(' samples received')[0].rsplit('(', 1)[1].split()[0])
+    stamps = sorted(m.msg.header.stamp.sec * 10 ** 9 + m.msg.header.stamp.nanosec
+                    for m in read_messages(bag, ['/encoder'])['/encoder'])
+    assert stamps and all(b - a == 10_000_000 for a, b in zip(stamps, stamps[1:]))
+    assert 0 < received <= len(stamps) + 10, (received, len(stamps))
