@@ -52,9 +52,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f'usage: python -m friction_control.nodes.entry {{{",".join(NODE_MODULES)}}} '
               f'[--ros-args ...]', file=sys.stderr)
         return 2
-    name = argv[0]
-    sys.argv = [f'{sys.argv[0]} {name}'] + argv[1:]
-    return run_node(name)
+    sys.argv = sys.argv[:1] + argv[1:]
+    return run_node(argv[0])
 
 
 if __name__ == '__main__':
