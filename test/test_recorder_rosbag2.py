@@ -393,6 +393,15 @@ def children(pid: int) -> list[int]:
     return found
 
 
+def wait_stepping(proc: subprocess.Popen, logs: Path) -> None:
+    """Until the plant of the ``run`` ``proc`` logs that it steps (bounded by WAIT_S)."""
+    deadline = time.monotonic() + WAIT_S
+    plant_log = logs / 'plant.log'
+    while not (plant_log.exists() and 'stepping' in plant_log.read_text(errors='replace')):
+        assert proc.poll() is None and time.monotonic() < deadline, 'run never stepped'
+        time.sleep(0.1)
+
+
 @pytest.mark.parametrize('recorder', ['rosbag2', 'node'])
 def test_rosbag2_killed_mid_run_fails_the_run_as_a_recorder_node_would(
         tmp_path: Path, env: dict[str, str], recorder: str) -> None:
@@ -408,11 +417,7 @@ def test_rosbag2_killed_mid_run_fails_the_run_as_a_recorder_node_would(
         env=env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         stdin=subprocess.DEVNULL)
     try:
-        deadline = time.monotonic() + WAIT_S
-        plant_log = logs / 'plant.log'
-        while not (plant_log.exists() and 'stepping' in plant_log.read_text(errors='replace')):
-            assert proc.poll() is None and time.monotonic() < deadline, 'run never stepped'
-            time.sleep(0.1)
+        wait_stepping(proc, logs)
         found = [pid for pid in children(proc.pid)
                  if mark in Path(f'/proc/{pid}/cmdline').read_bytes().split(b'\0')]
         assert len(found) == 1, children(proc.pid)
@@ -444,11 +449,7 @@ def test_a_ctrl_c_of_run_with_rosbag2_finishes_its_bag_and_says_so(
         env=env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         stdin=subprocess.DEVNULL, start_new_session=True)
     try:
-        deadline = time.monotonic() + WAIT_S
-        plant_log = logs / 'plant.log'
-        while not (plant_log.exists() and 'stepping' in plant_log.read_text(errors='replace')):
-            assert proc.poll() is None and time.monotonic() < deadline, 'run never stepped'
-            time.sleep(0.1)
+        wait_stepping(proc, logs)
         time.sleep(2.0)
         os.killpg(proc.pid, signal.SIGINT)
         out, err = proc.communicate(timeout=RUN_TIMEOUT_S)
