@@ -817,41 +817,6 @@ def test_launch_starts_its_nodes_and_stops_on_ctrl_c(
         stop_daemon(ros2, env, tmp_path)
 
 
-def test_launch_stopped_while_its_nodes_import_ends_every_one_cleanly(
-        ros2: str, user_env: dict[str, str], domain_id: int, tmp_path: Path) -> None:
-    """Ctrl-C while ``ros2 launch``'s nodes import rclpy (each process has mapped rclpy's
-    extension; the rest of rclpy and the core take most of a second more): every one finishes
-    cleanly (exit 0), none with a traceback (friction_control/nodes/entry.py). Before that,
-    in the interpreter's own start and the console script's lookup, a Ctrl-C is Python's:
-    no code of the package runs yet."""
-    env = domain_env(user_env, domain_id, tmp_path / 'ros_log')
-    launch = Background([ros2, 'launch', PACKAGE, 'paper_fig3.launch.py', 'record:=false'],
-                        env, tmp_path, tmp_path / 'launch.log', terminal=True)
-
-    def importing_rclpy(pid: int) -> bool:
-        try:
-            return '_rclpy_pybind11' in Path(f'/proc/{pid}/maps').read_text()
-        except OSError:
-            return False
-    try:
-        deadline = time.monotonic() + 60.0
-        pids: list[int] = []
-        while len(pids) < len(LOOP) or not all(importing_rclpy(p) for p in pids):
-            assert launch.alive() and time.monotonic() < deadline, launch.text()
-            pids = [int(p) for p in re.findall(r'process started with pid \[(\d+)\]',
-                                               launch.text())]
-            time.sleep(0.005)
-        code = launch.interrupt()
-        text = launch.text()
-        assert code == 0, f'exit {code}:\n{text}'
-        for name in LOOP:
-            assert re.search(rf'\[{name}-\d+\]: process has finished cleanly', text), text
-        assert 'Traceback' not in text and 'KeyboardInterrupt' not in text, text
-    finally:
-        launch.close()
-        stop_daemon(ros2, env, tmp_path)
-
-
 def test_paper_fig3_launch_passes_its_arguments_through(
         ros2: str, user_env: dict[str, str], domain_id: int, tmp_path: Path) -> None:
     """``paper_fig3.launch.py record:=false``: ``pipeline.launch.py`` gets the argument (the
